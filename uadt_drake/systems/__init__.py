@@ -1,0 +1,1 @@
+"""One LeafSystem per block of the teleoperation pipeline (the paper's Fig. 2)."""

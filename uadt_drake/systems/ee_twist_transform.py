@@ -1,0 +1,57 @@
+"""The end-effector twist transform: equation (6) of the paper, section II-B."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+
+class EeTwistTransform(LeafSystem):
+    """Expresses the RCM-constrained twist about {C} as the twist of the end-effector E.
+
+    .. pydrake_system::
+
+        name: EeTwistTransform
+        input_ports:
+        - V_WC_C
+        - X_WC
+        - X_WE
+        output_ports:
+        - V_WE_E
+
+    - ``V_WC_C`` (6): tool spatial velocity about {C}'s origin, in W, expressed in C, [w; v].
+    - ``X_WC`` (RigidTransform): pose of {C} in W.
+    - ``X_WE`` (RigidTransform): measured pose of the Panda end-effector frame E in W.
+    - ``V_WE_E`` (6): the same rigid-body motion as the spatial velocity of E's origin,
+      expressed in E, [w; v] (rad/s, m/s); what the robot's velocity controller takes.
+
+    Equation (6): w_E = R_EC w_C; v_E = R_EC v_C + t x w_E, with t = p_EC_E the position of
+    {C}'s origin from E's origin, expressed in E. (This is SpatialVelocity.Shift by
+    p_CE = -t: v_E = v_C + w x p_CE = v_C + t x w.)
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._V_WC_C_port = self.DeclareVectorInputPort(name="V_WC_C", size=6)
+        self._X_WC_port = self.DeclareAbstractInputPort(
+            name="X_WC", model_value=AbstractValue.Make(RigidTransform()))
+        self._X_WE_port = self.DeclareAbstractInputPort(
+            name="X_WE", model_value=AbstractValue.Make(RigidTransform()))
+        self.DeclareVectorOutputPort(name="V_WE_E", size=6, calc=self._calc_V_WE_E)
+
+    def _calc_V_WE_E(self, context, output: BasicVector):
+        X_WC = self._X_WC_port.Eval(context)
+        X_WE = self._X_WE_port.Eval(context)
+        output.SetFromVector(shift_twist_to_ee(self._V_WC_C_port.Eval(context), X_WC, X_WE))
+
+
+def shift_twist_to_ee(V_WC_C, X_WC: RigidTransform, X_WE: RigidTransform) -> np.ndarray:
+    """Equation (6) on arrays: V_WC_C [w; v] about C's origin -> V_WE_E [w; v]."""
+    R_EW = X_WE.rotation().matrix().T
+    R_EC = R_EW @ X_WC.rotation().matrix()
+    t = R_EW @ (X_WC.translation() - X_WE.translation())      # p_EC_E
+    w_E = R_EC @ V_WC_C[:3]
+    v_E = R_EC @ V_WC_C[3:] + np.cross(t, w_E)
+    return np.concatenate([w_E, v_E])

@@ -1,0 +1,44 @@
+"""The dual-pedal gate: motion passes only while both pedals are pressed (paper, II-A)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+
+class PedalGate(LeafSystem):
+    """Passes the haptic twist while the both-pedals signal is 1, else outputs zero.
+
+    .. pydrake_system::
+
+        name: PedalGate
+        input_ports:
+        - V_in
+        - pedal
+        output_ports:
+        - V_in_gated
+
+    - ``V_in`` (6): haptic twist in {in}, [w; v] (rad/s, m/s).
+    - ``pedal`` (1): 1 when both pedals are pressed. Anything other than exactly 1 (0, a
+      half-pressed analog value, NaN) closes the gate: only a clear "both pressed" moves.
+    - ``V_in_gated`` (6): ``V_in`` when the gate is open, zero otherwise. A twist with a
+      non-finite component is never passed.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
+        self._pedal_port = self.DeclareVectorInputPort(name="pedal", size=1)
+        self.DeclareVectorOutputPort(name="V_in_gated", size=6, calc=self._calc_gated)
+
+    def _calc_gated(self, context, output: BasicVector):
+        if self._pedal_port.Eval(context)[0] != 1.0:
+            output.SetZero()
+            return
+        V_in = self._V_in_port.Eval(context)
+        if not all(math.isfinite(x) for x in V_in):
+            output.SetZero()
+            return
+        output.SetFromVector(V_in)

@@ -1,0 +1,209 @@
+"""The RCM mapper: equations (1)-(5) of the paper, section II-B.
+
+Frames (monogram notation, all right-handed):
+
+- W   world.
+- in  the Omega.7 frame; the haptic twist V_in is measured and expressed in it.
+- C   the application frame. Its orientation is the *view* frame (fixed in W): x looks
+      along the laryngoscope into the patient, z is "up" on the monitor, y is "left" on the
+      monitor. R_C_in, the paper's empirically chosen rotation, takes hand motion into it.
+      Its origin is the point of the forceps shaft that is closest to the nominal RCM point,
+      recomputed every step: when the tool is on its constraint, that point *is* the RCM.
+      The twist this system outputs is the tool's spatial velocity about that point.
+- F   the forceps tip, x along the shaft (pointing to the tip), measured from the robot.
+- RCM the nominal remote center of motion: a point fixed in W at the laryngoscope entrance.
+
+Why {C} is view-aligned rather than tool-attached: R_C_in is a constant chosen so that
+hand motion matches what the surgeon sees; the view does not turn with the tool, so a
+constant R_C_in only means "matches the monitor" if {C} does not turn either. Why its
+origin is on the shaft at the RCM: a rotation about {C}'s origin is then a pivot about the
+RCM, and equation (6) only has to shift that twist to the end-effector.
+
+Per step, with x_F the shaft axis, p_WF the tip and p_W_rcm the nominal RCM point:
+
+- s = (p_W_rcm - p_WF)·x_F; the lever l = -s is the distance from the RCM to the tip along
+  the shaft. It changes with insertion, so it is recomputed each step (clamped to
+  ``min_lever`` so that a tip at the RCM cannot produce an unbounded rotation).
+- p_WC = p_WF + s·x_F.
+- (1) v_C = a_t R_C_in v_in,   w_C = a_r R_C_in w_in.
+- (4) v_F = R_FC v_C  (commanded tip velocity, in F);  w_F_cmd = R_FC w_C.
+- (3) w_F = [w_F_cmd,x, -v_F,z / l, v_F,y / l]: lateral tip velocity becomes a pivot about
+  the RCM; the roll is the commanded angular velocity's component along the shaft (the
+  paper's "w_x^C, unchanged since the frames are aligned along the shaft"). The hand's
+  pitch and yaw are not used: the pivot is what points the tool.
+- (5) Delta = t^F_RCM - t^F_C = R_FW (p_W_rcm - p_WC), which is perpendicular to the shaft;
+  v_F = [v_F,x, k Delta_y, k Delta_z]: insertion along the shaft passes, lateral drift of
+  the shaft from the RCM is pulled back with gain k (1/s).
+- Output: V_WC_C = [R_CF w_F ; R_CF v_F].
+
+The nominal RCM point is latched once, when the simulation initializes, from the measured
+tip pose and the RCM location along the shaft (``rcm_distance``, measured back from the
+tip): this is the paper's "the user specifies the RCM location along the shaft".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+
+class RcmMapper(LeafSystem):
+    """Maps the (gated) haptic twist to an RCM-constrained tool twist about {C}.
+
+    .. pydrake_system::
+
+        name: RcmMapper
+        input_ports:
+        - V_in
+        - X_WF
+        output_ports:
+        - V_WC_C
+        - X_WC
+        - p_W_rcm
+        - rcm_error
+
+    - ``V_in`` (6): haptic twist of the handle in {in}, [w; v] (rad/s, m/s), after the pedals.
+    - ``X_WF`` (RigidTransform): measured pose of the forceps tip frame F in W.
+    - ``V_WC_C`` (6): commanded spatial velocity of the tool about {C}'s origin, measured in
+      W, expressed in C, [w; v] (rad/s, m/s).
+    - ``X_WC`` (RigidTransform): pose of {C} in W (origin on the shaft, view orientation).
+    - ``p_W_rcm`` (3): the nominal RCM point in W (m).
+    - ``rcm_error`` (1): distance from the nominal RCM point to the shaft line (m).
+
+    Parameters:
+        alpha_t, alpha_r: translational and rotational scaling (eq. 1), > 0.
+        R_C_in: RotationMatrix from {in} to {C} (eq. 1).
+        R_WC: RotationMatrix of the view frame in W.
+        rcm_distance: RCM location along the shaft, from the tip (m), > 0.
+        k: drift-correction gain (eq. 5), 1/s, >= 0.
+        min_lever: smallest lever l used in eq. 3 (m), > 0.
+    """
+
+    def __init__(self, *, alpha_t: float, alpha_r: float, R_C_in: RotationMatrix,
+                 R_WC: RotationMatrix, rcm_distance: float, k: float, min_lever: float = 0.01):
+        super().__init__()
+        for name, value in (("alpha_t", alpha_t), ("alpha_r", alpha_r),
+                            ("rcm_distance", rcm_distance), ("min_lever", min_lever)):
+            if not value > 0:
+                raise ValueError(f"RcmMapper: {name} must be > 0, got {value}")
+        if not k >= 0:
+            raise ValueError(f"RcmMapper: k must be >= 0, got {k}")
+        self.alpha_t = float(alpha_t)
+        self.alpha_r = float(alpha_r)
+        self.k = float(k)
+        self.rcm_distance = float(rcm_distance)
+        self.min_lever = float(min_lever)
+        self._R_C_in = R_C_in.matrix().copy()
+        self._R_WC = R_WC.matrix().copy()
+        self._R_CW = self._R_WC.T
+
+        self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
+        self._X_WF_port = self.DeclareAbstractInputPort(
+            name="X_WF", model_value=AbstractValue.Make(RigidTransform()))
+        self._p_W_rcm_index = self.DeclareDiscreteState(3)
+        self.DeclareInitializationDiscreteUpdateEvent(self._latch_rcm)
+
+        # The geometry (lever, C, Delta) is shared by the outputs; compute it once per step.
+        self._geometry_cache = self.DeclareCacheEntry(
+            description="shaft geometry",
+            value_producer=self._make_geometry_producer(),
+            prerequisites_of_calc={self.input_port_ticket(self._X_WF_port.get_index()),
+                                   self.discrete_state_ticket(self._p_W_rcm_index)})
+        self.DeclareVectorOutputPort(
+            name="V_WC_C", size=6, calc=self._calc_V_WC_C,
+            prerequisites_of_calc={self._geometry_cache.ticket(),
+                                   self.input_port_ticket(self._V_in_port.get_index())})
+        self.DeclareAbstractOutputPort(
+            name="X_WC", alloc=lambda: AbstractValue.Make(RigidTransform()),
+            calc=self._calc_X_WC, prerequisites_of_calc={self._geometry_cache.ticket()})
+        self.DeclareVectorOutputPort(
+            name="p_W_rcm", size=3,
+            calc=lambda context, output: output.SetFromVector(
+                context.get_discrete_state(self._p_W_rcm_index).value()),
+            prerequisites_of_calc={self.discrete_state_ticket(self._p_W_rcm_index)})
+        self.DeclareVectorOutputPort(
+            name="rcm_error", size=1, calc=self._calc_rcm_error,
+            prerequisites_of_calc={self._geometry_cache.ticket()})
+
+    # The nominal RCM point -------------------------------------------------------------
+    def nominal_rcm_from_tip(self, X_WF: RigidTransform) -> np.ndarray:
+        """The point ``rcm_distance`` behind the tip along the shaft, in W."""
+        return X_WF.translation() - self.rcm_distance * X_WF.rotation().matrix()[:, 0]
+
+    def _latch_rcm(self, context, discrete_state):
+        X_WF = self._X_WF_port.Eval(context)
+        discrete_state.set_value(self._p_W_rcm_index, self.nominal_rcm_from_tip(X_WF))
+        return EventStatus.Succeeded()
+
+    def set_nominal_rcm(self, context, p_W_rcm) -> None:
+        """Places the nominal RCM point (W, m) in ``context`` (e.g. from the scene's entrance)."""
+        context.SetDiscreteState(self._p_W_rcm_index, np.asarray(p_W_rcm, dtype=float))
+
+    # Geometry --------------------------------------------------------------------------
+    def _make_geometry_producer(self):
+        from pydrake.systems.framework import ValueProducer
+
+        return ValueProducer(allocate=lambda: AbstractValue.Make(_ShaftGeometry()),
+                             calc=self._calc_geometry)
+
+    def _calc_geometry(self, context, abstract_value):
+        X_WF = self._X_WF_port.Eval(context)
+        p_W_rcm = context.get_discrete_state(self._p_W_rcm_index).value()
+        R_WF = X_WF.rotation().matrix()
+        p_WF = X_WF.translation()
+        x_W = R_WF[:, 0]
+        s = float(np.dot(p_W_rcm - p_WF, x_W))
+        p_WC = p_WF + s * x_W
+        g = abstract_value.get_mutable_value()
+        g.R_CF = self._R_CW @ R_WF
+        g.p_WC = p_WC
+        g.lever = max(-s, self.min_lever)
+        g.Delta_F = R_WF.T @ (p_W_rcm - p_WC)
+        g.rcm_error = float(np.linalg.norm(p_W_rcm - p_WC))
+
+    def _calc_V_WC_C(self, context, output: BasicVector):
+        g = self._geometry_cache.Eval(context)
+        V_in = self._V_in_port.Eval(context)
+        output.SetFromVector(
+            map_twist(V_in, g.R_CF, g.lever, g.Delta_F, self.alpha_t, self.alpha_r, self._R_C_in, self.k))
+
+    def _calc_X_WC(self, context, abstract_value):
+        g = self._geometry_cache.Eval(context)
+        abstract_value.set_value(RigidTransform(RotationMatrix(self._R_WC), g.p_WC))
+
+    def _calc_rcm_error(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._geometry_cache.Eval(context).rcm_error)
+
+
+class _ShaftGeometry:
+    __slots__ = ("R_CF", "p_WC", "lever", "Delta_F", "rcm_error")
+
+    def __init__(self):
+        self.R_CF = np.eye(3)
+        self.p_WC = np.zeros(3)
+        self.lever = 1.0
+        self.Delta_F = np.zeros(3)
+        self.rcm_error = 0.0
+
+
+def map_twist(V_in, R_CF, lever, Delta_F, alpha_t, alpha_r, R_C_in, k) -> np.ndarray:
+    """Equations (1)-(5) on plain arrays; returns V_WC_C = [w_C; v_C].
+
+    Args:
+        V_in: (6,) [w_in; v_in] in {in}.
+        R_CF: (3, 3) orientation of the tip frame F in C.
+        lever: l, distance from the RCM to the tip along the shaft (m), > 0.
+        Delta_F: (3,) t^F_RCM - t^F_C, expressed in F (m).
+        alpha_t, alpha_r, R_C_in (3, 3), k: as in RcmMapper.
+    """
+    w_in, v_in = V_in[:3], V_in[3:]
+    v_C = alpha_t * (R_C_in @ v_in)                                          # eq. (1a)
+    w_C = alpha_r * (R_C_in @ w_in)                                          # eq. (1b)
+    R_FC = R_CF.T
+    v_F = R_FC @ v_C                                                         # eq. (4)
+    roll = float(np.dot(R_FC[0], w_C))
+    w_F = np.array([roll, -v_F[2] / lever, v_F[1] / lever])                  # eq. (3)
+    v_F_constrained = np.array([v_F[0], k * Delta_F[1], k * Delta_F[2]])     # eq. (5)
+    return np.concatenate([R_CF @ w_F, R_CF @ v_F_constrained])
