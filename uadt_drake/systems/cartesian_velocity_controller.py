@@ -85,7 +85,7 @@ class CartesianVelocityController(LeafSystem):
             self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
             self._plant.world_frame(), self._frame_E)
         result = DoDifferentialInverseKinematics(q, v_prev, V, J_WE_E, self._params)
-        if result.status == DifferentialInverseKinematicsStatus.kNoSolution:
+        if result.status == DifferentialInverseKinematicsStatus.kNoSolutionFound:
             v_next = v_prev - np.clip(v_prev, -self._a_step, self._a_step)
         else:
             v_next = result.joint_velocities

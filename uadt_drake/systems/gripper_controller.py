@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 # The paper's Maxon motor: 0.5 N·m maximum output torque (section II-A).
 MAX_MOTOR_TORQUE = 0.5
@@ -19,13 +19,11 @@ class GripperController(LeafSystem):
         - gripper_opening
         output_ports:
         - jaw_position_desired
-        - jaw_state_desired
 
     - ``gripper_opening`` (1): 0 closed, 1 open. Values outside [0, 1] are clipped; a
       non-finite value holds the last set-point.
     - ``jaw_position_desired`` (1): jaw angle set-point (rad), in [jaw_closed, jaw_open];
       what the EPOS4 position controller receives (converted to motor units by its driver).
-    - ``jaw_state_desired`` (2): [angle, angular velocity] set-point, for a PD-driven jaw.
 
     The set-point moves toward jaw_closed + opening·(jaw_open - jaw_closed) at no more than
     ``max_jaw_speed`` (rad/s), updated every ``period`` s. The motor torque limit
@@ -52,15 +50,10 @@ class GripperController(LeafSystem):
         self._step = float(max_jaw_speed) * self._period
         self._opening_port = self.DeclareVectorInputPort(name="gripper_opening", size=1)
         q0 = self.jaw_target(initial_opening)
-        self._state_index = self.DeclareDiscreteState(np.array([q0, 0.0]))
+        self._state_index = self.DeclareDiscreteState(np.array([q0]))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._period, offset_sec=0.0, update=self._update)
-        self.DeclareVectorOutputPort(
-            name="jaw_position_desired", size=1,
-            calc=lambda context, output: output.SetAtIndex(
-                0, context.get_discrete_state(self._state_index).GetAtIndex(0)),
-            prerequisites_of_calc={self.discrete_state_ticket(self._state_index)})
-        self.DeclareStateOutputPort("jaw_state_desired", self._state_index)
+        self.DeclareStateOutputPort("jaw_position_desired", self._state_index)
 
     def jaw_target(self, opening: float) -> float:
         opening = min(max(float(opening), 0.0), 1.0)
@@ -70,7 +63,6 @@ class GripperController(LeafSystem):
         q = context.get_discrete_state(self._state_index).GetAtIndex(0)
         opening = self._opening_port.Eval(context)[0]
         if not np.isfinite(opening):
-            discrete_state.set_value(self._state_index, [q, 0.0])
             return
         dq = min(max(self.jaw_target(opening) - q, -self._step), self._step)
-        discrete_state.set_value(self._state_index, [q + dq, dq / self._period])
+        discrete_state.set_value(self._state_index, [q + dq])

@@ -1,0 +1,325 @@
+"""The scenario: every parameter of a teleoperation run, loaded from YAML into dataclasses.
+
+Named scenarios live together in ``uadt_drake/scenarios.yaml``. A run is configured by
+``load_scenario("default")``, by a YAML file holding one scenario at its root, or by
+``FILE.yaml:NAME`` for a named scenario inside a file. The YAML is checked field by field
+before it is loaded (pydrake.common.yaml does the loading), so a misspelt field, a wrong
+type or an out-of-range value stops the program with a message naming the field and what
+it allows, before anything is built or moves.
+"""
+
+
+import dataclasses as dc
+import math
+import typing
+from pathlib import Path
+
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+SCENARIOS_FILE = PACKAGE_DIR / "scenarios.yaml"
+MODELS_DIR = PACKAGE_DIR.parent / "models"
+
+
+class ScenarioError(ValueError):
+    """A scenario is invalid; the message names the field and what it allows."""
+
+
+# Devices: each is a tagged config (``!ScriptedHaptic {...}``) that says which device plays
+# the role. Hardware devices join these unions; the Diagram's ports stay the same.
+
+@dc.dataclass
+class ScriptedHaptic:
+    """An Omega.7 stand-in replaying a haptic CSV (t,vx,vy,vz,wx,wy,wz,gripper,pedal).
+    A relative path is taken from the folder of the file that names it."""
+    file: str = "sessions/demo.csv"
+
+
+@dc.dataclass
+class ZeroHaptic:
+    """The haptic device held still, its gripper at ``gripper_opening`` (0 closed, 1 open)."""
+    gripper_opening: float = 0.0
+
+
+@dc.dataclass
+class ScriptedPedals:
+    """The pedals as recorded in the ``pedal`` column of the scripted haptic CSV."""
+
+
+@dc.dataclass
+class ConstantPedals:
+    """Both pedals held (``pressed: true``) or released for the whole run."""
+    pressed: bool = False
+
+
+@dc.dataclass
+class SimPanda:
+    """A simulated Panda in joint-velocity mode: the velocity command is integrated to a
+    joint reference that an inverse-dynamics controller (the Panda's own joint controller,
+    with gravity compensation) tracks on a discrete MultibodyPlant."""
+    time_step: float = 0.001
+    kp: float = 2500.0
+    kd: float = 100.0
+    ki: float = 0.0
+
+
+@dc.dataclass
+class SimGripper:
+    """A simulated jaw drive: a PD position servo limited to ``max_motor_torque``."""
+    kp: float = 2.0
+    kd: float = 0.05
+
+
+@dc.dataclass
+class Mapping:
+    """Equations (1)-(5): scaling, view rotation and the RCM."""
+    alpha_t: float = 0.2
+    """Translational scaling a_t (eq. 1)."""
+    alpha_r: float = 0.5
+    """Rotational scaling a_r (eq. 1)."""
+    R_C_in_rpy_deg: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 180.0])
+    """R_C_in as roll-pitch-yaw (deg): takes the Omega.7 frame into the view frame {C}.
+    The default maps a push away from the surgeon to insertion, hand right to image right
+    and hand up to image up."""
+    view_rpy_deg: typing.Optional[typing.List[float]] = None
+    """Orientation of the view frame {C} in W as roll-pitch-yaw (deg); x looks into the
+    scene, z is monitor-up. None: the laryngoscope's frame (the exoscope looks down it)."""
+    rcm_distance: float = 0.13
+    """RCM location along the shaft, measured back from the tip (m)."""
+    k: float = 20.0
+    """Drift-correction gain k of eq. 5 (1/s)."""
+    min_lever: float = 0.01
+    """Smallest RCM-to-tip lever used in eq. 3 (m)."""
+
+
+@dc.dataclass
+class Robot:
+    """The robot-side velocity controller (differential IK at the control rate)."""
+    control_period: float = 0.001
+    """The Panda's 1 kHz command rate (s)."""
+    velocity_limit_fraction: float = 0.5
+    """Fraction of the Panda's joint velocity limits that differential IK may use."""
+    acceleration_limit_fraction: float = 0.5
+    """Fraction of the Panda's joint acceleration limits that differential IK may use."""
+    position_limit_margin: float = 0.05
+    """Margin kept from each joint position limit (rad)."""
+
+
+@dc.dataclass
+class Gripper:
+    """Forceps jaw: range, speed and the motor torque limit."""
+    jaw_closed: float = 0.0
+    """Jaw angle when closed (rad)."""
+    jaw_open: float = 0.35
+    """Jaw angle when fully open (rad)."""
+    max_jaw_speed: float = 1.5
+    """Largest jaw set-point speed (rad/s)."""
+    max_motor_torque: float = 0.5
+    """Motor torque limit (N·m); the paper's motor gives at most 0.5."""
+
+
+@dc.dataclass
+class InitialPosture:
+    """How the starting posture is solved: the shaft through the laryngoscope entrance at
+    the RCM location, along the laryngoscope's axis; IK picks the joints."""
+    q_seed: typing.List[float] = dc.field(
+        default_factory=lambda: [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+    """Seed and nominal posture for the IK (rad)."""
+    joint_margin: float = 0.15
+    """Margin from the joint limits that the solved posture keeps (rad)."""
+
+
+@dc.dataclass
+class Scenario:
+    """One teleoperation run."""
+    duration: float = 12.0
+    """Simulated time (s)."""
+    log_period: float = 0.005
+    """Sampling period of the session log (s); at most 0.01 (100 Hz)."""
+    directives: str = "package://uadt_drake_models/teleop.dmd.yaml"
+    """Model directives of the scene (robot, end-effector, laryngoscope, phantom)."""
+    haptic: typing.Union[ScriptedHaptic, ZeroHaptic] = dc.field(default_factory=ScriptedHaptic)
+    pedals: typing.Union[ScriptedPedals, ConstantPedals] = dc.field(default_factory=ScriptedPedals)
+    panda: SimPanda = dc.field(default_factory=SimPanda)
+    gripper_drive: SimGripper = dc.field(default_factory=SimGripper)
+    mapping: Mapping = dc.field(default_factory=Mapping)
+    robot: Robot = dc.field(default_factory=Robot)
+    gripper: Gripper = dc.field(default_factory=Gripper)
+    initial_posture: InitialPosture = dc.field(default_factory=InitialPosture)
+    base_dir: str = ""
+    """Folder that relative file names in this scenario are taken from (set by the loader)."""
+
+    def resolve(self, filename: str) -> Path:
+        path = Path(filename)
+        return path if path.is_absolute() else Path(self.base_dir or ".") / path
+
+
+# Value checks: (field path, predicate, what is allowed). -------------------------------
+def _positive(x): return x > 0
+def _nonnegative(x): return x >= 0
+def _fraction(x): return 0 < x <= 1
+
+
+_VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
+    "duration": (_positive, "a duration > 0 s"),
+    "log_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s (100 Hz or faster)"),
+    "haptic.gripper_opening": (lambda x: 0 <= x <= 1, "an opening in [0, 1]"),
+    "panda.time_step": (lambda x: 0 < x <= 0.002, "a plant time step in (0, 0.002] s"),
+    "panda.kp": (_positive, "a gain > 0"),
+    "panda.kd": (_positive, "a gain > 0"),
+    "panda.ki": (_nonnegative, "a gain >= 0"),
+    "gripper_drive.kp": (_positive, "a gain > 0"),
+    "gripper_drive.kd": (_nonnegative, "a gain >= 0"),
+    "mapping.alpha_t": (lambda x: 0 < x <= 1, "a scaling in (0, 1]"),
+    "mapping.alpha_r": (lambda x: 0 < x <= 1, "a scaling in (0, 1]"),
+    "mapping.R_C_in_rpy_deg": (lambda v: len(v) == 3, "3 angles [roll, pitch, yaw] in degrees"),
+    "mapping.view_rpy_deg": (lambda v: v is None or len(v) == 3,
+                             "null (the laryngoscope frame) or 3 angles in degrees"),
+    "mapping.rcm_distance": (lambda x: 0.01 <= x <= 0.22, "a distance from the tip in [0.01, 0.22] m (on the 0.22 m shaft)"),
+    "mapping.k": (lambda x: 0 <= x <= 200, "a gain in [0, 200] 1/s"),
+    "mapping.min_lever": (lambda x: 0.001 <= x <= 0.1, "a lever in [0.001, 0.1] m"),
+    "robot.control_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s"),
+    "robot.velocity_limit_fraction": (_fraction, "a fraction in (0, 1]"),
+    "robot.acceleration_limit_fraction": (_fraction, "a fraction in (0, 1]"),
+    "robot.position_limit_margin": (lambda x: 0 <= x <= 0.3, "a margin in [0, 0.3] rad"),
+    "gripper.max_jaw_speed": (_positive, "a speed > 0 rad/s"),
+    "gripper.max_motor_torque": (lambda x: 0 < x <= 0.5, "a torque in (0, 0.5] N·m (the paper's motor limit)"),
+    "initial_posture.q_seed": (lambda v: len(v) == 7, "7 joint angles in rad"),
+    "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
+}
+
+
+def _type_name(tp) -> str:
+    if typing.get_origin(tp) is typing.Union:
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if typing.get_origin(tp) in (list, typing.List):
+        return f"a list of {_type_name(typing.get_args(tp)[0])}"
+    return {float: "a number", int: "an integer", bool: "true/false", str: "a string",
+            type(None): "null"}.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _check(value, tp, path: str, where: str) -> None:
+    """Walks raw YAML ``value`` against the dataclass type ``tp``; raises ScenarioError."""
+    origin = typing.get_origin(tp)
+    if origin is typing.Union:
+        options = typing.get_args(tp)
+        if value is None and type(None) in options:
+            return
+        classes = [o for o in options if dc.is_dataclass(o)]
+        if classes:
+            tag = getattr(value, "_yaml_tag", None)
+            names = [c.__name__ for c in classes]
+            match = [c for c in classes if c.__name__ == tag]
+            if tag is None and len(classes) > 1:
+                raise ScenarioError(
+                    f"{where}: field '{path}' needs a type tag, one of {', '.join('!' + n for n in names)}")
+            if tag is not None and not match:
+                raise ScenarioError(
+                    f"{where}: field '{path}' has tag !{tag}; allowed: {', '.join('!' + n for n in names)}")
+            _check(value, match[0] if match else classes[0], path, where)
+            return
+        non_none = [o for o in options if o is not type(None)]
+        _check(value, non_none[0], path, where)
+        return
+    if dc.is_dataclass(tp):
+        if value is None:
+            value = {}
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: field '{path}' must be a mapping of {tp.__name__}'s fields")
+        fields = {f.name: f for f in dc.fields(tp)}
+        for key, sub in value.items():
+            if key not in fields:
+                prefix = f"{path}." if path else ""
+                raise ScenarioError(
+                    f"{where}: unknown field '{prefix}{key}'; {tp.__name__} has: {', '.join(fields)}")
+            hints = typing.get_type_hints(tp)
+            _check(sub, hints[key], f"{path}.{key}" if path else key, where)
+        return
+    if origin in (list, typing.List):
+        if not isinstance(value, list):
+            raise ScenarioError(f"{where}: field '{path}' must be {_type_name(tp)}, got {value!r}")
+        for i, item in enumerate(value):
+            _check(item, typing.get_args(tp)[0], f"{path}[{i}]", where)
+        _check_rule(value, path, where)
+        return
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ScenarioError(f"{where}: field '{path}' must be a finite number, got {value!r}")
+    elif tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: field '{path}' must be true or false, got {value!r}")
+    elif tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: field '{path}' must be a string, got {value!r}")
+    _check_rule(value, path, where)
+
+
+def _check_rule(value, path: str, where: str) -> None:
+    rule = _VALUE_RULES.get(path.split("[")[0])
+    if rule and "[" not in path and not rule[0](value):
+        raise ScenarioError(f"{where}: field '{path}' is {value!r}; allowed: {rule[1]}")
+
+
+class _TaggedDict(dict):
+    _yaml_tag = None
+
+
+def _raw_loader():
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def tagged(loader, tag_suffix, node):
+        data = _TaggedDict(loader.construct_mapping(node, deep=True) if isinstance(node, yaml.MappingNode) else {})
+        data._yaml_tag = tag_suffix
+        return data
+
+    Loader.add_multi_constructor("!", tagged)
+    return Loader
+
+
+def _check_cross_fields(s: Scenario, where: str) -> None:
+    if not s.gripper.jaw_open > s.gripper.jaw_closed:
+        raise ScenarioError(f"{where}: field 'gripper.jaw_open' ({s.gripper.jaw_open}) must exceed "
+                            f"'gripper.jaw_closed' ({s.gripper.jaw_closed})")
+    if isinstance(s.pedals, ScriptedPedals) and not isinstance(s.haptic, ScriptedHaptic):
+        raise ScenarioError(f"{where}: field 'pedals' is !ScriptedPedals, which reads the scripted haptic "
+                            "file, but 'haptic' is not !ScriptedHaptic; use !ConstantPedals")
+    if isinstance(s.haptic, ScriptedHaptic) and not s.resolve(s.haptic.file).is_file():
+        raise ScenarioError(f"{where}: field 'haptic.file': {s.resolve(s.haptic.file)} does not exist")
+
+
+def scenario_from_yaml(text: str, *, where: str, base_dir: Path, child_name: typing.Optional[str] = None) -> Scenario:
+    """Checks and loads one scenario from YAML text (``child_name``: a named one in it)."""
+    try:
+        raw = yaml.load(text, Loader=_raw_loader())
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{where}: not valid YAML: {e}") from None
+    if child_name is not None:
+        if not isinstance(raw, dict) or child_name not in raw:
+            names = ", ".join(raw) if isinstance(raw, dict) else "none"
+            raise ScenarioError(f"{where}: no scenario named {child_name!r}; available: {names}")
+        raw = raw[child_name]
+        where = f"{where}, scenario {child_name!r}"
+    _check(raw, Scenario, "", where)
+    scenario = yaml_load_typed(schema=Scenario, data=text, child_name=child_name)
+    scenario.base_dir = str(base_dir)
+    _check_cross_fields(scenario, where)
+    return scenario
+
+
+def scenario_names(path: Path = SCENARIOS_FILE) -> list[str]:
+    return [n for n in yaml.load(path.read_text(), Loader=_raw_loader()) if not n.startswith(".")]
+
+
+def load_scenario(name_or_file: str) -> Scenario:
+    """``NAME`` (in uadt_drake/scenarios.yaml), ``FILE.yaml`` or ``FILE.yaml:NAME``."""
+    path_text, _, child = name_or_file.partition(":")
+    path = Path(path_text)
+    if path.suffix in (".yaml", ".yml"):
+        if not path.is_file():
+            raise ScenarioError(f"scenario file {path} not found")
+        return scenario_from_yaml(path.read_text(), where=str(path), base_dir=path.resolve().parent,
+                                  child_name=child or None)
+    return scenario_from_yaml(SCENARIOS_FILE.read_text(), where=str(SCENARIOS_FILE),
+                              base_dir=PACKAGE_DIR, child_name=name_or_file)

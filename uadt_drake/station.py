@@ -1,0 +1,187 @@
+"""The patient side: robot, forceps, laryngoscope and phantom, simulated behind device ports.
+
+The simulated station exports the same port names a hardware station does, so the
+teleoperation controller never knows which one it drives:
+
+- ``panda.velocity_commanded`` (in, 7): joint velocity command (rad/s).
+- ``panda.position_measured`` (out, 7), ``panda.velocity_estimated`` (out, 7).
+- ``gripper.position_commanded`` (in, 1): jaw angle set-point (rad).
+- ``gripper.position_measured`` (out, 1): jaw angle (rad).
+- simulation only: ``query_object``, ``body_poses``, ``plant.state``,
+  ``panda.net_actuation``, ``gripper.net_actuation``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.parsing import LoadModelDirectives, Parser, ProcessModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
+from pydrake.solvers import Solve
+from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
+
+from uadt_drake.scenario import MODELS_DIR, Scenario, ScenarioError
+from uadt_drake.systems.sim_panda_driver import SimPandaVelocityInterface
+
+CONTROLLER_DIRECTIVES = "package://uadt_drake_models/controller.dmd.yaml"
+JAW_MODEL = MODELS_DIR / "forceps" / "forceps_jaw.sdf"
+TIP_FRAME = "forceps_tip"
+EE_FRAME = "panda_link8"
+
+# Franka Emika Panda joint acceleration limits (rad/s²), from Franka's control parameters.
+PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+
+
+def configure_parser(parser: Parser) -> Parser:
+    """Registers the project's models so ``package://uadt_drake_models/...`` resolves."""
+    parser.package_map().AddPackageXml(str(MODELS_DIR / "package.xml"))
+    return parser
+
+
+def _load_directives(plant: MultibodyPlant, url: str) -> None:
+    parser = configure_parser(Parser(plant))
+    filename = parser.package_map().ResolveUrl(url) if url.startswith("package://") else url
+    if not Path(filename).is_file():
+        raise ScenarioError(f"field 'directives': {url} does not resolve to a file")
+    ProcessModelDirectives(LoadModelDirectives(filename), plant, parser)
+
+
+def make_controller_plant() -> MultibodyPlant:
+    """The controller's model: the Panda and its end-effector, no scene (finalized)."""
+    plant = MultibodyPlant(0.0)
+    _load_directives(plant, CONTROLLER_DIRECTIVES)
+    plant.Finalize()
+    return plant
+
+
+@dataclasses.dataclass
+class JointLimits:
+    q_lower: np.ndarray
+    q_upper: np.ndarray
+    v_max: np.ndarray
+    a_max: np.ndarray
+
+
+def panda_limits(plant: MultibodyPlant) -> JointLimits:
+    """The Panda's joint limits, as parsed from its model (position, velocity) and Franka's
+    published acceleration limits."""
+    return JointLimits(plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits(),
+                       plant.GetVelocityUpperLimits(), PANDA_ACCELERATION_LIMITS.copy())
+
+
+def scene_pose(directives: str, frame_name: str) -> RigidTransform:
+    """Pose in W of a frame of the scene (e.g. ``entrance``), from the directives alone."""
+    plant = MultibodyPlant(0.0)
+    _load_directives(plant, directives)
+    plant.Finalize()
+    return plant.GetFrameByName(frame_name).CalcPoseInWorld(plant.CreateDefaultContext())
+
+
+def solve_initial_posture(controller_plant: MultibodyPlant, X_W_entrance: RigidTransform,
+                          scenario: Scenario) -> np.ndarray:
+    """Joint angles with the shaft along the laryngoscope axis, the point ``rcm_distance``
+    behind the tip at the entrance, the tip inside; closest to the scenario's seed posture
+    and ``joint_margin`` inside the joint limits."""
+    rcm_distance = scenario.mapping.rcm_distance
+    axis_W = X_W_entrance.rotation().matrix()[:, 0].copy()
+    p_W_tip = X_W_entrance.translation() + rcm_distance * axis_W
+    frame_F = controller_plant.GetFrameByName(TIP_FRAME)
+    world = controller_plant.world_frame()
+    ik = InverseKinematics(controller_plant, with_joint_limits=False)
+    q = ik.q()
+    margin = scenario.initial_posture.joint_margin
+    lower = controller_plant.GetPositionLowerLimits() + margin
+    upper = controller_plant.GetPositionUpperLimits() - margin
+    ik.prog().AddBoundingBoxConstraint(lower, upper, q)
+    ik.AddPositionConstraint(frame_F, np.zeros(3), world, p_W_tip - 1e-6, p_W_tip + 1e-6)
+    p_W_entrance = X_W_entrance.translation()
+    ik.AddPositionConstraint(frame_F, [-rcm_distance, 0.0, 0.0], world, p_W_entrance - 1e-6, p_W_entrance + 1e-6)
+    seed = np.clip(np.asarray(scenario.initial_posture.q_seed, float), lower, upper)
+    ik.prog().AddQuadraticErrorCost(np.eye(7), seed, q)
+    ik.prog().SetInitialGuess(q, seed)
+    result = Solve(ik.prog())
+    if not result.is_success():
+        raise ScenarioError(
+            "initial_posture: no joint posture puts the shaft through the laryngoscope entrance "
+            f"with the RCM {rcm_distance} m behind the tip ({result.get_solution_result()}); "
+            "change 'initial_posture.q_seed' or 'mapping.rcm_distance'")
+    return result.GetSolution(q)
+
+
+@dataclasses.dataclass
+class SimulatedStation:
+    diagram: object
+    plant: MultibodyPlant
+    scene_graph: object
+    panda: object
+    jaw_joint: RevoluteJoint
+    velocity_interface: SimPandaVelocityInterface
+
+
+def make_simulated_station(scenario: Scenario, q0: np.ndarray,
+                           controller_plant: MultibodyPlant) -> SimulatedStation:
+    """Builds the simulated patient side as one Diagram named ``station``."""
+    builder = DiagramBuilder()
+    config = MultibodyPlantConfig(time_step=scenario.panda.time_step,
+                                  discrete_contact_approximation="sap")
+    plant, scene_graph = AddMultibodyPlant(config, builder)
+    _load_directives(plant, scenario.directives)
+    panda = plant.GetModelInstanceByName("panda")
+    ee = plant.GetModelInstanceByName("forceps_ee")
+    jaw_instance = configure_parser(Parser(plant)).AddModels(str(JAW_MODEL))[0]
+    jaw_joint = plant.AddJoint(RevoluteJoint(
+        "jaw", plant.GetFrameByName("jaw_hinge", ee), plant.GetBodyByName("jaw", jaw_instance).body_frame(),
+        [0.0, 0.0, 1.0], pos_lower_limit=scenario.gripper.jaw_closed,
+        pos_upper_limit=scenario.gripper.jaw_open, damping=1e-4))
+    jaw_motor = plant.AddJointActuator("jaw_motor", jaw_joint, effort_limit=scenario.gripper.max_motor_torque)
+    jaw_motor.set_controller_gains(PdControllerGains(p=scenario.gripper_drive.kp, d=scenario.gripper_drive.kd))
+    plant.Finalize()
+    plant.SetDefaultPositions(panda, q0)
+    limits = panda_limits(controller_plant)
+
+    n = plant.num_positions(panda)
+    velocity_interface = builder.AddNamedSystem("panda.velocity_interface", SimPandaVelocityInterface(
+        q0, period=scenario.robot.control_period, q_lower=limits.q_lower, q_upper=limits.q_upper))
+    kp = np.full(n, scenario.panda.kp)
+    controller = builder.AddNamedSystem("panda.joint_controller", InverseDynamicsController(
+        controller_plant, kp, np.full(n, scenario.panda.ki), np.full(n, scenario.panda.kd), False))
+    builder.Connect(plant.get_state_output_port(panda), controller.get_input_port_estimated_state())
+    builder.Connect(velocity_interface.get_output_port(), controller.get_input_port_desired_state())
+    builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port(panda))
+    zero_jaw_ff = builder.AddNamedSystem("gripper.zero_feedforward", ConstantVectorSource(np.zeros(1)))
+    builder.Connect(zero_jaw_ff.get_output_port(), plant.get_actuation_input_port(jaw_instance))
+    jaw_reference = builder.AddNamedSystem("gripper.reference", Multiplexer([1, 1]))
+    jaw_zero_velocity = builder.AddNamedSystem("gripper.zero_velocity", ConstantVectorSource(np.zeros(1)))
+    builder.Connect(jaw_zero_velocity.get_output_port(), jaw_reference.get_input_port(1))
+    builder.Connect(jaw_reference.get_output_port(), plant.get_desired_state_input_port(jaw_instance))
+    positions = builder.AddNamedSystem("panda.state_demux", _state_demux(n))
+    builder.Connect(plant.get_state_output_port(panda), positions.get_input_port())
+    jaw_demux = builder.AddNamedSystem("gripper.state_demux", _state_demux(1))
+    builder.Connect(plant.get_state_output_port(jaw_instance), jaw_demux.get_input_port())
+
+    builder.ExportInput(velocity_interface.get_input_port(), "panda.velocity_commanded")
+    builder.ExportOutput(positions.get_output_port(0), "panda.position_measured")
+    builder.ExportOutput(positions.get_output_port(1), "panda.velocity_estimated")
+    builder.ExportInput(jaw_reference.get_input_port(0), "gripper.position_commanded")
+    builder.ExportOutput(jaw_demux.get_output_port(0), "gripper.position_measured")
+    builder.ExportOutput(plant.get_net_actuation_output_port(panda), "panda.net_actuation")
+    builder.ExportOutput(plant.get_net_actuation_output_port(jaw_instance), "gripper.net_actuation")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(plant.get_state_output_port(), "plant.state")
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return SimulatedStation(diagram, plant, scene_graph, panda, jaw_joint, velocity_interface)
+
+
+def _state_demux(n: int):
+    from pydrake.systems.primitives import Demultiplexer
+
+    return Demultiplexer([n, n])

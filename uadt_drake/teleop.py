@@ -1,0 +1,189 @@
+"""One builder for the whole teleoperation Diagram (the paper's Fig. 2).
+
+    haptic_source ──V_in──▶ pedal_gate ──▶ rcm_mapper ──V_WC_C──▶ ee_twist_transform
+    pedal_source ──pedal──▶      ▲ X_WF                 X_WC ──▶        │ V_WE_E
+                       tool_kinematics ◀── q ──┐                        ▼
+                                               └── cartesian_velocity_controller
+    haptic_source ──gripper_opening──▶ gripper_controller        │ v_commanded
+                                               ▼                 ▼
+                                      station (simulated or real Panda, jaw drive)
+
+Reading ``build_teleop_diagram`` top to bottom tells the whole program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role, Sphere
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals,
+                                 ZeroHaptic)
+from uadt_drake.station import (EE_FRAME, TIP_FRAME, make_controller_plant, make_simulated_station,
+                                panda_limits, scene_pose, solve_initial_posture)
+from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
+from uadt_drake.systems.ee_twist_transform import EeTwistTransform
+from uadt_drake.systems.gripper_controller import GripperController
+from uadt_drake.systems.haptic_source import ScriptedHapticSource, ZeroHapticSource, load_haptic_csv
+from uadt_drake.systems.pedal_gate import PedalGate
+from uadt_drake.systems.pedal_source import ConstantPedalSource, ScriptedPedalSource
+from uadt_drake.systems.rcm_mapper import RcmMapper
+from uadt_drake.systems.tool_kinematics import ToolKinematics
+
+# What the session log records, port by port (log name -> system name, port name).
+LOGGED_PORTS = {
+    "q": ("station", "panda.position_measured"),
+    "v": ("station", "panda.velocity_estimated"),
+    "V_in": ("haptic_source", "V_in"),
+    "gripper_opening": ("haptic_source", "gripper_opening"),
+    "pedal": ("pedal_source", "pedal"),
+    "V_EE_cmd": ("ee_twist_transform", "V_WE_E"),
+    "v_cmd": ("cartesian_velocity_controller", "v_commanded"),
+    "diff_ik_status": ("cartesian_velocity_controller", "diff_ik_status"),
+    "gripper_cmd": ("gripper_controller", "jaw_position_desired"),
+    "jaw": ("station", "gripper.position_measured"),
+    "jaw_torque": ("station", "gripper.net_actuation"),
+    "rcm_error": ("rcm_mapper", "rcm_error"),
+}
+
+
+@dataclasses.dataclass
+class TeleopController:
+    """The controller systems, added to a builder; ``q`` is where measured joints go in."""
+    haptic_source: object
+    pedal_source: object
+    pedal_gate: PedalGate
+    tool_kinematics: ToolKinematics
+    rcm_mapper: RcmMapper
+    ee_twist_transform: EeTwistTransform
+    cartesian_velocity_controller: CartesianVelocityController
+    gripper_controller: GripperController
+    R_W_in: np.ndarray
+
+
+@dataclasses.dataclass
+class TeleopDiagram:
+    diagram: Diagram
+    scenario: Scenario
+    controller: TeleopController
+    station: object
+    plant: MultibodyPlant
+    controller_plant: MultibodyPlant
+    q0: np.ndarray
+    p_W_rcm: np.ndarray
+    loggers: dict
+    meshcat: Meshcat | None
+
+
+def view_rotation(scenario: Scenario) -> RotationMatrix:
+    """R_WC: the view frame {C} in W (the laryngoscope frame unless the scenario says)."""
+    if scenario.mapping.view_rpy_deg is None:
+        return scene_pose(scenario.directives, "entrance").rotation()
+    return RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.view_rpy_deg)))
+
+
+def make_haptic_source(scenario: Scenario):
+    if isinstance(scenario.haptic, ScriptedHaptic):
+        return ScriptedHapticSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
+    assert isinstance(scenario.haptic, ZeroHaptic)
+    return ZeroHapticSource(scenario.haptic.gripper_opening)
+
+
+def make_pedal_source(scenario: Scenario):
+    if isinstance(scenario.pedals, ScriptedPedals):
+        return ScriptedPedalSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
+    assert isinstance(scenario.pedals, ConstantPedals)
+    return ConstantPedalSource(scenario.pedals.pressed)
+
+
+def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
+                          controller_plant: MultibodyPlant) -> TeleopController:
+    """Adds and wires the controller chain: haptic and pedal sources, gate, RCM mapper, EE
+    twist transform, differential IK and gripper controller. Its open inputs are
+    ``tool_kinematics.q`` and ``cartesian_velocity_controller.q`` (measured joints)."""
+    m, r = scenario.mapping, scenario.robot
+    R_WC = view_rotation(scenario)
+    R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg)))
+    limits = panda_limits(controller_plant)
+
+    haptic = builder.AddNamedSystem("haptic_source", make_haptic_source(scenario))
+    pedals = builder.AddNamedSystem("pedal_source", make_pedal_source(scenario))
+    gate = builder.AddNamedSystem("pedal_gate", PedalGate())
+    kinematics = builder.AddNamedSystem("tool_kinematics", ToolKinematics(
+        controller_plant, controller_plant.GetFrameByName(TIP_FRAME), controller_plant.GetFrameByName(EE_FRAME)))
+    mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(
+        alpha_t=m.alpha_t, alpha_r=m.alpha_r, R_C_in=R_C_in, R_WC=R_WC,
+        rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever))
+    transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
+    diff_ik = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
+        controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
+        q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
+        v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max))
+    g = scenario.gripper
+    gripper = builder.AddNamedSystem("gripper_controller", GripperController(
+        period=r.control_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
+        max_jaw_speed=g.max_jaw_speed, max_motor_torque=g.max_motor_torque))
+
+    builder.Connect(haptic.GetOutputPort("V_in"), gate.GetInputPort("V_in"))
+    builder.Connect(pedals.GetOutputPort("pedal"), gate.GetInputPort("pedal"))
+    builder.Connect(gate.GetOutputPort("V_in_gated"), mapper.GetInputPort("V_in"))
+    builder.Connect(kinematics.GetOutputPort("X_WF"), mapper.GetInputPort("X_WF"))
+    builder.Connect(mapper.GetOutputPort("V_WC_C"), transform.GetInputPort("V_WC_C"))
+    builder.Connect(mapper.GetOutputPort("X_WC"), transform.GetInputPort("X_WC"))
+    builder.Connect(kinematics.GetOutputPort("X_WE"), transform.GetInputPort("X_WE"))
+    builder.Connect(transform.GetOutputPort("V_WE_E"), diff_ik.GetInputPort("V_WE_E"))
+    builder.Connect(haptic.GetOutputPort("gripper_opening"), gripper.GetInputPort("gripper_opening"))
+    return TeleopController(haptic, pedals, gate, kinematics, mapper, transform, diff_ik, gripper,
+                            R_W_in=(R_WC @ R_C_in).matrix())
+
+
+def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
+                         log: bool = True) -> TeleopDiagram:
+    """The whole teleoperation system on the simulated station, in one Diagram."""
+    builder = DiagramBuilder()
+    controller_plant = make_controller_plant()
+    X_W_entrance = scene_pose(scenario.directives, "entrance")
+    q0 = solve_initial_posture(controller_plant, X_W_entrance, scenario)
+
+    station = make_simulated_station(scenario, q0, controller_plant)
+    builder.AddSystem(station.diagram)
+    controller = add_teleop_controller(builder, scenario, controller_plant)
+
+    q_measured = station.diagram.GetOutputPort("panda.position_measured")
+    builder.Connect(q_measured, controller.tool_kinematics.GetInputPort("q"))
+    builder.Connect(q_measured, controller.cartesian_velocity_controller.GetInputPort("q"))
+    builder.Connect(controller.cartesian_velocity_controller.GetOutputPort("v_commanded"),
+                    station.diagram.GetInputPort("panda.velocity_commanded"))
+    builder.Connect(controller.gripper_controller.GetOutputPort("jaw_position_desired"),
+                    station.diagram.GetInputPort("gripper.position_commanded"))
+
+    loggers = {}
+    if log:
+        for name, (system_name, port_name) in LOGGED_PORTS.items():
+            port = builder.GetSubsystemByName(system_name).GetOutputPort(port_name)
+            loggers[name] = LogVectorOutput(port, builder, scenario.log_period)
+            loggers[name].set_name(f"log.{name}")
+
+    p_W_rcm = controller.rcm_mapper.nominal_rcm_from_tip(
+        controller_plant.GetFrameByName(TIP_FRAME).CalcPoseInWorld(_context_at(controller_plant, q0)))
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, station.diagram.GetOutputPort("query_object"), meshcat,
+                                       MeshcatVisualizerParams(role=Role.kIllustration))
+        meshcat.SetObject("rcm/nominal_point", Sphere(0.003), Rgba(1.0, 0.1, 0.1, 1.0))
+        meshcat.SetTransform("rcm/nominal_point", RigidTransform(p_W_rcm))
+
+    diagram = builder.Build()
+    diagram.set_name("uadt_teleop")
+    return TeleopDiagram(diagram, scenario, controller, station, station.plant, controller_plant,
+                         q0, p_W_rcm, loggers, meshcat)
+
+
+def _context_at(plant: MultibodyPlant, q: np.ndarray):
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q)
+    return context
