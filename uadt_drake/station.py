@@ -25,10 +25,10 @@ from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
 from pydrake.solvers import Solve
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
+                                       DiscreteTimeIntegrator, Multiplexer, PassThrough)
 
 from uadt_drake.scenario import MODELS_DIR, Scenario, ScenarioError
-from uadt_drake.systems.sim_panda_driver import SimPandaVelocityInterface
 
 CONTROLLER_DIRECTIVES = "package://uadt_drake_models/controller.dmd.yaml"
 JAW_MODEL = MODELS_DIR / "forceps" / "forceps_jaw.sdf"
@@ -122,7 +122,6 @@ class SimulatedStation:
     scene_graph: object
     panda: object
     jaw_joint: RevoluteJoint
-    velocity_interface: SimPandaVelocityInterface
 
 
 def make_simulated_station(scenario: Scenario, q0: np.ndarray,
@@ -144,16 +143,26 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     jaw_motor.set_controller_gains(PdControllerGains(p=scenario.gripper_drive.kp, d=scenario.gripper_drive.kd))
     plant.Finalize()
     plant.SetDefaultPositions(panda, q0)
-    limits = panda_limits(controller_plant)
 
     n = plant.num_positions(panda)
-    velocity_interface = builder.AddNamedSystem("panda.velocity_interface", SimPandaVelocityInterface(
-        q0, period=scenario.robot.control_period, q_lower=limits.q_lower, q_upper=limits.q_upper))
+    # Joint-velocity mode, as the robot runs it: q_ref = q0 + sum(v_commanded * period),
+    # tracked by the joint controller. (Drake primitives: nothing of it runs in Python.)
+    velocity_input = builder.AddNamedSystem("panda.velocity_commanded", PassThrough(n))
+    integrator = builder.AddNamedSystem(
+        "panda.velocity_integrator", DiscreteTimeIntegrator(n, scenario.robot.control_period))
+    q0_source = builder.AddNamedSystem("panda.q0", ConstantVectorSource(q0))
+    q_reference = builder.AddNamedSystem("panda.q_reference", Adder(2, n))
+    x_desired = builder.AddNamedSystem("panda.x_desired", Multiplexer([n, n]))
+    builder.Connect(velocity_input.get_output_port(), integrator.get_input_port())
+    builder.Connect(integrator.get_output_port(), q_reference.get_input_port(0))
+    builder.Connect(q0_source.get_output_port(), q_reference.get_input_port(1))
+    builder.Connect(q_reference.get_output_port(), x_desired.get_input_port(0))
+    builder.Connect(velocity_input.get_output_port(), x_desired.get_input_port(1))
     kp = np.full(n, scenario.panda.kp)
     controller = builder.AddNamedSystem("panda.joint_controller", InverseDynamicsController(
         controller_plant, kp, np.full(n, scenario.panda.ki), np.full(n, scenario.panda.kd), False))
     builder.Connect(plant.get_state_output_port(panda), controller.get_input_port_estimated_state())
-    builder.Connect(velocity_interface.get_output_port(), controller.get_input_port_desired_state())
+    builder.Connect(x_desired.get_output_port(), controller.get_input_port_desired_state())
     builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port(panda))
     zero_jaw_ff = builder.AddNamedSystem("gripper.zero_feedforward", ConstantVectorSource(np.zeros(1)))
     builder.Connect(zero_jaw_ff.get_output_port(), plant.get_actuation_input_port(jaw_instance))
@@ -161,12 +170,12 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     jaw_zero_velocity = builder.AddNamedSystem("gripper.zero_velocity", ConstantVectorSource(np.zeros(1)))
     builder.Connect(jaw_zero_velocity.get_output_port(), jaw_reference.get_input_port(1))
     builder.Connect(jaw_reference.get_output_port(), plant.get_desired_state_input_port(jaw_instance))
-    positions = builder.AddNamedSystem("panda.state_demux", _state_demux(n))
+    positions = builder.AddNamedSystem("panda.state_demux", Demultiplexer([n, n]))
     builder.Connect(plant.get_state_output_port(panda), positions.get_input_port())
-    jaw_demux = builder.AddNamedSystem("gripper.state_demux", _state_demux(1))
+    jaw_demux = builder.AddNamedSystem("gripper.state_demux", Demultiplexer([1, 1]))
     builder.Connect(plant.get_state_output_port(jaw_instance), jaw_demux.get_input_port())
 
-    builder.ExportInput(velocity_interface.get_input_port(), "panda.velocity_commanded")
+    builder.ExportInput(velocity_input.get_input_port(), "panda.velocity_commanded")
     builder.ExportOutput(positions.get_output_port(0), "panda.position_measured")
     builder.ExportOutput(positions.get_output_port(1), "panda.velocity_estimated")
     builder.ExportInput(jaw_reference.get_input_port(0), "gripper.position_commanded")
@@ -178,10 +187,4 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     builder.ExportOutput(plant.get_state_output_port(), "plant.state")
     diagram = builder.Build()
     diagram.set_name("station")
-    return SimulatedStation(diagram, plant, scene_graph, panda, jaw_joint, velocity_interface)
-
-
-def _state_demux(n: int):
-    from pydrake.systems.primitives import Demultiplexer
-
-    return Demultiplexer([n, n])
+    return SimulatedStation(diagram, plant, scene_graph, panda, jaw_joint)

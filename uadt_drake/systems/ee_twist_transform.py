@@ -7,6 +7,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from uadt_drake.spatial import cross3
+
 
 class EeTwistTransform(LeafSystem):
     """Expresses the RCM-constrained twist about {C} as the twist of the end-effector E.
@@ -39,7 +41,9 @@ class EeTwistTransform(LeafSystem):
             name="X_WC", model_value=AbstractValue.Make(RigidTransform()))
         self._X_WE_port = self.DeclareAbstractInputPort(
             name="X_WE", model_value=AbstractValue.Make(RigidTransform()))
-        self.DeclareVectorOutputPort(name="V_WE_E", size=6, calc=self._calc_V_WE_E)
+        self.DeclareVectorOutputPort(
+            name="V_WE_E", size=6, calc=self._calc_V_WE_E,
+            prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc_V_WE_E(self, context, output: BasicVector):
         X_WC = self._X_WC_port.Eval(context)
@@ -49,9 +53,11 @@ class EeTwistTransform(LeafSystem):
 
 def shift_twist_to_ee(V_WC_C, X_WC: RigidTransform, X_WE: RigidTransform) -> np.ndarray:
     """Equation (6) on arrays: V_WC_C [w; v] about C's origin -> V_WE_E [w; v]."""
-    R_EW = X_WE.rotation().matrix().T
-    R_EC = R_EW @ X_WC.rotation().matrix()
-    t = R_EW @ (X_WC.translation() - X_WE.translation())      # p_EC_E
+    T_WC = X_WC.GetAsMatrix4()
+    T_WE = X_WE.GetAsMatrix4()
+    R_EW = T_WE[:3, :3].T
+    R_EC = R_EW @ T_WC[:3, :3]
+    t = R_EW @ (T_WC[:3, 3] - T_WE[:3, 3])      # p_EC_E
     w_E = R_EC @ V_WC_C[:3]
-    v_E = R_EC @ V_WC_C[3:] + np.cross(t, w_E)
+    v_E = R_EC @ V_WC_C[3:] + cross3(t, w_E)
     return np.concatenate([w_E, v_E])

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
@@ -31,14 +29,16 @@ class PedalGate(LeafSystem):
         super().__init__()
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
         self._pedal_port = self.DeclareVectorInputPort(name="pedal", size=1)
-        self.DeclareVectorOutputPort(name="V_in_gated", size=6, calc=self._calc_gated)
+        self.DeclareVectorOutputPort(
+            name="V_in_gated", size=6, calc=self._calc_gated,
+            prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc_gated(self, context, output: BasicVector):
         if self._pedal_port.Eval(context)[0] != 1.0:
             output.SetZero()
             return
         V_in = self._V_in_port.Eval(context)
-        if not all(math.isfinite(x) for x in V_in):
+        if not np.isfinite(V_in).all():
             output.SetZero()
             return
         output.SetFromVector(V_in)

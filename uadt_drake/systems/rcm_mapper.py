@@ -43,10 +43,12 @@ tip): this is the paper's "the user specifies the RCM location along the shaft".
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 
 class RcmMapper(LeafSystem):
@@ -97,6 +99,7 @@ class RcmMapper(LeafSystem):
         self.min_lever = float(min_lever)
         self._R_C_in = R_C_in.matrix().copy()
         self._R_WC = R_WC.matrix().copy()
+        self._R_WC_rotation = RotationMatrix(self._R_WC)
         self._R_CW = self._R_WC.T
 
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
@@ -137,31 +140,38 @@ class RcmMapper(LeafSystem):
         discrete_state.set_value(self._p_W_rcm_index, self.nominal_rcm_from_tip(X_WF))
         return EventStatus.Succeeded()
 
+    @property
+    def R_WC(self) -> np.ndarray:
+        return self._R_WC.copy()
+
+    def nominal_rcm(self, context) -> np.ndarray:
+        """The latched nominal RCM point (W, m) in this system's ``context``."""
+        return context.get_discrete_state(self._p_W_rcm_index).value().copy()
+
     def set_nominal_rcm(self, context, p_W_rcm) -> None:
         """Places the nominal RCM point (W, m) in ``context`` (e.g. from the scene's entrance)."""
         context.SetDiscreteState(self._p_W_rcm_index, np.asarray(p_W_rcm, dtype=float))
 
     # Geometry --------------------------------------------------------------------------
     def _make_geometry_producer(self):
-        from pydrake.systems.framework import ValueProducer
-
         return ValueProducer(allocate=lambda: AbstractValue.Make(_ShaftGeometry()),
                              calc=self._calc_geometry)
 
     def _calc_geometry(self, context, abstract_value):
-        X_WF = self._X_WF_port.Eval(context)
+        T_WF = self._X_WF_port.Eval(context).GetAsMatrix4()
         p_W_rcm = context.get_discrete_state(self._p_W_rcm_index).value()
-        R_WF = X_WF.rotation().matrix()
-        p_WF = X_WF.translation()
+        R_WF = T_WF[:3, :3]
+        p_WF = T_WF[:3, 3]
         x_W = R_WF[:, 0]
-        s = float(np.dot(p_W_rcm - p_WF, x_W))
+        s = float((p_W_rcm - p_WF).dot(x_W))
         p_WC = p_WF + s * x_W
         g = abstract_value.get_mutable_value()
         g.R_CF = self._R_CW @ R_WF
         g.p_WC = p_WC
         g.lever = max(-s, self.min_lever)
-        g.Delta_F = R_WF.T @ (p_W_rcm - p_WC)
-        g.rcm_error = float(np.linalg.norm(p_W_rcm - p_WC))
+        d_W = p_W_rcm - p_WC
+        g.Delta_F = R_WF.T @ d_W
+        g.rcm_error = math.sqrt(d_W.dot(d_W))
 
     def _calc_V_WC_C(self, context, output: BasicVector):
         g = self._geometry_cache.Eval(context)
@@ -171,7 +181,7 @@ class RcmMapper(LeafSystem):
 
     def _calc_X_WC(self, context, abstract_value):
         g = self._geometry_cache.Eval(context)
-        abstract_value.set_value(RigidTransform(RotationMatrix(self._R_WC), g.p_WC))
+        abstract_value.set_value(RigidTransform(self._R_WC_rotation, g.p_WC))
 
     def _calc_rcm_error(self, context, output: BasicVector):
         output.SetAtIndex(0, self._geometry_cache.Eval(context).rcm_error)
@@ -203,7 +213,8 @@ def map_twist(V_in, R_CF, lever, Delta_F, alpha_t, alpha_r, R_C_in, k) -> np.nda
     w_C = alpha_r * (R_C_in @ w_in)                                          # eq. (1b)
     R_FC = R_CF.T
     v_F = R_FC @ v_C                                                         # eq. (4)
-    roll = float(np.dot(R_FC[0], w_C))
-    w_F = np.array([roll, -v_F[2] / lever, v_F[1] / lever])                  # eq. (3)
-    v_F_constrained = np.array([v_F[0], k * Delta_F[1], k * Delta_F[2]])     # eq. (5)
+    v_Fx, v_Fy, v_Fz = v_F.tolist()
+    roll = float(R_FC[0].dot(w_C))
+    w_F = np.array([roll, -v_Fz / lever, v_Fy / lever])                      # eq. (3)
+    v_F_constrained = np.array([v_Fx, k * Delta_F[1], k * Delta_F[2]])       # eq. (5)
     return np.concatenate([R_CF @ w_F, R_CF @ v_F_constrained])

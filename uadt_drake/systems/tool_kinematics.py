@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 
 class ToolKinematics(LeafSystem):
@@ -35,20 +34,22 @@ class ToolKinematics(LeafSystem):
         self._frame_F = frame_F
         self._frame_E = frame_E
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
+        # Both poses come from one forward-kinematics pass per new q.
+        self._poses = self.DeclareCacheEntry(
+            description="X_WF, X_WE",
+            value_producer=ValueProducer(allocate=lambda: AbstractValue.Make([RigidTransform()] * 2),
+                                         calc=self._calc_poses),
+            prerequisites_of_calc={self.input_port_ticket(self._q_port.get_index())})
         self.DeclareAbstractOutputPort(
-            name="X_WF", alloc=lambda: AbstractValue.Make(RigidTransform()), calc=self._calc_X_WF)
+            name="X_WF", alloc=lambda: AbstractValue.Make(RigidTransform()),
+            calc=lambda context, value: value.set_value(self._poses.Eval(context)[0]),
+            prerequisites_of_calc={self._poses.ticket()})
         self.DeclareAbstractOutputPort(
-            name="X_WE", alloc=lambda: AbstractValue.Make(RigidTransform()), calc=self._calc_X_WE)
+            name="X_WE", alloc=lambda: AbstractValue.Make(RigidTransform()),
+            calc=lambda context, value: value.set_value(self._poses.Eval(context)[1]),
+            prerequisites_of_calc={self._poses.ticket()})
 
-    def _set_q(self, context):
-        q = self._q_port.Eval(context)
-        if not np.array_equal(q, self._plant.GetPositions(self._plant_context)):
-            self._plant.SetPositions(self._plant_context, q)
-
-    def _calc_X_WF(self, context, value):
-        self._set_q(context)
-        value.set_value(self._frame_F.CalcPoseInWorld(self._plant_context))
-
-    def _calc_X_WE(self, context, value):
-        self._set_q(context)
-        value.set_value(self._frame_E.CalcPoseInWorld(self._plant_context))
+    def _calc_poses(self, context, value):
+        self._plant.SetPositions(self._plant_context, self._q_port.Eval(context))
+        value.set_value([self._frame_F.CalcPoseInWorld(self._plant_context),
+                         self._frame_E.CalcPoseInWorld(self._plant_context)])

@@ -1,0 +1,104 @@
+"""The ``uadt-drake`` command line; a thin layer over the library.
+
+    uadt-drake sim [--scenario NAME_OR_FILE] [--haptic FILE.csv] [--duration S]
+                   [--log FILE.npz] [--meshcat]
+    uadt-drake diagram
+    uadt-drake bench [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from uadt_drake.scenario import ScenarioError, ScriptedHaptic, load_scenario, scenario_names
+from uadt_drake.systems.haptic_source import HapticScriptError, load_haptic_csv
+
+
+def _sim(args) -> int:
+    from uadt_drake.session import run_session
+
+    scenario = load_scenario(args.scenario)
+    if args.haptic is not None:
+        haptic = Path(args.haptic).resolve()
+        load_haptic_csv(haptic)  # a bad file stops here, before anything is built
+        scenario.haptic = ScriptedHaptic(file=str(haptic))
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
+        scenario.duration = args.duration
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat)
+    print(f"scenario {args.scenario}: simulated {summary['duration_s']:.2f} s "
+          f"at {summary['realtime_factor']:.2f}x real time")
+    print(f"  pedals pressed {summary['pedal_pressed_s']:.2f} s, tip travel {summary['tip_travel_mm']:.1f} mm")
+    print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
+    print(f"  jaw {summary['jaw_range_rad'][0]:.3f} .. {summary['jaw_range_rad'][1]:.3f} rad, "
+          f"max jaw torque {summary['jaw_torque_max_Nm']:.3f} N·m")
+    print(f"  log {summary['log']}, plot {summary['plot']}")
+    if meshcat is not None:
+        print(f"Meshcat recording published at {meshcat.web_url()}; press Enter to exit.", flush=True)
+        try:
+            input()
+        except EOFError:
+            pass
+    return 0
+
+
+def _diagram(args) -> int:
+    from uadt_drake.diagram_render import write_diagrams
+
+    dot_path, svg_path = write_diagrams()
+    print(f"wrote {dot_path} and {svg_path}")
+    return 0
+
+
+def _bench(args) -> int:
+    from uadt_drake.bench import run_benchmark, write_json
+
+    results = run_benchmark(args.scenario)
+    for key, value in results.items():
+        print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
+    if args.json:
+        print(f"wrote {write_json(results, args.json)}")
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser("sim", help="simulate a teleoperation session, write its log and plot")
+    sim.add_argument("--scenario", default="default",
+                     help=f"a name ({', '.join(scenario_names())}), FILE.yaml or FILE.yaml:NAME")
+    sim.add_argument("--haptic", help="haptic CSV (t,vx,vy,vz,wx,wy,wz,gripper,pedal) to replay")
+    sim.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
+    sim.add_argument("--log", default="out/session.npz", help="session log (.npz); the plot goes beside it")
+    sim.add_argument("--meshcat", action="store_true", help="show the run in Meshcat, in real time")
+    sim.set_defaults(func=_sim)
+    diagram = sub.add_parser("diagram", help="write diagrams/teleop.dot and diagrams/teleop.svg")
+    diagram.set_defaults(func=_diagram)
+    bench = sub.add_parser("bench", help="controller tick time, real-time factors, RCM error")
+    bench.add_argument("--scenario", default="default")
+    bench.add_argument("--json", help="also write the figures to this JSON file")
+    bench.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ScenarioError, HapticScriptError) as e:
+        print(f"uadt-drake: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""A simulated teleoperation session: run the Diagram, write its log and plot, summarize."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from uadt_drake.station import TIP_FRAME
+from uadt_drake.teleop import TeleopDiagram, build_teleop_diagram
+
+TWIST_LAYOUT = "wx,wy,wz,vx,vy,vz"
+
+
+@dataclasses.dataclass
+class SessionResult:
+    log: dict
+    wall_time: float
+
+    @property
+    def realtime_factor(self) -> float:
+        return float(self.log["t"][-1] - self.log["t"][0]) / self.wall_time if self.wall_time > 0 else float("inf")
+
+
+def rcm_error(p_W_rcm: np.ndarray, p_WF: np.ndarray, R_WF: np.ndarray) -> np.ndarray:
+    """Distance (m) from the nominal RCM point to the shaft line, per sample.
+
+    p_WF (N, 3) tip positions, R_WF (N, 3, 3) tip orientations (column 0 = shaft axis)."""
+    d = p_W_rcm[None, :] - p_WF
+    x = R_WF[:, :, 0]
+    lateral = d - np.sum(d * x, axis=1, keepdims=True) * x
+    return np.linalg.norm(lateral, axis=1)
+
+
+def tip_poses(teleop: TeleopDiagram, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tip positions (N, 3) and orientations (N, 3, 3) in W from joint samples (N, 7)."""
+    plant = teleop.controller_plant
+    context = plant.CreateDefaultContext()
+    frame_F = plant.GetFrameByName(TIP_FRAME)
+    p_WF = np.empty((len(q), 3))
+    R_WF = np.empty((len(q), 3, 3))
+    for i, q_i in enumerate(q):
+        plant.SetPositions(context, q_i)
+        X_WF = frame_F.CalcPoseInWorld(context)
+        p_WF[i] = X_WF.translation()
+        R_WF[i] = X_WF.rotation().matrix()
+    return p_WF, R_WF
+
+
+def simulate(teleop: TeleopDiagram, duration: float | None = None, *,
+             realtime_rate: float = 0.0) -> SessionResult:
+    """Runs the Diagram for ``duration`` s (the scenario's by default) and collects the log."""
+    duration = teleop.scenario.duration if duration is None else duration
+    simulator = Simulator(teleop.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    wall = time.perf_counter() - start
+    return SessionResult(collect_log(teleop, simulator.get_context()), wall)
+
+
+def collect_log(teleop: TeleopDiagram, context) -> dict:
+    """The session log (see README, 'Session log'), SI units, twists as [w; v]."""
+    logs = {name: logger.FindLog(context) for name, logger in teleop.loggers.items()}
+    t = logs["q"].sample_times().copy()
+    data = {name: log.data().T.copy() for name, log in logs.items()}
+    q = data["q"]
+    p_WF, R_WF = tip_poses(teleop, q)
+    mapper = teleop.controller.rcm_mapper
+    p_W_rcm = mapper.nominal_rcm(mapper.GetMyContextFromRoot(context))
+    return {
+        "t": t,
+        "q": q,
+        "v": data["v"],
+        "p_WF": p_WF,
+        "R_WF": R_WF,
+        "p_W_rcm": p_W_rcm,
+        "rcm_error": rcm_error(p_W_rcm, p_WF, R_WF),
+        "V_in": data["V_in"],
+        "pedal": data["pedal"][:, 0],
+        "V_EE_cmd": data["V_EE_cmd"],
+        "v_cmd": data["v_cmd"],
+        "diff_ik_status": data["diff_ik_status"][:, 0],
+        "gripper_opening": data["gripper_opening"][:, 0],
+        "gripper_cmd": data["gripper_cmd"][:, 0],
+        "jaw": data["jaw"][:, 0],
+        "jaw_torque": data["jaw_torque"][:, 0],
+        "alpha_t": np.float64(teleop.scenario.mapping.alpha_t),
+        "alpha_r": np.float64(teleop.scenario.mapping.alpha_r),
+        "k": np.float64(teleop.scenario.mapping.k),
+        "R_W_in": teleop.controller.R_W_in.copy(),
+        "R_WC": teleop.controller.rcm_mapper.R_WC.copy(),
+        "q0": teleop.q0.copy(),
+        "twist_layout": np.array(TWIST_LAYOUT),
+    }
+
+
+def summarize(log: dict, wall_time: float) -> dict:
+    """A few numbers that say how the session went."""
+    t = log["t"]
+    moving = log["pedal"] > 0.5
+    tip_travel = float(np.sum(np.linalg.norm(np.diff(log["p_WF"], axis=0), axis=1)))
+    e = log["rcm_error"]
+    return {
+        "duration_s": float(t[-1] - t[0]),
+        "samples": int(len(t)),
+        "realtime_factor": float((t[-1] - t[0]) / wall_time) if wall_time > 0 else float("inf"),
+        "pedal_pressed_s": float(np.sum(moving) * (t[1] - t[0])) if len(t) > 1 else 0.0,
+        "tip_travel_mm": 1e3 * tip_travel,
+        "rcm_error_rms_mm": 1e3 * float(np.sqrt(np.mean(e ** 2))),
+        "rcm_error_max_mm": 1e3 * float(np.max(e)),
+        "jaw_range_rad": [float(np.min(log["jaw"])), float(np.max(log["jaw"]))],
+        "jaw_torque_max_Nm": float(np.max(np.abs(log["jaw_torque"]))),
+        "diff_ik_limited_samples": int(np.sum(log["diff_ik_status"] != 0)),
+    }
+
+
+def save_log(log: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **log)
+    return path
+
+
+def plot_session(log: dict, path: str | Path) -> Path:
+    """Tip motion in the view frame, RCM error, pedal and jaw, one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = log["t"]
+    R_CW = log["R_WC"].T
+    p_C = (log["p_WF"] - log["p_WF"][0]) @ R_CW.T * 1e3
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    for i, label in enumerate(("x (insertion)", "y (monitor left)", "z (monitor up)")):
+        axes[0].plot(t, p_C[:, i], label=label)
+    axes[0].set_ylabel("tip displacement\nin the view (mm)")
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[1].plot(t, log["rcm_error"] * 1e3, color="tab:red")
+    axes[1].set_ylabel("RCM error (mm)")
+    axes[2].step(t, log["pedal"], where="post", label="both pedals")
+    axes[2].plot(t, np.linalg.norm(log["V_in"][:, 3:], axis=1) * 10, label="|v_in| (x10, m/s)")
+    axes[2].set_ylabel("operator")
+    axes[2].legend(loc="upper left", fontsize=8)
+    axes[3].plot(t, log["gripper_cmd"], label="jaw set-point")
+    axes[3].plot(t, log["jaw"], "--", label="jaw measured")
+    axes[3].set_ylabel("jaw (rad)")
+    axes[3].set_xlabel("time (s)")
+    axes[3].legend(loc="upper left", fontsize=8)
+    fig.suptitle("uadt_drake simulated teleoperation session")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def run_session(scenario, *, duration=None, log_path="out/session.npz", meshcat=None) -> tuple[dict, dict]:
+    """Builds, simulates, writes the log and its plot; returns (log, summary)."""
+    teleop = build_teleop_diagram(scenario, meshcat=meshcat)
+    if meshcat is not None:
+        meshcat.StartRecording()
+    result = simulate(teleop, duration, realtime_rate=1.0 if meshcat is not None else 0.0)
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+    log_file = save_log(result.log, log_path)
+    summary = summarize(result.log, result.wall_time)
+    summary["log"] = str(log_file)
+    summary["plot"] = str(plot_session(result.log, log_file.with_suffix(".png")))
+    return result.log, summary
