@@ -41,7 +41,7 @@ def _sim(args) -> int:
     print(f"  pedals pressed {summary['pedal_pressed_s']:.2f} s, tip travel {summary['tip_travel_mm']:.1f} mm")
     print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
     print(f"  jaw {summary['jaw_range_rad'][0]:.3f} .. {summary['jaw_range_rad'][1]:.3f} rad, "
-          f"max jaw torque {summary['jaw_torque_max_Nm']:.3f} N·m")
+          f"max jaw torque {summary['jaw_torque_max_Nm']:.2g} N·m")
     print(f"  log {summary['log']}, plot {summary['plot']}")
     if meshcat is not None:
         print(f"Meshcat recording published at {meshcat.web_url()}; press Enter to exit.", flush=True)

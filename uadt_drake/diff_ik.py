@@ -7,10 +7,13 @@ no end-effector velocity limits)::
     s.t.            J v = alpha V,   0 <= alpha <= 1,   lo <= v <= hi
 
 where lo/hi intersect the joint position (one step ahead), velocity and acceleration
-limits, and P projects onto the null space of J. For a 7-joint arm and a full-rank 6-D
-twist, every feasible v is ``alpha v* + beta n`` (v* = J⁺V, n the unit null vector), and
-``|P v| = |beta|``, so the program is a quadratic program in two variables over a polygon,
-solved here exactly by checking its vertices and the stationary point of each edge.
+limits, and P projects onto the null space of J. Its documented intent is lexicographic:
+first as much of V as the limits allow, then the least null-space motion; the cost's
+100:1 weighting approximates that. For a 7-joint arm and a full-rank 6-D twist, every
+feasible v is ``alpha v* + beta n`` (v* = J⁺V, n the unit null vector) with
+``|P v| = |beta|``, so the intent can be met exactly: the largest admissible alpha is a
+two-variable linear program, solved in closed form, then beta is the admissible value
+nearest zero. When no limit binds the answer is v* itself, the program's unique optimum.
 
 Why not call DoDifferentialInverseKinematics every tick: on this machine it costs ~60 µs
 when the limits are inactive and 1.5-2 ms when they are active, and OSQP then often
@@ -24,7 +27,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
-ALPHA_WEIGHT = 100.0
 _FEASIBILITY_TOLERANCE = 1e-9
 
 
@@ -39,40 +41,49 @@ def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max) -> tuple[np.n
 
 
 def solve_two_variable(s: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """min -100 alpha + beta^2 over {0 <= alpha <= 1, lo <= alpha s + beta n <= hi}.
+    """max alpha, then min beta^2, over {0 <= alpha <= 1, lo <= alpha s + beta n <= hi}.
 
-    Returns (alpha, beta), or None when the polygon is empty."""
-    # Constraint rows a1 alpha + a2 beta <= b.
-    a1 = np.concatenate([s, -s, [1.0, -1.0]])
-    a2 = np.concatenate([n, -n, [0.0, 0.0]])
-    b = np.concatenate([hi, -lo, [1.0, 0.0]])
-    candidates = []
-    # Vertices: intersections of every pair of constraint lines.
-    i, j = np.triu_indices(len(b), k=1)
-    det = a1[i] * a2[j] - a1[j] * a2[i]
-    ok = np.abs(det) > 1e-12
-    i, j, det = i[ok], j[ok], det[ok]
-    candidates.append(np.stack([(b[i] * a2[j] - b[j] * a2[i]) / det,
-                                (a1[i] * b[j] - a1[j] * b[i]) / det], axis=1))
-    # Stationary point of the objective along each line.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        vertical = np.abs(a2) <= 1e-12          # alpha = b / a1: best beta is 0
-        alpha_v = b[vertical] / a1[vertical]
-        candidates.append(np.stack([alpha_v, np.zeros_like(alpha_v)], axis=1))
-        sloped = (~vertical) & (np.abs(a1) > 1e-12)
-        A1, A2, B = a1[sloped], a2[sloped], b[sloped]
-        alpha_s = (B + ALPHA_WEIGHT / 2 * A2 ** 2 / A1) / A1
-        candidates.append(np.stack([alpha_s, (B - A1 * alpha_s) / A2], axis=1))
-    points = np.concatenate(candidates)
-    points = points[np.all(np.isfinite(points), axis=1)]
-    slack = np.outer(points[:, 0], a1) + np.outer(points[:, 1], a2) - b
-    feasible = np.all(slack <= _FEASIBILITY_TOLERANCE * (1.0 + np.abs(b)), axis=1)
-    if not np.any(feasible):
+    For each alpha the admissible beta form an interval [max_i(c_i - alpha d_i),
+    min_j(e_j - alpha g_j)]; it is non-empty while every lower line stays below every upper
+    line, which bounds alpha pair by pair. The largest admissible alpha follows in one
+    vectorized pass over the 7 x 7 pairs, and beta is the admissible value closest to 0.
+    Returns (alpha, beta), or None when no (alpha, beta) is admissible."""
+    alpha_lo, alpha_hi = 0.0, 1.0
+    flat = np.abs(n) < 1e-12
+    if flat.any():  # a joint the null space cannot move bounds alpha directly
+        for s_i, lo_i, hi_i in zip(s[flat], lo[flat], hi[flat]):
+            if abs(s_i) < 1e-15:
+                if lo_i > 0.0 or hi_i < 0.0:
+                    return None
+            elif s_i > 0:
+                alpha_lo, alpha_hi = max(alpha_lo, lo_i / s_i), min(alpha_hi, hi_i / s_i)
+            else:
+                alpha_lo, alpha_hi = max(alpha_lo, hi_i / s_i), min(alpha_hi, lo_i / s_i)
+        s, n, lo, hi = s[~flat], n[~flat], lo[~flat], hi[~flat]
+    positive = n > 0
+    d = s / n
+    c = np.where(positive, lo, hi) / n          # beta >= c_i - alpha d_i
+    e = np.where(positive, hi, lo) / n          # beta <= e_j - alpha d_j
+    # c_i - alpha d_i <= e_j - alpha d_j  <=>  alpha (d_j - d_i) <= e_j - c_i
+    slope = d[None, :] - d[:, None]
+    room = e[None, :] - c[:, None]
+    if np.any((np.abs(slope) < 1e-15) & (room < -_FEASIBILITY_TOLERANCE)):
         return None
-    points = points[feasible]
-    cost = -ALPHA_WEIGHT * points[:, 0] + points[:, 1] ** 2
-    best = points[int(np.argmin(cost))]
-    return float(np.clip(best[0], 0.0, 1.0)), float(best[1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = room / slope
+    upper = slope > 1e-15
+    lower = slope < -1e-15
+    if upper.any():
+        alpha_hi = min(alpha_hi, float(bound[upper].min()))
+    if lower.any():
+        alpha_lo = max(alpha_lo, float(bound[lower].max()))
+    if alpha_hi < alpha_lo - _FEASIBILITY_TOLERANCE:
+        return None
+    alpha = max(alpha_hi, alpha_lo) if alpha_hi >= alpha_lo else alpha_lo
+    beta_lo = float(np.max(c - alpha * d)) if len(c) else 0.0
+    beta_hi = float(np.min(e - alpha * d)) if len(e) else 0.0
+    beta = min(max(0.0, beta_lo), beta_hi) if beta_lo <= beta_hi else 0.5 * (beta_lo + beta_hi)
+    return float(alpha), float(beta)
 
 
 def min_norm_velocity(J: np.ndarray, V: np.ndarray):

@@ -35,6 +35,17 @@ def rcm_error(p_W_rcm: np.ndarray, p_WF: np.ndarray, R_WF: np.ndarray) -> np.nda
     return np.linalg.norm(lateral, axis=1)
 
 
+def shaft_roll(R_WF: np.ndarray) -> np.ndarray:
+    """Rotation (rad) of the forceps about its shaft since the first sample, per sample:
+    the angle that takes the first sample's y_F, projected across the current shaft, to the
+    current y_F about the current x_F."""
+    x = R_WF[:, :, 0]
+    y0 = R_WF[0, :, 1]
+    y0_across = y0[None, :] - np.sum(x * y0[None, :], axis=1, keepdims=True) * x
+    y, z = R_WF[:, :, 1], R_WF[:, :, 2]
+    return np.arctan2(np.sum(y0_across * z, axis=1), np.sum(y0_across * y, axis=1)) * -1.0
+
+
 def tip_poses(teleop: TeleopDiagram, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tip positions (N, 3) and orientations (N, 3, 3) in W from joint samples (N, 7)."""
     plant = teleop.controller_plant
@@ -136,7 +147,7 @@ def plot_session(log: dict, path: str | Path) -> Path:
     t = log["t"]
     R_CW = log["R_WC"].T
     p_C = (log["p_WF"] - log["p_WF"][0]) @ R_CW.T * 1e3
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig, axes = plt.subplots(5, 1, figsize=(9, 12), sharex=True)
     for i, label in enumerate(("x (insertion)", "y (monitor left)", "z (monitor up)")):
         axes[0].plot(t, p_C[:, i], label=label)
     axes[0].set_ylabel("tip displacement\nin the view (mm)")
@@ -147,11 +158,13 @@ def plot_session(log: dict, path: str | Path) -> Path:
     axes[2].plot(t, np.linalg.norm(log["V_in"][:, 3:], axis=1) * 10, label="|v_in| (x10, m/s)")
     axes[2].set_ylabel("operator")
     axes[2].legend(loc="upper left", fontsize=8)
-    axes[3].plot(t, log["gripper_cmd"], label="jaw set-point")
-    axes[3].plot(t, log["jaw"], "--", label="jaw measured")
-    axes[3].set_ylabel("jaw (rad)")
-    axes[3].set_xlabel("time (s)")
-    axes[3].legend(loc="upper left", fontsize=8)
+    axes[3].plot(t, np.rad2deg(shaft_roll(log["R_WF"])))
+    axes[3].set_ylabel("roll about\nthe shaft (deg)")
+    axes[4].plot(t, log["gripper_cmd"], label="jaw set-point")
+    axes[4].plot(t, log["jaw"], "--", label="jaw measured")
+    axes[4].set_ylabel("jaw (rad)")
+    axes[4].set_xlabel("time (s)")
+    axes[4].legend(loc="upper left", fontsize=8)
     fig.suptitle("uadt_drake simulated teleoperation session")
     fig.tight_layout()
     path = Path(path)
