@@ -12,12 +12,13 @@ from uadt_drake.teleop import build_teleop_diagram
 
 DIAGRAMS_DIR = PACKAGE_DIR.parent / "diagrams"
 _SYSTEM_ID = re.compile(r"(digraph _|cluster|\bs)(\d+)")
+_EDGE = re.compile(r"^s\d+:\S+ -> s\d+:\S+")
 
 
 def teleop_dot(scenario_name: str = "default") -> str:
-    """Graphviz text of the teleoperation Diagram (without the session loggers), with
-    Drake's run-dependent system ids renumbered in order of appearance so that the text
-    depends on the wiring only."""
+    """Graphviz text of the teleoperation Diagram (without the session loggers), made to
+    depend on the wiring only: Drake's run-dependent system ids are renumbered in order of
+    appearance and the edges, which Drake lists in no fixed order, are sorted."""
     teleop = build_teleop_diagram(load_scenario(scenario_name), log=False)
     text = teleop.diagram.GetGraphvizString(max_depth=1)
     ids: dict[str, str] = {}
@@ -25,7 +26,10 @@ def teleop_dot(scenario_name: str = "default") -> str:
     def renumber(match: re.Match) -> str:
         return match.group(1) + ids.setdefault(match.group(2), str(len(ids)))
 
-    return _SYSTEM_ID.sub(renumber, text)
+    lines = _SYSTEM_ID.sub(renumber, text).splitlines()
+    edges = sorted(line for line in lines if _EDGE.match(line))
+    edge_iter = iter(edges)
+    return "\n".join(next(edge_iter) if _EDGE.match(line) else line for line in lines) + "\n"
 
 
 def render_svg(dot_text: str, svg_path: Path) -> Path:
