@@ -51,8 +51,9 @@ def controller_tick_times(scenario: Scenario, t: np.ndarray, q: np.ndarray) -> n
     return np.diff(np.array(stamps))
 
 
-def plant_only_wall_time(scenario: Scenario, q0: np.ndarray, log: dict) -> float:
-    """Wall time of the station alone replaying the run's joint-velocity and jaw commands."""
+def plant_only_run(scenario: Scenario, q0: np.ndarray, log: dict) -> tuple[float, np.ndarray]:
+    """The station alone replaying a run's joint-velocity and jaw commands: (wall time, final
+    joint positions), the latter to show it reproduces the same motion."""
     builder = DiagramBuilder()
     station = make_simulated_station(scenario, q0, make_controller_plant())
     builder.AddSystem(station.diagram)
@@ -61,15 +62,21 @@ def plant_only_wall_time(scenario: Scenario, q0: np.ndarray, log: dict) -> float
                               ("gripper.position_commanded", log["gripper_cmd"][:, None])):
         source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t, values.T)))
         builder.Connect(source.get_output_port(), station.diagram.GetInputPort(port_name))
-    simulator = Simulator(builder.Build())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(float(t[-1]))
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    q_final = station.diagram.GetOutputPort("panda.position_measured").Eval(
+        station.diagram.GetMyContextFromRoot(simulator.get_context()))
+    return wall, np.array(q_final)
 
 
-def run_benchmark(scenario_name: str = "default") -> dict:
+def run_benchmark(scenario_name: str = "default", duration: float | None = None) -> dict:
     scenario = load_scenario(scenario_name)
+    if duration is not None:
+        scenario.duration = duration
     teleop = build_teleop_diagram(scenario)
     result = simulate(teleop)
     log = result.log
@@ -78,7 +85,7 @@ def run_benchmark(scenario_name: str = "default") -> dict:
 
     ticks_us = controller_tick_times(scenario, log["t"], log["q"]) * 1e6
 
-    plant_wall = plant_only_wall_time(scenario, teleop.q0, log)
+    plant_wall, _ = plant_only_run(scenario, teleop.q0, log)
 
     no_k = copy.deepcopy(scenario)
     no_k.mapping = dataclasses.replace(scenario.mapping, k=0.0)

@@ -3,7 +3,7 @@
     uadt-drake sim [--scenario NAME_OR_FILE] [--haptic FILE.csv] [--duration S]
                    [--log FILE.npz] [--meshcat]
     uadt-drake diagram
-    uadt-drake bench [--json FILE]
+    uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def _diagram(args) -> int:
 def _bench(args) -> int:
     from uadt_drake.bench import run_benchmark, write_json
 
-    results = run_benchmark(args.scenario)
+    results = run_benchmark(args.scenario, args.duration)
     for key, value in results.items():
         print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
     if args.json:
@@ -86,6 +86,7 @@ def make_parser() -> argparse.ArgumentParser:
     diagram.set_defaults(func=_diagram)
     bench = sub.add_parser("bench", help="controller tick time, real-time factors, RCM error")
     bench.add_argument("--scenario", default="default")
+    bench.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
     bench.add_argument("--json", help="also write the figures to this JSON file")
     bench.set_defaults(func=_bench)
     return parser

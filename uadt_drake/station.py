@@ -54,9 +54,14 @@ def _load_directives(plant: MultibodyPlant, url: str) -> None:
 
 
 def make_controller_plant() -> MultibodyPlant:
-    """The controller's model: the Panda and its end-effector, no scene (finalized)."""
+    """The controller's model: the Panda and its end-effector, no scene (finalized).
+
+    The jaw is welded shut here: its few grams still count in the gravity compensation
+    (left out, they sag the simulated arm by tens of µm), its motion does not."""
     plant = MultibodyPlant(0.0)
     _load_directives(plant, CONTROLLER_DIRECTIVES)
+    jaw = configure_parser(Parser(plant)).AddModels(str(JAW_MODEL))[0]
+    plant.WeldFrames(plant.GetFrameByName("jaw_hinge"), plant.GetBodyByName("jaw", jaw).body_frame())
     plant.Finalize()
     return plant
 

@@ -1,7 +1,7 @@
 """One builder for the whole teleoperation Diagram (the paper's Fig. 2).
 
     haptic_source ──V_in──▶ pedal_gate ──▶ rcm_mapper ──V_WC_C──▶ ee_twist_transform
-    pedal_source ──pedal──▶      ▲ X_WF                 X_WC ──▶        │ V_WE_E
+    pedal_source ──pedal──▶  (enabled)▲ X_WF            X_WC ──▶        │ V_WE_E
                        tool_kinematics ◀── q ──┐                        ▼
                                                └── cartesian_velocity_controller
     haptic_source ──gripper_opening──▶ gripper_controller        │ v_commanded
@@ -132,6 +132,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     builder.Connect(haptic.GetOutputPort("V_in"), gate.GetInputPort("V_in"))
     builder.Connect(pedals.GetOutputPort("pedal"), gate.GetInputPort("pedal"))
     builder.Connect(gate.GetOutputPort("V_in_gated"), mapper.GetInputPort("V_in"))
+    builder.Connect(gate.GetOutputPort("enabled"), mapper.GetInputPort("enabled"))
     builder.Connect(kinematics.GetOutputPort("X_WF"), mapper.GetInputPort("X_WF"))
     builder.Connect(mapper.GetOutputPort("V_WC_C"), transform.GetInputPort("V_WC_C"))
     builder.Connect(mapper.GetOutputPort("X_WC"), transform.GetInputPort("X_WC"))

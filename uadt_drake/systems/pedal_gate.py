@@ -17,12 +17,16 @@ class PedalGate(LeafSystem):
         - pedal
         output_ports:
         - V_in_gated
+        - enabled
 
     - ``V_in`` (6): haptic twist in {in}, [w; v] (rad/s, m/s).
     - ``pedal`` (1): 1 when both pedals are pressed. Anything other than exactly 1 (0, a
       half-pressed analog value, NaN) closes the gate: only a clear "both pressed" moves.
     - ``V_in_gated`` (6): ``V_in`` when the gate is open, zero otherwise. A twist with a
       non-finite component is never passed.
+    - ``enabled`` (1): 1 while the gate is open (both pedals pressed), else 0. Downstream
+      blocks that would otherwise move the robot on their own (the RCM mapper's drift
+      correction) hold still while it is 0: with the pedals released, nothing moves.
     """
 
     def __init__(self):
@@ -32,6 +36,11 @@ class PedalGate(LeafSystem):
         self.DeclareVectorOutputPort(
             name="V_in_gated", size=6, calc=self._calc_gated,
             prerequisites_of_calc={self.all_input_ports_ticket()})
+
+        self.DeclareVectorOutputPort(
+            name="enabled", size=1,
+            calc=lambda context, output: output.SetAtIndex(0, float(self._pedal_port.Eval(context)[0] == 1.0)),
+            prerequisites_of_calc={self.input_port_ticket(self._pedal_port.get_index())})
 
     def _calc_gated(self, context, output: BasicVector):
         if self._pedal_port.Eval(context)[0] != 1.0:

@@ -60,6 +60,7 @@ class RcmMapper(LeafSystem):
         input_ports:
         - V_in
         - X_WF
+        - enabled
         output_ports:
         - V_WC_C
         - X_WC
@@ -68,6 +69,8 @@ class RcmMapper(LeafSystem):
 
     - ``V_in`` (6): haptic twist of the handle in {in}, [w; v] (rad/s, m/s), after the pedals.
     - ``X_WF`` (RigidTransform): measured pose of the forceps tip frame F in W.
+    - ``enabled`` (1): 1 while the pedals are pressed. At 0 the output twist is zero, drift
+      correction included: the robot holds still until the surgeon engages.
     - ``V_WC_C`` (6): commanded spatial velocity of the tool about {C}'s origin, measured in
       W, expressed in C, [w; v] (rad/s, m/s).
     - ``X_WC`` (RigidTransform): pose of {C} in W (origin on the shaft, view orientation).
@@ -105,6 +108,7 @@ class RcmMapper(LeafSystem):
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
         self._X_WF_port = self.DeclareAbstractInputPort(
             name="X_WF", model_value=AbstractValue.Make(RigidTransform()))
+        self._enabled_port = self.DeclareVectorInputPort(name="enabled", size=1)
         self._p_W_rcm_index = self.DeclareDiscreteState(3)
         self.DeclareInitializationDiscreteUpdateEvent(self._latch_rcm)
 
@@ -117,7 +121,8 @@ class RcmMapper(LeafSystem):
         self.DeclareVectorOutputPort(
             name="V_WC_C", size=6, calc=self._calc_V_WC_C,
             prerequisites_of_calc={self._geometry_cache.ticket(),
-                                   self.input_port_ticket(self._V_in_port.get_index())})
+                                   self.input_port_ticket(self._V_in_port.get_index()),
+                                   self.input_port_ticket(self._enabled_port.get_index())})
         self.DeclareAbstractOutputPort(
             name="X_WC", alloc=lambda: AbstractValue.Make(RigidTransform()),
             calc=self._calc_X_WC, prerequisites_of_calc={self._geometry_cache.ticket()})
@@ -174,6 +179,9 @@ class RcmMapper(LeafSystem):
         g.rcm_error = math.sqrt(d_W.dot(d_W))
 
     def _calc_V_WC_C(self, context, output: BasicVector):
+        if self._enabled_port.Eval(context)[0] != 1.0:
+            output.SetZero()
+            return
         g = self._geometry_cache.Eval(context)
         V_in = self._V_in_port.Eval(context)
         output.SetFromVector(

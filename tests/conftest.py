@@ -1,0 +1,41 @@
+"""Shared helpers: run short scripted sessions on the simulated Panda."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from uadt_drake.scenario import ScriptedHaptic, load_scenario
+from uadt_drake.systems.haptic_source import HAPTIC_CSV_COLUMNS
+
+
+def write_session(path, rows):
+    """rows: dicts with t and any of vx..wz, gripper, pedal (missing values are 0)."""
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(HAPTIC_CSV_COLUMNS)
+        for row in rows:
+            writer.writerow([row.get(column, 0.0) for column in HAPTIC_CSV_COLUMNS])
+    return path
+
+
+@pytest.fixture
+def session_scenario(tmp_path):
+    """Returns make(rows, duration, **mapping) -> Scenario replaying ``rows``."""
+    def make(rows, duration, **mapping):
+        scenario = load_scenario("default")
+        scenario.haptic = ScriptedHaptic(file=str(write_session(tmp_path / "session.csv", rows)))
+        scenario.duration = duration
+        for key, value in mapping.items():
+            setattr(scenario.mapping, key, value)
+        return scenario
+    return make
+
+
+def view_displacement(log, i0, i1):
+    """Tip displacement from sample i0 to i1, expressed in the view frame {C}."""
+    return log["R_WC"].T @ (log["p_WF"][i1] - log["p_WF"][i0])
+
+
+def angle_between(a, b):
+    return float(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0)))

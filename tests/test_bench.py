@@ -1,0 +1,40 @@
+"""The benchmark's machinery (its figures are measured by `uadt-drake bench`, not here)."""
+
+import json
+
+import numpy as np
+
+from uadt_drake.bench import controller_tick_times, plant_only_run, run_benchmark, write_json
+from uadt_drake.scenario import load_scenario
+from uadt_drake.session import simulate
+from uadt_drake.teleop import build_teleop_diagram
+
+KEYS = ["controller_tick_us_median", "controller_tick_us_p99", "sim_rtf", "plant_only_rtf",
+        "rcm_error_rms_mm", "rcm_error_max_mm", "rcm_error_rms_mm_k0", "rcm_error_max_mm_k0"]
+
+
+def test_plant_only_run_replays_the_same_motion():
+    scenario = load_scenario("default")
+    scenario.duration = 2.5
+    teleop = build_teleop_diagram(scenario)
+    log = simulate(teleop).log
+    assert np.abs(log["q"][-1] - teleop.q0).max() > 1e-3           # the arm did move
+    _, q_final = plant_only_run(scenario, teleop.q0, log)
+    assert np.abs(q_final - log["q"][-1]).max() < 1e-4
+
+
+def test_controller_ticks_are_counted_one_per_control_period():
+    scenario = load_scenario("default")
+    t = np.array([0.0, 0.2])
+    q = np.tile(build_teleop_diagram(scenario, log=False).q0, (2, 1))
+    ticks = controller_tick_times(scenario, t, q)
+    assert len(ticks) == round(0.2 / scenario.robot.control_period)
+    assert np.all(ticks > 0)
+
+
+def test_benchmark_reports_every_figure(tmp_path):
+    results = run_benchmark("default", duration=0.3)
+    for key in KEYS:
+        assert np.isfinite(results[key]) and results[key] >= 0, key
+    path = write_json(results, tmp_path / "bench.json")
+    assert json.loads(path.read_text())["controller_tick_us_median"] == results["controller_tick_us_median"]
