@@ -21,6 +21,24 @@ def test_ports():
     assert gate.GetInputPort("V_in").size() == 6
     assert gate.GetInputPort("pedal").size() == 1
     assert gate.GetOutputPort("V_in_gated").size() == 6
+    assert gate.GetOutputPort("enabled").size() == 1
+
+
+def enabled(pedal, V_in=V_IN):
+    gate = PedalGate()
+    context = gate.CreateDefaultContext()
+    gate.GetInputPort("V_in").FixValue(context, np.asarray(V_in, dtype=float))
+    gate.GetInputPort("pedal").FixValue(context, np.array([pedal], dtype=float))
+    return gate.GetOutputPort("enabled").Eval(context)[0]
+
+
+def test_enabled_is_one_exactly_when_pressed():
+    assert enabled(1.0) == 1.0
+
+
+@pytest.mark.parametrize("pedal", [0.0, 0.5, 0.999, 2.0, float("nan")])
+def test_enabled_is_zero_when_released(pedal):
+    assert enabled(pedal) == 0.0
 
 
 def test_passes_exactly_when_pressed():

@@ -29,11 +29,12 @@ def twist(w=(0, 0, 0), v=(0, 0, 0)):
     return np.concatenate([np.asarray(w, float), np.asarray(v, float)])
 
 
-def run(mapper, V_in, X_WF, p_W_rcm, context=None):
+def run(mapper, V_in, X_WF, p_W_rcm, context=None, enabled=1.0):
     """Fixes the inputs and the nominal RCM point; returns all four outputs."""
     context = context or mapper.CreateDefaultContext()
     mapper.GetInputPort("V_in").FixValue(context, np.asarray(V_in, float))
     mapper.GetInputPort("X_WF").FixValue(context, X_WF)
+    mapper.GetInputPort("enabled").FixValue(context, np.array([enabled]))
     mapper.set_nominal_rcm(context, p_W_rcm)
     V = np.array(mapper.GetOutputPort("V_WC_C").Eval(context))
     return dict(w=V[:3], v=V[3:], X_WC=mapper.GetOutputPort("X_WC").Eval(context),
@@ -145,6 +146,27 @@ def test_drift_with_k_zero_is_not_corrected():
     assert out["rcm_error"] == pytest.approx(math.sqrt(5e-6), abs=1e-15)
 
 
+@pytest.mark.parametrize("enabled", [0.0, 0.5, float("nan")])
+def test_disabled_outputs_zero_twist_even_with_drift(enabled):
+    # Pedals released: neither the hand twist nor the drift correction (which alone would
+    # give v = (0, 0.02, -0.04), see above) moves the robot; the geometry is still reported.
+    out = run(make_mapper(k=20.0), twist(w=(0.2, 0, 0), v=(0.01, 0.01, 0.01)), TIP,
+              [0.0, 0.001, -0.002], enabled=enabled)
+    np.testing.assert_array_equal(out["w"], np.zeros(3))
+    np.testing.assert_array_equal(out["v"], np.zeros(3))
+    assert out["rcm_error"] == pytest.approx(math.sqrt(5e-6), abs=1e-15)
+    np.testing.assert_allclose(out["X_WC"].translation(), [0, 0, 0], atol=1e-15)
+
+
+def test_enable_toggles_in_the_same_context():
+    mapper = make_mapper(k=20.0)
+    context = mapper.CreateDefaultContext()
+    p_rcm = [0.0, 0.001, -0.002]
+    for enabled, expected_v in ((1.0, [0, 0.02, -0.04]), (0.0, [0, 0, 0]), (1.0, [0, 0.02, -0.04])):
+        out = run(mapper, twist(), TIP, p_rcm, context, enabled=enabled)
+        np.testing.assert_allclose(out["v"], expected_v, atol=1e-15)
+
+
 def test_lever_follows_the_geometry():
     # Tip at (0.15, 0, 0): l = 0.15; v_in = (0, 0.01, 0.02)
     # -> w_F = (0, -0.02/0.15, 0.01/0.15) = (0, -0.13333.., 0.06666..)
@@ -193,6 +215,7 @@ def test_initialization_latches_rcm_behind_the_tip():
     context = mapper.CreateDefaultContext()
     mapper.GetInputPort("X_WF").FixValue(context, RigidTransform(R_WF, p_WF))
     mapper.GetInputPort("V_in").FixValue(context, np.zeros(6))
+    mapper.GetInputPort("enabled").FixValue(context, np.array([1.0]))
     mapper.ExecuteInitializationEvents(context)
     expected = p_WF - 0.13 * R_WF.matrix()[:, 0]
     np.testing.assert_allclose(mapper.nominal_rcm(context), expected, atol=1e-15)
@@ -332,6 +355,7 @@ def test_constructor_accepts_k_zero():
 def test_ports():
     mapper = make_mapper()
     assert mapper.GetInputPort("V_in").size() == 6
+    assert mapper.GetInputPort("enabled").size() == 1
     assert mapper.GetOutputPort("V_WC_C").size() == 6
     assert mapper.GetOutputPort("p_W_rcm").size() == 3
     assert mapper.GetOutputPort("rcm_error").size() == 1

@@ -59,15 +59,25 @@ def load_haptic_csv(path: str | Path) -> HapticScript:
         raise HapticScriptError(f"{path}: empty file; expected the header {','.join(HAPTIC_CSV_COLUMNS)}")
     header = tuple(h.strip() for h in rows[0])
     if header != HAPTIC_CSV_COLUMNS:
+        wrong = next((i for i, (a, b) in enumerate(zip(header, HAPTIC_CSV_COLUMNS)) if a != b),
+                     min(len(header), len(HAPTIC_CSV_COLUMNS)))
+        found = repr(header[wrong]) if wrong < len(header) else "nothing"
+        expected = repr(HAPTIC_CSV_COLUMNS[wrong]) if wrong < len(HAPTIC_CSV_COLUMNS) else "no more columns"
         raise HapticScriptError(
-            f"{path}, row 1: header is {','.join(header)!r}; expected {','.join(HAPTIC_CSV_COLUMNS)!r}")
+            f"{path}, row 1, column {wrong + 1}: header has {found} where {expected} belongs; "
+            f"expected {','.join(HAPTIC_CSV_COLUMNS)!r}")
     data = []
     for row_number, row in enumerate(rows[1:], start=2):
         if not row or all(not cell.strip() for cell in row):
             continue
-        if len(row) != len(HAPTIC_CSV_COLUMNS):
+        if len(row) < len(HAPTIC_CSV_COLUMNS):
             raise HapticScriptError(
-                f"{path}, row {row_number}: {len(row)} values; expected {len(HAPTIC_CSV_COLUMNS)}")
+                f"{path}, row {row_number}, column {HAPTIC_CSV_COLUMNS[len(row)]!r}: missing "
+                f"({len(row)} values; expected {len(HAPTIC_CSV_COLUMNS)})")
+        if len(row) > len(HAPTIC_CSV_COLUMNS):
+            raise HapticScriptError(
+                f"{path}, row {row_number}: {len(row)} values; expected {len(HAPTIC_CSV_COLUMNS)} "
+                f"(extra values after column 'pedal')")
         values = []
         for column, cell in zip(HAPTIC_CSV_COLUMNS, row):
             try:
