@@ -9,6 +9,7 @@ it allows, before anything is built or moves.
 """
 
 
+import collections.abc
 import dataclasses as dc
 import math
 import typing
@@ -16,10 +17,16 @@ from pathlib import Path
 
 import yaml
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.lcm import DrakeLcmParams
+
+from uadt_drake.panda_lcm import LcmPanda
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 SCENARIOS_FILE = PACKAGE_DIR / "scenarios.yaml"
 MODELS_DIR = PACKAGE_DIR.parent / "models"
+
+
+DEFAULT_HARDWARE_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
 
 class ScenarioError(ValueError):
@@ -139,9 +146,13 @@ class Scenario:
     """Sampling period of the session log (s); at most 0.01 (100 Hz)."""
     directives: str = "package://uadt_drake_models/teleop.dmd.yaml"
     """Model directives of the scene (robot, end-effector, laryngoscope, phantom)."""
+    lcm_buses: typing.Mapping[str, DrakeLcmParams] = dc.field(default_factory=dict)
+    """LCM buses by name. Empty: one bus "default", in-process (memq://) when every device
+    is simulated, UDP multicast with ttl=0 (nothing leaves this host) when any device talks
+    LCM. Set it to reach another host."""
     haptic: typing.Union[ScriptedHaptic, ZeroHaptic] = dc.field(default_factory=ScriptedHaptic)
     pedals: typing.Union[ScriptedPedals, ConstantPedals] = dc.field(default_factory=ScriptedPedals)
-    panda: SimPanda = dc.field(default_factory=SimPanda)
+    panda: typing.Union[SimPanda, LcmPanda] = dc.field(default_factory=SimPanda)
     gripper_drive: SimGripper = dc.field(default_factory=SimGripper)
     mapping: Mapping = dc.field(default_factory=Mapping)
     robot: Robot = dc.field(default_factory=Robot)
@@ -149,6 +160,17 @@ class Scenario:
     initial_posture: InitialPosture = dc.field(default_factory=InitialPosture)
     base_dir: str = ""
     """Folder that relative file names in this scenario are taken from (set by the loader)."""
+
+    def uses_lcm(self) -> bool:
+        return any(type(device).__name__.startswith("Lcm")
+                   for device in (self.haptic, self.pedals, self.panda))
+
+    def lcm_bus_params(self) -> dict:
+        """The LCM buses to create (name -> DrakeLcmParams), defaults filled in."""
+        if self.lcm_buses:
+            return dict(self.lcm_buses)
+        url = DEFAULT_HARDWARE_LCM_URL if self.uses_lcm() else "memq://"
+        return {"default": DrakeLcmParams(lcm_url=url)}
 
     def resolve(self, filename: str) -> Path:
         path = Path(filename)
@@ -222,6 +244,24 @@ def _check(value, tp, path: str, where: str) -> None:
         non_none = [o for o in options if o is not type(None)]
         _check(value, non_none[0], path, where)
         return
+    if origin in (dict, typing.Mapping, collections.abc.Mapping):
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: field '{path}' must be a mapping of names to settings")
+        for key, sub in value.items():
+            if not isinstance(key, str):
+                raise ScenarioError(f"{where}: field '{path}' has a non-string key {key!r}")
+            _check(sub, typing.get_args(tp)[1], f"{path}.{key}", where)
+        return
+    if hasattr(tp, "__fields__") and not dc.is_dataclass(tp):   # Drake's bound config structs
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: field '{path}' must be a mapping of {tp.__name__}'s fields")
+        fields = {f.name: f.type for f in tp.__fields__}
+        for key, sub in value.items():
+            if key not in fields:
+                raise ScenarioError(
+                    f"{where}: unknown field '{path}.{key}'; {tp.__name__} has: {', '.join(fields)}")
+            _check(sub, fields[key], f"{path}.{key}", where)
+        return
     if dc.is_dataclass(tp):
         if value is None:
             value = {}
@@ -285,6 +325,14 @@ def _check_cross_fields(s: Scenario, where: str) -> None:
     if isinstance(s.pedals, ScriptedPedals) and not isinstance(s.haptic, ScriptedHaptic):
         raise ScenarioError(f"{where}: field 'pedals' is !ScriptedPedals, which reads the scripted haptic "
                             "file, but 'haptic' is not !ScriptedHaptic; use !ConstantPedals")
+    for device in (s.haptic, s.pedals, s.panda):
+        bus = getattr(device, "lcm_bus", None)
+        if bus is not None and s.lcm_buses and bus not in s.lcm_buses:
+            raise ScenarioError(f"{where}: LCM bus {bus!r} is not in 'lcm_buses' (has: {', '.join(s.lcm_buses)})")
+    for name, params in s.lcm_bus_params().items():
+        if not params.lcm_url.startswith(("udpm://", "memq://", "file://", "tcpq://")):
+            raise ScenarioError(f"{where}: field 'lcm_buses.{name}.lcm_url' is {params.lcm_url!r}; "
+                                "allowed: udpm://, memq://, file:// or tcpq:// URLs")
     if isinstance(s.haptic, ScriptedHaptic) and not s.resolve(s.haptic.file).is_file():
         raise ScenarioError(f"{where}: field 'haptic.file': {s.resolve(s.haptic.file)} does not exist")
 

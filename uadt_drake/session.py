@@ -99,13 +99,13 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
         "gripper_opening": data["gripper_opening"][:, 0],
         "gripper_cmd": data["gripper_cmd"][:, 0],
         "jaw": data["jaw"][:, 0],
-        "jaw_torque": data["jaw_torque"][:, 0],
+        "jaw_torque": data["jaw_torque"][:, 0] if "jaw_torque" in data else np.full(len(t), np.nan),
         "alpha_t": np.float64(teleop.scenario.mapping.alpha_t),
         "alpha_r": np.float64(teleop.scenario.mapping.alpha_r),
         "k": np.float64(teleop.scenario.mapping.k),
         "R_W_in": teleop.controller.R_W_in.copy(),
         "R_WC": teleop.controller.rcm_mapper.R_WC.copy(),
-        "q0": teleop.q0.copy(),
+        "q0": (teleop.q0 if teleop.q0 is not None else q[0]).copy(),
         "twist_layout": np.array(TWIST_LAYOUT),
     }
 
@@ -125,7 +125,7 @@ def summarize(log: dict, wall_time: float) -> dict:
         "rcm_error_rms_mm": 1e3 * float(np.sqrt(np.mean(e ** 2))),
         "rcm_error_max_mm": 1e3 * float(np.max(e)),
         "jaw_range_rad": [float(np.min(log["jaw"])), float(np.max(log["jaw"]))],
-        "jaw_torque_max_Nm": float(np.max(np.abs(log["jaw_torque"]))),
+        "jaw_torque_max_Nm": float(np.nanmax(np.abs(log["jaw_torque"]))) if np.isfinite(log["jaw_torque"]).any() else float("nan"),
         "diff_ik_limited_samples": int(np.sum(log["diff_ik_status"] != 0)),
     }
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
@@ -193,3 +194,29 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     diagram = builder.Build()
     diagram.set_name("station")
     return SimulatedStation(diagram, plant, scene_graph, panda, jaw_joint)
+
+
+def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
+    """The real patient side behind the simulated station's port names: the Panda over LCM
+    (``LcmPanda``) and the jaw drive. ``lcm_buses`` is the LcmBuses of the top builder."""
+    from uadt_drake.panda_lcm import add_lcm_panda
+
+    builder = DiagramBuilder()
+    lcm = lcm_buses.Find("panda", scenario.panda.lcm_bus)
+    v_in, q_out, v_out = add_lcm_panda(builder, lcm, scenario.panda, command_period=scenario.robot.control_period)
+    builder.ExportInput(v_in, "panda.velocity_commanded")
+    builder.ExportOutput(q_out, "panda.position_measured")
+    builder.ExportOutput(v_out, "panda.velocity_estimated")
+    jaw_in, jaw_out = add_jaw_drive(builder, scenario)
+    builder.ExportInput(jaw_in, "gripper.position_commanded")
+    builder.ExportOutput(jaw_out, "gripper.position_measured")
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return SimpleNamespace(diagram=diagram, plant=None)
+
+
+def add_jaw_drive(builder: DiagramBuilder, scenario: Scenario):
+    """The jaw drive of a station without a simulated plant: (set-point input, measured
+    output). A simulated drive here is ideal (the jaw is where it was told to be)."""
+    jaw = builder.AddNamedSystem("gripper.ideal_drive", PassThrough(1))
+    return jaw.get_input_port(), jaw.get_output_port()

@@ -22,10 +22,12 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
-from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals,
+from pydrake.systems.lcm import ApplyLcmBusConfig
+
+from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimPanda,
                                  ZeroHaptic)
-from uadt_drake.station import (EE_FRAME, TIP_FRAME, make_controller_plant, make_simulated_station,
-                                panda_limits, scene_pose, solve_initial_posture)
+from uadt_drake.station import (EE_FRAME, TIP_FRAME, make_controller_plant, make_hardware_station,
+                                make_simulated_station, panda_limits, scene_pose, solve_initial_posture)
 from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
 from uadt_drake.systems.ee_twist_transform import EeTwistTransform
 from uadt_drake.systems.gripper_controller import GripperController
@@ -72,10 +74,10 @@ class TeleopDiagram:
     scenario: Scenario
     controller: TeleopController
     station: object
-    plant: MultibodyPlant
+    plant: MultibodyPlant | None
     controller_plant: MultibodyPlant
-    q0: np.ndarray
-    p_W_rcm: np.ndarray
+    q0: np.ndarray | None
+    p_W_rcm: np.ndarray | None
     loggers: dict
     meshcat: Meshcat | None
 
@@ -102,7 +104,7 @@ def make_pedal_source(scenario: Scenario):
 
 
 def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
-                          controller_plant: MultibodyPlant) -> TeleopController:
+                          controller_plant: MultibodyPlant, lcm_buses=None) -> TeleopController:
     """Adds and wires the controller chain: haptic and pedal sources, gate, RCM mapper, EE
     twist transform, differential IK and gripper controller. Its open inputs are
     ``tool_kinematics.q`` and ``cartesian_velocity_controller.q`` (measured joints)."""
@@ -148,12 +150,15 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     """The whole teleoperation system on the simulated station, in one Diagram."""
     builder = DiagramBuilder()
     controller_plant = make_controller_plant()
-    X_W_entrance = scene_pose(scenario.directives, "entrance")
-    q0 = solve_initial_posture(controller_plant, X_W_entrance, scenario)
-
-    station = make_simulated_station(scenario, q0, controller_plant)
+    lcm_buses = ApplyLcmBusConfig(scenario.lcm_bus_params(), builder) if scenario.uses_lcm() else None
+    if isinstance(scenario.panda, SimPanda):
+        q0 = solve_initial_posture(controller_plant, scene_pose(scenario.directives, "entrance"), scenario)
+        station = make_simulated_station(scenario, q0, controller_plant)
+    else:
+        q0 = None  # the real robot is where it is; the mapper latches the RCM from its pose
+        station = make_hardware_station(scenario, lcm_buses)
     builder.AddSystem(station.diagram)
-    controller = add_teleop_controller(builder, scenario, controller_plant)
+    controller = add_teleop_controller(builder, scenario, controller_plant, lcm_buses)
 
     q_measured = station.diagram.GetOutputPort("panda.position_measured")
     builder.Connect(q_measured, controller.tool_kinematics.GetInputPort("q"))
@@ -166,13 +171,16 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     loggers = {}
     if log:
         for name, (system_name, port_name) in LOGGED_PORTS.items():
-            port = builder.GetSubsystemByName(system_name).GetOutputPort(port_name)
+            system = builder.GetSubsystemByName(system_name)
+            if not system.HasOutputPort(port_name):
+                continue  # e.g. the jaw torque, which only a simulated drive reports
+            port = system.GetOutputPort(port_name)
             loggers[name] = LogVectorOutput(port, builder, scenario.log_period)
             loggers[name].set_name(f"log.{name}")
 
-    p_W_rcm = controller.rcm_mapper.nominal_rcm_from_tip(
+    p_W_rcm = None if q0 is None else controller.rcm_mapper.nominal_rcm_from_tip(
         controller_plant.GetFrameByName(TIP_FRAME).CalcPoseInWorld(_context_at(controller_plant, q0)))
-    if meshcat is not None:
+    if meshcat is not None and station.plant is not None:
         MeshcatVisualizer.AddToBuilder(builder, station.diagram.GetOutputPort("query_object"), meshcat,
                                        MeshcatVisualizerParams(role=Role.kIllustration))
         meshcat.SetObject("rcm/nominal_point", Sphere(0.003), Rgba(1.0, 0.1, 0.1, 1.0))

@@ -1,0 +1,179 @@
+"""`uadt-drake run` and `uadt-drake panda-sim-driver`: the Diagram on real (or stand-in) devices.
+
+``run`` checks every configured device and prints one line each (found / missing / wrong
+mode) before anything may move; it refuses to start when a device is not right. It then runs
+the Diagram in real time. Ctrl-C, or any device error, ends the run the same way: the arm is
+sent zero joint velocity, the jaw holds where it is, and every port is closed.
+"""
+
+import math
+import signal
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from uadt_drake.panda_lcm import LcmPanda, build_panda_sim_driver, check_panda, zero_velocity_command
+from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
+                                 SimPanda, ZeroHaptic)
+
+
+def device_checks(scenario: Scenario) -> list[tuple[bool, str]]:
+    """(ok, line) for every configured device, in the order haptic, pedals, panda, gripper."""
+    buses = scenario.lcm_bus_params()
+    lines = []
+    haptic = scenario.haptic
+    if isinstance(haptic, ScriptedHaptic):
+        lines.append((True, f"haptic: scripted ({scenario.resolve(haptic.file)})"))
+    elif isinstance(haptic, ZeroHaptic):
+        lines.append((True, "haptic: held still (zero twist)"))
+    else:
+        lines.append(_driver_check(haptic, buses))
+    pedals = scenario.pedals
+    if isinstance(pedals, ScriptedPedals):
+        lines.append((True, "pedals: scripted (the haptic file's pedal column)"))
+    elif isinstance(pedals, ConstantPedals):
+        lines.append((True, f"pedals: constant ({'pressed' if pedals.pressed else 'released'})"))
+    else:
+        lines.append(_driver_check(pedals, buses))
+    panda = scenario.panda
+    if isinstance(panda, SimPanda):
+        lines.append((True, "panda: simulated"))
+    else:
+        lines.append(check_panda(buses[panda.lcm_bus].lcm_url, panda))
+    drive = scenario.gripper_drive
+    if isinstance(drive, SimGripper):
+        lines.append((True, "gripper: simulated"))
+    else:
+        lines.append(_driver_check(drive, buses))
+    return lines
+
+
+def _driver_check(config, buses) -> tuple[bool, str]:
+    """Devices whose driver module provides ``check`` (pedals, EPOS4, Omega.7, LCM sources)."""
+    check = getattr(config, "check", None)
+    if check is None:
+        return False, f"{type(config).__name__}: no start-up check available"
+    try:
+        return check(buses)
+    except Exception as e:  # a check must report, never crash the start-up
+        return False, f"{type(config).__name__}: check failed ({e})"
+
+
+def _closeables(diagram):
+    return [system for system in diagram.GetSystems() if callable(getattr(system, "close", None))]
+
+
+def shutdown(scenario: Scenario, teleop) -> list[str]:
+    """Zero joint velocity to the arm, the jaw held, ports closed. Returns what was done."""
+    done = []
+    if isinstance(scenario.panda, LcmPanda):
+        import lcm as lcm_module
+
+        url = scenario.lcm_bus_params()[scenario.panda.lcm_bus].lcm_url
+        bus = lcm_module.LCM(url)
+        for _ in range(5):  # more than one, in case one datagram is lost
+            bus.publish(scenario.panda.command_channel,
+                        zero_velocity_command(int(time.time() * 1e6)).encode())
+            time.sleep(0.002)
+        done.append(f"panda: zero velocity sent on {scenario.panda.command_channel}")
+    for system in _closeables(teleop.diagram):
+        system.close()
+        done.append(f"{system.get_name()}: closed")
+    return done
+
+
+def device_fault(teleop, context) -> str | None:
+    """A fault that must end the run, from the drivers' status ports (None if all is well)."""
+    for system in teleop.diagram.GetSystems():
+        fault = getattr(system, "fault_message", None)
+        if callable(fault):
+            message = fault(system.GetMyContextFromRoot(context))
+            if message:
+                return f"{system.get_name()}: {message}"
+    return None
+
+
+def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print) -> int:
+    """The hardware run; returns the process exit code."""
+    from uadt_drake.session import collect_log, save_log, summarize
+    from uadt_drake.teleop import build_teleop_diagram
+
+    checks = device_checks(scenario)
+    for _, line in checks:
+        out(line)
+    if not all(ok for ok, _ in checks):
+        out("not starting: fix the devices above (nothing was moved)")
+        return 2
+
+    teleop = build_teleop_diagram(scenario)
+    simulator = Simulator(teleop.diagram)
+    simulator.set_target_realtime_rate(1.0)
+    faults = []
+
+    def monitor(context):
+        message = device_fault(teleop, context)
+        if message:
+            faults.append(message)
+            return EventStatus.Failed(None, message)
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    end = math.inf if duration is None else duration
+    stopped_by = "end of run"
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    start = time.perf_counter()
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(end)
+    except KeyboardInterrupt:
+        stopped_by = "interrupted"
+    except RuntimeError as e:
+        stopped_by = f"device error: {faults[0] if faults else e}"
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        wall = time.perf_counter() - start
+        for line in shutdown(scenario, teleop):
+            out(line)
+    out(f"stopped: {stopped_by}")
+    if teleop.loggers and simulator.get_context().get_time() > 0:
+        log = collect_log(teleop, simulator.get_context())
+        summary = summarize(log, wall)
+        out(f"log {save_log(log, log_path)}: {summary['duration_s']:.2f} s, "
+            f"RCM error max {summary['rcm_error_max_mm']:.3f} mm")
+    return 0 if stopped_by in ("end of run", "interrupted") else 1
+
+
+def run_panda_sim_driver(scenario: Scenario, *, lcm_url: str, command_channel: str,
+                         status_channel: str, duration: float | None, expire_sec: float = 0.1,
+                         out=print) -> int:
+    """The drake-franka-driver stand-in, in real time until ``duration`` or Ctrl-C/SIGTERM."""
+    from pydrake.lcm import DrakeLcm
+
+    from uadt_drake.panda_lcm import PandaDriverError
+
+    lcm = DrakeLcm(lcm_url)
+    diagram, _ = build_panda_sim_driver(scenario, lcm, command_channel=command_channel,
+                                        status_channel=status_channel, expire_sec=expire_sec)
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(1.0)
+    simulator.Initialize()
+    out(f"panda-sim-driver: velocity mode, {command_channel} -> {status_channel} on {lcm_url}", )
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        simulator.AdvanceTo(math.inf if duration is None else duration)
+    except KeyboardInterrupt:
+        pass
+    except (PandaDriverError, RuntimeError) as e:
+        cause = e if isinstance(e, PandaDriverError) else (e.__cause__ or e)
+        out(f"panda-sim-driver: command rejected: {cause}")
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0
+
+
+__all__ = ["device_checks", "run", "run_panda_sim_driver", "shutdown", "np"]

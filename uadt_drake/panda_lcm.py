@@ -1,0 +1,236 @@
+"""The Franka Panda over LCM, the way RobotLocomotion/drake-franka-driver speaks.
+
+Two halves that meet on the channels ``PANDA_COMMAND`` (lcmt_panda_command) and
+``PANDA_STATUS`` (lcmt_panda_status), joint-velocity mode:
+
+- the patient side's hardware station (``add_lcm_panda``): pydrake's PandaCommandSender and
+  PandaStatusReceiver behind the same port names as the simulated station;
+- ``uadt-drake panda-sim-driver`` (``build_panda_sim_driver``): a stand-in for
+  drake-franka-driver that simulates the arm in Drake and answers as the driver does: it
+  publishes status at 1 kHz, runs the latest velocity command, commands zero velocity when
+  the last command is older than ``expire_sec``, and refuses (stops, exit code 1) a command
+  whose mode is not velocity or whose arrays have the wrong size.
+"""
+
+import dataclasses
+import time
+import typing
+
+import numpy as np
+from drake import lcmt_panda_command, lcmt_panda_status
+from pydrake.common.value import AbstractValue
+from pydrake.manipulation import PandaCommandSender, PandaControlMode, PandaStatusReceiver
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.systems.primitives import ConstantVectorSource
+
+NUM_JOINTS = 7
+VELOCITY_MODE = int(PandaControlMode.kVelocity)
+
+
+@dataclasses.dataclass
+class LcmPanda:
+    """The real Panda (or `uadt-drake panda-sim-driver`) over LCM in joint-velocity mode."""
+    lcm_bus: str = "default"
+    """Name of the LCM bus (a key of the scenario's ``lcm_buses``)."""
+    command_channel: str = "PANDA_COMMAND"
+    status_channel: str = "PANDA_STATUS"
+    status_timeout: float = 2.0
+    """How long start-up waits for the first status message (s)."""
+
+
+class PandaDriverError(RuntimeError):
+    """The driver refused a command (wrong mode or array size), as drake-franka-driver does."""
+
+
+def add_lcm_panda(builder: DiagramBuilder, lcm, config: LcmPanda, *, command_period: float):
+    """Adds the LCM Panda to ``builder``; returns (velocity input, position output, velocity
+    output) ports to export under the station's names."""
+    status_subscriber = builder.AddNamedSystem("panda.status_subscriber", LcmSubscriberSystem.Make(
+        channel=config.status_channel, lcm_type=lcmt_panda_status, lcm=lcm, use_cpp_serializer=True,
+        wait_for_message_on_initialization_timeout=config.status_timeout))
+    status_receiver = builder.AddNamedSystem("panda.status_receiver", PandaStatusReceiver(NUM_JOINTS))
+    builder.Connect(status_subscriber.get_output_port(), status_receiver.get_input_port())
+    command_sender = builder.AddNamedSystem(
+        "panda.command_sender", PandaCommandSender(NUM_JOINTS, PandaControlMode.kVelocity))
+    command_publisher = builder.AddNamedSystem("panda.command_publisher", LcmPublisherSystem.Make(
+        channel=config.command_channel, lcm_type=lcmt_panda_command, lcm=lcm,
+        publish_period=command_period, use_cpp_serializer=True))
+    builder.Connect(command_sender.get_output_port(), command_publisher.get_input_port())
+    return (command_sender.get_input_port(),
+            status_receiver.GetOutputPort("position_measured"),
+            status_receiver.GetOutputPort("velocity_measured"))
+
+
+def zero_velocity_command(utime: int) -> lcmt_panda_command:
+    """A joint-velocity command of all zeros (what shutdown sends)."""
+    message = lcmt_panda_command()
+    message.utime = utime
+    message.num_joint_position = 0
+    message.joint_position = []
+    message.num_joint_velocity = NUM_JOINTS
+    message.joint_velocity = [0.0] * NUM_JOINTS
+    message.num_joint_torque = 0
+    message.joint_torque = []
+    message.control_mode_expected = VELOCITY_MODE
+    return message
+
+
+def wait_for_status(lcm_url: str, channel: str, timeout: float) -> typing.Optional[lcmt_panda_status]:
+    """The first status message on ``channel`` within ``timeout`` s, or None."""
+    import lcm as lcm_module
+
+    bus = lcm_module.LCM(lcm_url)
+    received = []
+    subscription = bus.subscribe(channel, lambda _, data: received.append(lcmt_panda_status.decode(data)))
+    deadline = time.monotonic() + timeout
+    try:
+        while not received and time.monotonic() < deadline:
+            bus.handle_timeout(max(1, int(1000 * min(0.05, deadline - time.monotonic()))))
+    finally:
+        bus.unsubscribe(subscription)
+    return received[0] if received else None
+
+
+def check_panda(lcm_url: str, config: LcmPanda) -> tuple[bool, str]:
+    """One start-up line: the Panda's status is there, in velocity mode, with 7 joints."""
+    status = wait_for_status(lcm_url, config.status_channel, config.status_timeout)
+    where = f"{config.status_channel} on {lcm_url}"
+    if status is None:
+        return False, f"panda: missing (no {where} within {config.status_timeout} s)"
+    if status.num_joints != NUM_JOINTS:
+        return False, f"panda: wrong size ({status.num_joints} joints on {where}, expected {NUM_JOINTS})"
+    if not status.control_mode & VELOCITY_MODE:
+        return False, (f"panda: wrong mode (control_mode {status.control_mode} on {where}; "
+                       f"start the driver in velocity mode)")
+    return True, f"panda: found ({where}, velocity mode)"
+
+
+class FrankaDriverEmulator(LeafSystem):
+    """What drake-franka-driver does with a velocity command, for the simulated arm.
+
+    .. pydrake_system::
+
+        name: FrankaDriverEmulator
+        input_ports:
+        - lcmt_panda_command
+        output_ports:
+        - velocity
+
+    - ``lcmt_panda_command`` (abstract): the latest command message received.
+    - ``velocity`` (7): joint velocity the arm runs (rad/s): the command's, or zero when no
+      command arrived within ``expire_sec`` of wall-clock time (the driver's watchdog).
+
+    A command whose ``control_mode_expected`` is not velocity, or whose joint_velocity has
+    the wrong size, stops the simulation with PandaDriverError, as the driver throws.
+    """
+
+    def __init__(self, *, expire_sec: float = 0.1, period: float = 0.001):
+        super().__init__()
+        self._expire_sec = float(expire_sec)
+        self._message_port = self.DeclareAbstractInputPort(
+            "lcmt_panda_command", AbstractValue.Make(lcmt_panda_command()))
+        self._v_index = self.DeclareDiscreteState(NUM_JOINTS)
+        self._last_utime = None
+        self._last_arrival = -np.inf
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
+        self.DeclareStateOutputPort("velocity", self._v_index)
+
+    def _update(self, context, discrete_state):
+        message = self._message_port.Eval(context)
+        now = time.monotonic()
+        if message.utime != self._last_utime and (message.num_joint_velocity or message.control_mode_expected):
+            self._last_utime = message.utime
+            self._last_arrival = now
+            if message.control_mode_expected != VELOCITY_MODE:
+                raise PandaDriverError(
+                    f"command control_mode_expected={message.control_mode_expected}, driver is in "
+                    f"velocity mode ({VELOCITY_MODE})")
+            if message.num_joint_velocity != NUM_JOINTS or len(message.joint_velocity) != NUM_JOINTS:
+                raise PandaDriverError(
+                    f"command has {message.num_joint_velocity} joint velocities, expected {NUM_JOINTS}")
+        if now - self._last_arrival > self._expire_sec:
+            discrete_state.set_value(self._v_index, np.zeros(NUM_JOINTS))
+        else:
+            discrete_state.set_value(self._v_index, np.asarray(message.joint_velocity, dtype=float))
+        return EventStatus.Succeeded()
+
+
+def build_panda_sim_driver(scenario, lcm, *, command_channel: str = "PANDA_COMMAND",
+                           status_channel: str = "PANDA_STATUS", expire_sec: float = 0.1):
+    """The stand-in driver process's Diagram: the simulated station, commanded over LCM,
+    reporting status over LCM at 1 kHz. Returns (diagram, station)."""
+    from pydrake.systems.lcm import LcmInterfaceSystem
+
+    from uadt_drake.station import make_controller_plant, make_simulated_station, scene_pose, solve_initial_posture
+
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    controller_plant = make_controller_plant()
+    q0 = solve_initial_posture(controller_plant, scene_pose(scenario.directives, "entrance"), scenario)
+    station = make_simulated_station(scenario, q0, controller_plant)
+    builder.AddSystem(station.diagram)
+    subscriber = builder.AddNamedSystem("panda.command_subscriber", LcmSubscriberSystem.Make(
+        channel=command_channel, lcm_type=lcmt_panda_command, lcm=lcm))
+    emulator = builder.AddNamedSystem("panda.driver", FrankaDriverEmulator(
+        expire_sec=expire_sec, period=scenario.robot.control_period))
+    builder.Connect(subscriber.get_output_port(), emulator.get_input_port())
+    builder.Connect(emulator.get_output_port(), station.diagram.GetInputPort("panda.velocity_commanded"))
+    jaw_hold = builder.AddNamedSystem("gripper.hold", ConstantVectorSource(np.zeros(1)))
+    builder.Connect(jaw_hold.get_output_port(), station.diagram.GetInputPort("gripper.position_commanded"))
+
+    encoder = builder.AddNamedSystem("panda.status_encoder", PandaStatusEncoder())
+    builder.Connect(station.diagram.GetOutputPort("panda.position_measured"), encoder.GetInputPort("q"))
+    builder.Connect(station.diagram.GetOutputPort("panda.velocity_estimated"), encoder.GetInputPort("v"))
+    builder.Connect(emulator.get_output_port(), encoder.GetInputPort("v_commanded"))
+    status_publisher = builder.AddNamedSystem("panda.status_publisher", LcmPublisherSystem.Make(
+        channel=status_channel, lcm_type=lcmt_panda_status, lcm=lcm,
+        publish_period=scenario.robot.control_period))
+    builder.Connect(encoder.get_output_port(), status_publisher.get_input_port())
+    return builder.Build(), station
+
+
+class PandaStatusEncoder(LeafSystem):
+    """Encodes the simulated arm's state as drake-franka-driver's lcmt_panda_status.
+
+    .. pydrake_system::
+
+        name: PandaStatusEncoder
+        input_ports:
+        - q
+        - v
+        - v_commanded
+        output_ports:
+        - lcmt_panda_status
+
+    The message says velocity mode (control_mode = 2) and a full command success rate.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._q = self.DeclareVectorInputPort("q", NUM_JOINTS)
+        self._v = self.DeclareVectorInputPort("v", NUM_JOINTS)
+        self._v_commanded = self.DeclareVectorInputPort("v_commanded", NUM_JOINTS)
+        self.DeclareAbstractOutputPort(
+            "lcmt_panda_status", lambda: AbstractValue.Make(lcmt_panda_status()), self._calc)
+
+    def _calc(self, context, value):
+        message = lcmt_panda_status()
+        message.utime = int(context.get_time() * 1e6)
+        message.num_joints = NUM_JOINTS
+        q = list(self._q.Eval(context))
+        v = list(self._v.Eval(context))
+        zeros = [0.0] * NUM_JOINTS
+        message.joint_position = q
+        message.joint_position_desired = q
+        message.joint_velocity = v
+        message.joint_velocity_desired = list(self._v_commanded.Eval(context))
+        message.joint_acceleration_desired = zeros
+        message.joint_torque = zeros
+        message.joint_torque_desired = zeros
+        message.joint_torque_external = zeros
+        message.control_command_success_rate = 1.0
+        message.robot_mode = 0
+        message.robot_utime = message.utime
+        message.control_mode = VELOCITY_MODE
+        value.set_value(message)
