@@ -4,6 +4,8 @@
                    [--log FILE.npz] [--meshcat]
     uadt-drake diagram
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
+    uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
+    uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
 """
 
 from __future__ import annotations
@@ -71,6 +73,26 @@ def _bench(args) -> int:
     return 0
 
 
+def _run(args) -> int:
+    from uadt_drake.hardware_run import run
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None and not args.duration > 0:
+        raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
+    return run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
+
+
+def _panda_sim_driver(args) -> int:
+    from uadt_drake.hardware_run import run_panda_sim_driver
+    from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL
+
+    scenario = load_scenario(args.scenario)
+    return run_panda_sim_driver(
+        scenario, lcm_url=args.lcm_url or DEFAULT_HARDWARE_LCM_URL, command_channel=args.command_channel,
+        status_channel=args.status_channel, duration=args.duration, expire_sec=args.expire_sec,
+        out=lambda line: print(line, flush=True))
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -84,6 +106,21 @@ def make_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=_sim)
     diagram = sub.add_parser("diagram", help="write diagrams/teleop.dot and diagrams/teleop.svg")
     diagram.set_defaults(func=_diagram)
+    run = sub.add_parser("run", help="run the Diagram on the scenario's devices, in real time")
+    run.add_argument("--scenario", required=True, help="a hardware scenario: NAME, FILE.yaml or FILE.yaml:NAME")
+    run.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
+    run.add_argument("--log", default="out/run.npz", help="session log (.npz)")
+    run.set_defaults(func=_run)
+    driver = sub.add_parser("panda-sim-driver",
+                            help="a simulated Panda answering on LCM as drake-franka-driver does")
+    driver.add_argument("--scenario", default="default", help="scene and starting posture")
+    driver.add_argument("--lcm-url", help="LCM URL (default: UDP multicast, ttl=0)")
+    driver.add_argument("--command-channel", default="PANDA_COMMAND")
+    driver.add_argument("--status-channel", default="PANDA_STATUS")
+    driver.add_argument("--expire-sec", type=float, default=0.1,
+                        help="a command older than this gives zero velocity (s)")
+    driver.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
+    driver.set_defaults(func=_panda_sim_driver)
     bench = sub.add_parser("bench", help="controller tick time, real-time factors, RCM error")
     bench.add_argument("--scenario", default="default")
     bench.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")

@@ -141,7 +141,7 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print)
     if teleop.loggers and simulator.get_context().get_time() > 0:
         log = collect_log(teleop, simulator.get_context())
         summary = summarize(log, wall)
-        out(f"log {save_log(log, log_path)}: {summary['duration_s']:.2f} s, "
+        out(f"log {save_log(log, log_path)}: {summary['duration_s']:.2f} s at {summary['realtime_factor']:.2f}x real time, "
             f"RCM error max {summary['rcm_error_max_mm']:.3f} mm")
     return 0 if stopped_by in ("end of run", "interrupted") else 1
 

@@ -1,0 +1,176 @@
+"""The Panda over real UDP-multicast LCM on loopback, against `uadt-drake panda-sim-driver`
+running in a second process (the stand-in for drake-franka-driver)."""
+
+import subprocess
+import sys
+import time
+import uuid
+
+import lcm
+import numpy as np
+import pytest
+from drake import lcmt_panda_command, lcmt_panda_status
+
+from uadt_drake.hardware_run import run
+from uadt_drake.panda_lcm import LcmPanda, check_panda, zero_velocity_command
+from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL, ScriptedHaptic, load_scenario
+from uadt_drake.session import simulate
+from uadt_drake.teleop import build_teleop_diagram
+
+URL = DEFAULT_HARDWARE_LCM_URL
+
+
+def wait_until(predicate, timeout, bus=None):
+    """Polls ``predicate`` (handling LCM traffic on ``bus``) until true or ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if bus is not None:
+            bus.handle_timeout(5)
+        else:
+            time.sleep(0.005)
+        if predicate():
+            return True
+    return predicate()
+
+
+@pytest.fixture
+def channels():
+    tag = uuid.uuid4().hex[:8]
+    return f"TEST_PANDA_COMMAND_{tag}", f"TEST_PANDA_STATUS_{tag}"
+
+
+@pytest.fixture
+def sim_driver(channels):
+    command, status = channels
+    process = subprocess.Popen(
+        [sys.executable, "-m", "uadt_drake.cli", "panda-sim-driver", "--lcm-url", URL,
+         "--command-channel", command, "--status-channel", status, "--duration", "60"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    yield process
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+
+
+class StatusListener:
+    def __init__(self, bus, channel):
+        self.messages = []
+        bus.subscribe(channel, lambda _, data: self.messages.append(lcmt_panda_status.decode(data)))
+
+
+def velocity_command(v, mode=2, n=7):
+    message = zero_velocity_command(int(time.time() * 1e6))
+    message.num_joint_velocity = n
+    message.joint_velocity = list(v)[:n]
+    message.control_mode_expected = mode
+    return message
+
+
+def test_sim_driver_reports_status_runs_commands_and_expires_them(sim_driver, channels):
+    command, status = channels
+    bus = lcm.LCM(URL)
+    listener = StatusListener(bus, status)
+    assert wait_until(lambda: listener.messages, 30, bus), "no status from the driver"
+    first = listener.messages[-1]
+    assert first.num_joints == 7 and first.control_mode == 2
+    v = [0, 0, 0, 0, 0, 0, 0.2]
+    sent_until = time.monotonic() + 0.3
+    while time.monotonic() < sent_until:               # stream commands at ~200 Hz
+        bus.publish(command, velocity_command(v).encode())
+        bus.handle_timeout(5)
+    moving = listener.messages[-1]
+    assert moving.joint_velocity_desired[6] == pytest.approx(0.2)
+    assert moving.joint_position[6] - first.joint_position[6] > 0.03
+    # No command for longer than expire_sec (0.1 s): the driver commands zero velocity.
+    assert wait_until(lambda: listener.messages[-1].joint_velocity_desired[6] == 0.0, 2.0, bus)
+    held = listener.messages[-1].joint_position[6]
+    assert wait_until(lambda: len(listener.messages) > 200, 2.0, bus)
+    assert listener.messages[-1].joint_position[6] == pytest.approx(held, abs=1e-3)
+
+
+@pytest.mark.parametrize("bad", [dict(mode=1), dict(n=6)])
+def test_sim_driver_rejects_a_wrong_mode_or_array_size(sim_driver, channels, bad):
+    command, status = channels
+    bus = lcm.LCM(URL)
+    listener = StatusListener(bus, status)
+    assert wait_until(lambda: listener.messages, 30, bus)
+    bus.publish(command, velocity_command([0.0] * 7, **bad).encode())
+    assert wait_until(lambda: sim_driver.poll() is not None, 10)
+    assert sim_driver.returncode == 1
+    assert "command rejected" in sim_driver.stdout.read()
+
+
+def test_start_up_check_says_missing_and_run_refuses_to_move(channels, tmp_path):
+    command, status = channels
+    ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=0.3))
+    assert not ok and line.startswith("panda: missing")
+    scenario = load_scenario("default")
+    scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=0.3)
+    bus = lcm.LCM(URL)
+    commands = []
+    bus.subscribe(command, lambda _, data: commands.append(data))
+    lines = []
+    assert run(scenario, duration=1.0, log_path=str(tmp_path / "log.npz"), out=lines.append) == 2
+    assert any(line.startswith("panda: missing") for line in lines)
+    assert "not starting" in lines[-1]
+    bus.handle_timeout(50)
+    assert commands == []
+
+
+def test_start_up_check_says_wrong_mode(channels):
+    command, status = channels
+    bus = lcm.LCM(URL)
+    message = lcmt_panda_status()
+    message.num_joints = 7
+    for name in ("joint_position", "joint_position_desired", "joint_velocity", "joint_velocity_desired",
+                 "joint_acceleration_desired", "joint_torque", "joint_torque_desired", "joint_torque_external"):
+        setattr(message, name, [0.0] * 7)
+    message.control_mode = 1   # position mode
+
+    import threading
+    stop = threading.Event()
+    publisher = threading.Thread(target=lambda: [bus.publish(status, message.encode()) or time.sleep(0.01)
+                                                 for _ in iter(lambda: stop.is_set(), True)], daemon=True)
+    publisher.start()
+    try:
+        ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=2.0))
+    finally:
+        stop.set()
+        publisher.join(2)
+    assert not ok and line.startswith("panda: wrong mode")
+
+
+def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, channels, tmp_path):
+    """The whole hardware path on one machine: the Diagram in this process, the arm in the
+    sim driver's; the tool must move as in the pure simulation (stated tolerance: 1 mm at
+    any instant on a 6 mm pivot, 0.5 mm at the end; RCM error within 0.1 mm)."""
+    command, status = channels
+    duration = 3.5
+    scenario = load_scenario("default")
+    scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0)
+    bus = lcm.LCM(URL)
+    commands = []
+    bus.subscribe(command, lambda _, data: commands.append(lcmt_panda_command.decode(data)))
+    lines = []
+    code = run(scenario, duration=duration, log_path=str(tmp_path / "hw.npz"), out=lines.append)
+    assert code == 0, lines
+    assert any(line.startswith("panda: found") for line in lines)
+    assert any("zero velocity sent" in line for line in lines)
+    hardware = dict(np.load(tmp_path / "hw.npz"))
+
+    reference_scenario = load_scenario("default")
+    reference_scenario.duration = duration
+    reference = simulate(build_teleop_diagram(reference_scenario)).log
+    t = hardware["t"]
+    p_reference = np.array([np.interp(t, reference["t"], reference["p_WF"][:, i]) for i in range(3)]).T
+    deviation = np.linalg.norm(hardware["p_WF"] - p_reference, axis=1)
+    assert np.linalg.norm(reference["p_WF"][-1] - reference["p_WF"][0]) > 2e-3   # it did move
+    assert deviation.max() < 1.0e-3
+    assert deviation[-1] < 0.5e-3
+    assert hardware["rcm_error"].max() < 0.1e-3
+    # Shutdown left a zero-velocity command as the last word on the channel.
+    wait_until(lambda: False, 0.2, bus)
+    assert commands and np.all(np.array(commands[-1].joint_velocity) == 0.0)
