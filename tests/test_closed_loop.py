@@ -114,7 +114,8 @@ def test_gripper_opens_and_closes_the_jaw(session_scenario):
     assert log["jaw"][-1] == pytest.approx(0.0, abs=0.01)
     assert np.abs(log["jaw_torque"]).max() <= scenario.gripper.max_motor_torque
     # The jaw follows its set-point (the motor's position loop), it does not jump.
-    assert np.abs(np.diff(log["gripper_cmd"])).max() <= scenario.gripper.max_jaw_speed * 0.005 + 1e-9
+    step = scenario.gripper.max_jaw_speed * max(scenario.gripper.update_period, scenario.log_period)
+    assert np.abs(np.diff(log["gripper_cmd"])).max() <= step + 1e-9
 
 
 @pytest.mark.parametrize("k, decays", [(20.0, True), (0.0, False)])

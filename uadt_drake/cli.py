@@ -6,6 +6,7 @@
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
+    uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
 from __future__ import annotations
@@ -121,6 +122,10 @@ def make_parser() -> argparse.ArgumentParser:
                         help="a command older than this gives zero velocity (s)")
     driver.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
     driver.set_defaults(func=_panda_sim_driver)
+    bridge = sub.add_parser("surgeon-bridge", add_help=False,
+                            help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
+                                 "(uadt-drake surgeon-bridge --help)")
+    bridge.set_defaults(func=None)  # main() hands its arguments to uadt_drake.surgeon_bridge
     bench = sub.add_parser("bench", help="controller tick time, real-time factors, RCM error")
     bench.add_argument("--scenario", default="default")
     bench.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
@@ -130,6 +135,11 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["surgeon-bridge"]:
+        from uadt_drake.surgeon_bridge import main as surgeon_bridge_main
+
+        return surgeon_bridge_main(argv[1:])
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)

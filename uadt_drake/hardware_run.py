@@ -50,15 +50,42 @@ def device_checks(scenario: Scenario) -> list[tuple[bool, str]]:
     return lines
 
 
-def _driver_check(config, buses) -> tuple[bool, str]:
-    """Devices whose driver module provides ``check`` (pedals, EPOS4, Omega.7, LCM sources)."""
-    check = getattr(config, "check", None)
-    if check is None:
-        return False, f"{type(config).__name__}: no start-up check available"
+def _lcm_message_arrives(url: str, channel: str, timeout: float) -> bool:
+    import lcm as lcm_module
+
+    bus = lcm_module.LCM(url)
+    received = []
+    subscription = bus.subscribe(channel, lambda *_: received.append(True))
+    deadline = time.monotonic() + timeout
     try:
-        return check(buses)
+        while not received and time.monotonic() < deadline:
+            bus.handle_timeout(20)
+    finally:
+        bus.unsubscribe(subscription)
+    return bool(received)
+
+
+def _driver_check(config, buses) -> tuple[bool, str]:
+    """The start-up line of a device that a driver talks to."""
+    from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
+    from uadt_drake.scenario import Omega7
+
+    role = "haptic" if isinstance(config, (LcmHaptic, Omega7)) else (
+        "pedals" if isinstance(config, LcmPedals) else "gripper")
+    try:
+        if isinstance(config, (LcmHaptic, LcmPedals)):
+            url = buses[config.lcm_bus].lcm_url
+            if _lcm_message_arrives(url, config.channel, timeout=1.0):
+                return True, f"{role}: found ({config.channel} on {url})"
+            return False, f"{role}: missing (no {config.channel} on {url} within 1 s; is the surgeon bridge running?)"
+        if isinstance(config, Omega7):
+            from uadt_drake.drivers.omega import check
+
+            return check(config)
+        check = getattr(__import__(type(config).__module__, fromlist=["check"]), "check")
+        return check(config)
     except Exception as e:  # a check must report, never crash the start-up
-        return False, f"{type(config).__name__}: check failed ({e})"
+        return False, f"{role}: check failed ({type(e).__name__}: {e})"
 
 
 def _closeables(diagram):

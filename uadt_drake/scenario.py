@@ -19,6 +19,9 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.lcm import DrakeLcmParams
 
+from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
+from uadt_drake.drivers.omega import OmegaConfig
+from uadt_drake.drivers.pedal_serial import SerialPedals
 from uadt_drake.panda_lcm import LcmPanda
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -47,6 +50,12 @@ class ScriptedHaptic:
 class ZeroHaptic:
     """The haptic device held still, its gripper at ``gripper_opening`` (0 closed, 1 open)."""
     gripper_opening: float = 0.0
+
+
+@dc.dataclass
+class Omega7(OmegaConfig):
+    """The Force Dimension Omega.7 on this machine, through the Force Dimension SDK
+    (optional extra: pip install forcedimension-core, and the SDK's libdrd.so)."""
 
 
 @dc.dataclass
@@ -124,6 +133,8 @@ class Gripper:
     """Largest jaw set-point speed (rad/s)."""
     max_motor_torque: float = 0.5
     """Motor torque limit (N·m); the paper's motor gives at most 0.5."""
+    update_period: float = 0.01
+    """Period of the jaw set-point (s): 100 Hz, the rate the EPOS4 takes set-points at."""
 
 
 @dc.dataclass
@@ -150,8 +161,9 @@ class Scenario:
     """LCM buses by name. Empty: one bus "default", in-process (memq://) when every device
     is simulated, UDP multicast with ttl=0 (nothing leaves this host) when any device talks
     LCM. Set it to reach another host."""
-    haptic: typing.Union[ScriptedHaptic, ZeroHaptic] = dc.field(default_factory=ScriptedHaptic)
-    pedals: typing.Union[ScriptedPedals, ConstantPedals] = dc.field(default_factory=ScriptedPedals)
+    haptic: typing.Union[ScriptedHaptic, ZeroHaptic, LcmHaptic, Omega7] = dc.field(default_factory=ScriptedHaptic)
+    pedals: typing.Union[ScriptedPedals, ConstantPedals, LcmPedals, SerialPedals] = dc.field(
+        default_factory=ScriptedPedals)
     panda: typing.Union[SimPanda, LcmPanda] = dc.field(default_factory=SimPanda)
     gripper_drive: SimGripper = dc.field(default_factory=SimGripper)
     mapping: Mapping = dc.field(default_factory=Mapping)
@@ -187,6 +199,9 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "duration": (_positive, "a duration > 0 s"),
     "log_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s (100 Hz or faster)"),
     "haptic.gripper_opening": (lambda x: 0 <= x <= 1, "an opening in [0, 1]"),
+    "haptic.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "pedals.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "haptic.gripper_source": (lambda x: x in ("gap", "angle"), "'gap' or 'angle'"),
     "panda.time_step": (lambda x: 0 < x <= 0.002, "a plant time step in (0, 0.002] s"),
     "panda.kp": (_positive, "a gain > 0"),
     "panda.kd": (_positive, "a gain > 0"),
@@ -206,6 +221,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "robot.acceleration_limit_fraction": (_fraction, "a fraction in (0, 1]"),
     "robot.position_limit_margin": (lambda x: 0 <= x <= 0.3, "a margin in [0, 0.3] rad"),
     "gripper.max_jaw_speed": (_positive, "a speed > 0 rad/s"),
+    "gripper.update_period": (lambda x: 0 < x <= 0.1, "a period in (0, 0.1] s"),
     "gripper.max_motor_torque": (lambda x: 0 < x <= 0.5, "a torque in (0, 0.5] N·m (the paper's motor limit)"),
     "initial_posture.q_seed": (lambda v: len(v) == 7, "7 joint angles in rad"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),

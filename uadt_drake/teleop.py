@@ -24,6 +24,8 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from pydrake.systems.lcm import ApplyLcmBusConfig
 
+from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
+from uadt_drake.drivers.pedal_serial import SerialPedals, SerialPedalSource
 from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimPanda,
                                  ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, TIP_FRAME, make_controller_plant, make_hardware_station,
@@ -89,18 +91,38 @@ def view_rotation(scenario: Scenario) -> RotationMatrix:
     return RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.view_rpy_deg)))
 
 
-def make_haptic_source(scenario: Scenario):
-    if isinstance(scenario.haptic, ScriptedHaptic):
-        return ScriptedHapticSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
-    assert isinstance(scenario.haptic, ZeroHaptic)
-    return ZeroHapticSource(scenario.haptic.gripper_opening)
+def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None):
+    """Adds the scenario's haptic source, named ``haptic_source`` (ports V_in, gripper_opening)."""
+    haptic = scenario.haptic
+    if isinstance(haptic, ScriptedHaptic):
+        source = ScriptedHapticSource(load_haptic_csv(scenario.resolve(haptic.file)))
+    elif isinstance(haptic, ZeroHaptic):
+        source = ZeroHapticSource(haptic.gripper_opening)
+    elif isinstance(haptic, LcmHaptic):
+        return add_lcm_haptic_source(builder, lcm_buses.Find("haptic", haptic.lcm_bus), haptic.channel,
+                                     "haptic_source", period_s=scenario.robot.control_period,
+                                     timeout_s=haptic.timeout)
+    else:
+        from uadt_drake.drivers.omega import OmegaHapticSource
+
+        source = OmegaHapticSource(haptic, period_s=scenario.robot.control_period)
+    return builder.AddNamedSystem("haptic_source", source)
 
 
-def make_pedal_source(scenario: Scenario):
-    if isinstance(scenario.pedals, ScriptedPedals):
-        return ScriptedPedalSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
-    assert isinstance(scenario.pedals, ConstantPedals)
-    return ConstantPedalSource(scenario.pedals.pressed)
+def add_pedal_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None):
+    """Adds the scenario's pedal source, named ``pedal_source`` (port pedal)."""
+    pedals = scenario.pedals
+    if isinstance(pedals, ScriptedPedals):
+        source = ScriptedPedalSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
+    elif isinstance(pedals, ConstantPedals):
+        source = ConstantPedalSource(pedals.pressed)
+    elif isinstance(pedals, SerialPedals):
+        source = SerialPedalSource(pedals, period=scenario.robot.control_period)
+    else:
+        return add_lcm_pedal_source(builder, lcm_buses.Find("pedals", pedals.lcm_bus), pedals.channel,
+                                    "pedal_source", period_s=scenario.robot.control_period,
+                                    timeout_s=pedals.timeout)
+    return builder.AddNamedSystem("pedal_source", source)
 
 
 def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
@@ -113,8 +135,8 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg)))
     limits = panda_limits(controller_plant)
 
-    haptic = builder.AddNamedSystem("haptic_source", make_haptic_source(scenario))
-    pedals = builder.AddNamedSystem("pedal_source", make_pedal_source(scenario))
+    haptic = add_haptic_source(builder, scenario, lcm_buses)
+    pedals = add_pedal_source(builder, scenario, lcm_buses)
     gate = builder.AddNamedSystem("pedal_gate", PedalGate())
     kinematics = builder.AddNamedSystem("tool_kinematics", ToolKinematics(
         controller_plant, controller_plant.GetFrameByName(TIP_FRAME), controller_plant.GetFrameByName(EE_FRAME)))
@@ -128,7 +150,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
         v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max))
     g = scenario.gripper
     gripper = builder.AddNamedSystem("gripper_controller", GripperController(
-        period=r.control_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
+        period=g.update_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
         max_jaw_speed=g.max_jaw_speed, max_motor_torque=g.max_motor_torque))
 
     builder.Connect(haptic.GetOutputPort("V_in"), gate.GetInputPort("V_in"))

@@ -1,0 +1,1 @@
+"""Hardware drivers: the devices of the teleoperation, read or commanded from the host."""

@@ -1,0 +1,335 @@
+"""Haptic and pedal sources fed over LCM by the surgeon-side bridge.
+
+The surgeon's machine (Omega.7 + foot pedals) runs ``uadt_drake.surgeon_bridge`` and publishes
+``uadt.lcmt_haptic_state`` and ``uadt.lcmt_pedal_state``; the patient-side Diagram receives them
+with the sources built here. A source is an ``LcmSubscriberSystem`` followed by a receiver that
+checks and latches each new message; the receiver carries the same output ports as the other
+haptic sources (``V_in``, ``gripper_opening``) or pedal sources (``pedal``), plus a status port.
+
+The caller owns the ``DrakeLcm``. Messages only arrive when something pumps it: add
+``LcmInterfaceSystem(lcm)`` to the same Diagram (the Simulator then handles subscriptions at every
+step), or call ``lcm.HandleSubscriptions(0)`` yourself between steps. Example::
+
+    lcm = DrakeLcm("udpm://239.255.76.67:7667?ttl=0")
+    builder.AddSystem(LcmInterfaceSystem(lcm))
+    haptic = add_lcm_haptic_source(builder, lcm, LcmHaptic().channel)
+    pedals = add_lcm_pedal_source(builder, lcm, LcmPedals().channel)
+    builder.Connect(haptic.GetOutputPort("V_in"), ...)
+
+Safety: the receivers latch the last valid message. If the link dies the latched values stay;
+watch ``haptic_status[0]`` / ``pedal_status[0]`` (age of the latched message, in context time) or
+pass ``timeout_s`` so that a stale message reads as zero twist / released pedals. A context-time
+timeout is only meaningful when the Simulator runs at real-time rate 1.
+
+No ``from __future__ import annotations`` here: Drake's yaml loader reads the config dataclasses'
+field types at run time.
+"""
+
+import dataclasses
+import math
+import time
+from typing import Optional
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.lcm import LcmSubscriberSystem
+
+from uadt_drake.lcmtypes.uadt import lcmt_haptic_state, lcmt_pedal_state
+
+#: A haptic message whose linear speed |v| exceeds this (m/s) is rejected.
+MAX_LINEAR_SPEED = 1.0
+#: A haptic message whose angular speed |w| exceeds this (rad/s) is rejected.
+MAX_ANGULAR_SPEED = 10.0
+#: Default period (s) at which the receivers latch new messages.
+DEFAULT_PERIOD = 1e-3
+
+
+@dataclasses.dataclass
+class LcmHaptic:
+    """Haptic device on the LCM link (the surgeon-side bridge publishes lcmt_haptic_state)."""
+
+    channel: str = "UADT_HAPTIC"
+    lcm_bus: str = "default"
+    timeout: float = 0.05
+    """A twist older than this (s) reads as zero: a dead link stops the motion."""
+
+
+@dataclasses.dataclass
+class LcmPedals:
+    """Foot pedals on the LCM link (the surgeon-side bridge publishes lcmt_pedal_state)."""
+
+    channel: str = "UADT_PEDALS"
+    lcm_bus: str = "default"
+    timeout: float = 0.1
+    """A pedal message older than this (s) reads as released."""
+
+
+def haptic_message_problem(twist, gripper) -> Optional[str]:
+    """Why a haptic sample (twist [wx,wy,wz,vx,vy,vz], gripper) is unacceptable, or None if it is fine.
+
+    Rejected: any non-finite value, gripper outside [0, 1], |v| > MAX_LINEAR_SPEED or
+    |w| > MAX_ANGULAR_SPEED.
+    """
+    V = np.asarray(twist, dtype=float).reshape(-1)
+    if V.shape != (6,):
+        return f"twist has {V.size} values; expected 6"
+    if not (np.all(np.isfinite(V)) and math.isfinite(gripper)):
+        return "non-finite value"
+    if not 0.0 <= gripper <= 1.0:
+        return f"gripper {gripper} outside [0, 1]"
+    if np.linalg.norm(V[3:]) > MAX_LINEAR_SPEED:
+        return f"|v| = {np.linalg.norm(V[3:]):.3g} m/s > {MAX_LINEAR_SPEED}"
+    if np.linalg.norm(V[:3]) > MAX_ANGULAR_SPEED:
+        return f"|w| = {np.linalg.norm(V[:3]):.3g} rad/s > {MAX_ANGULAR_SPEED}"
+    return None
+
+
+class _LatchingReceiver(LeafSystem):
+    """Shared machinery: a periodic unrestricted update latches each new, valid message.
+
+    Discrete state: [*values, t_latched, rejected_count, have_valid].
+    Abstract state: the encoded bytes of the last message seen (valid or not), so that a message
+    is processed once however many steps it sits on the subscriber's output.
+    """
+
+    def __init__(self, input_name: str, message_type, num_values: int, period_s: float,
+                 timeout_s: Optional[float]):
+        super().__init__()
+        if not period_s > 0:
+            raise ValueError(f"period_s {period_s} must be > 0")
+        if timeout_s is not None and not timeout_s > 0:
+            raise ValueError(f"timeout_s {timeout_s} must be > 0 or None")
+        self._n = num_values
+        self._timeout_s = timeout_s
+        default_message = message_type()
+        self._input = self.DeclareAbstractInputPort(input_name, AbstractValue.Make(default_message))
+        # The subscriber's output before any message is a default-constructed message: treat it
+        # as already seen. (A real message equal to the default, all zeros with utime 0, is
+        # therefore ignored; senders always stamp utime.)
+        self._state_index = self.DeclareDiscreteState(np.concatenate(
+            [np.zeros(num_values), [0.0, 0.0, 0.0]]))
+        self._seen_index = self.DeclareAbstractState(AbstractValue.Make(default_message.encode()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._latch)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._latch)
+
+    # Subclasses: return (values, None) for a valid message or (None, reason) to reject it.
+    def _parse(self, message):
+        raise NotImplementedError
+
+    def _latch(self, context, state):
+        message = self._input.Eval(context)
+        encoded = message.encode()
+        if encoded == context.get_abstract_state(self._seen_index).get_value():
+            return EventStatus.DidNothing()
+        state.get_mutable_abstract_state(self._seen_index).set_value(encoded)
+        x = state.get_mutable_discrete_state(self._state_index).get_mutable_value()
+        values, _reason = self._parse(message)
+        if values is None:
+            x[self._n + 1] += 1.0
+        else:
+            x[:self._n] = values
+            x[self._n] = context.get_time()
+            x[self._n + 2] = 1.0
+        return EventStatus.Succeeded()
+
+    def _x(self, context):
+        return context.get_discrete_state(self._state_index).get_value()
+
+    def _age(self, context) -> float:
+        x = self._x(context)
+        return context.get_time() - x[self._n] if x[self._n + 2] else math.inf
+
+    def _fresh(self, context) -> bool:
+        """A valid message is latched and (with a timeout) not stale."""
+        age = self._age(context)
+        return math.isfinite(age) and (self._timeout_s is None or age <= self._timeout_s)
+
+    def _calc_status(self, context, output: BasicVector):
+        output.SetFromVector([self._age(context), self._x(context)[self._n + 1]])
+
+    def _state_and_time(self):
+        return {self.all_state_ticket(), self.time_ticket()}
+
+
+class LcmHapticReceiver(_LatchingReceiver):
+    """Turns lcmt_haptic_state messages into the haptic-source ports.
+
+    .. pydrake_system::
+
+        name: LcmHapticReceiver
+        input_ports:
+        - haptic_message
+        output_ports:
+        - V_in
+        - gripper_opening
+        - haptic_status
+
+    - ``haptic_message`` (abstract): the lcmt_haptic_state from an LcmSubscriberSystem.
+    - ``V_in`` (6): the handle twist in {in}, [wx, wy, wz, vx, vy, vz] (rad/s, m/s), as latched.
+    - ``gripper_opening`` (1): 0 closed .. 1 open, as latched.
+    - ``haptic_status`` (2): [message_age_s, rejected_count]; the age is the context time since
+      the latched message arrived (inf before the first valid one).
+
+    Every ``period_s`` a periodic unrestricted update looks at the input; a message not seen before
+    is checked (haptic_message_problem): a bad one is counted and dropped, the last valid one
+    stays latched. Before the first valid message, and when ``timeout_s`` is given and the
+    latched message is older than that, the outputs are zero twist and gripper 0. The outputs
+    depend on state and time only (no direct feedthrough).
+    """
+
+    def __init__(self, period_s: float = DEFAULT_PERIOD, timeout_s: Optional[float] = None):
+        super().__init__("haptic_message", lcmt_haptic_state, 7, period_s, timeout_s)
+        self.DeclareVectorOutputPort("V_in", 6, self._calc_V_in,
+                                     prerequisites_of_calc=self._state_and_time())
+        self.DeclareVectorOutputPort("gripper_opening", 1, self._calc_gripper,
+                                     prerequisites_of_calc=self._state_and_time())
+        self.DeclareVectorOutputPort("haptic_status", 2, self._calc_status,
+                                     prerequisites_of_calc=self._state_and_time())
+
+    def _parse(self, message):
+        problem = haptic_message_problem(message.twist, message.gripper)
+        if problem is not None:
+            return None, problem
+        return np.concatenate([np.asarray(message.twist, dtype=float), [message.gripper]]), None
+
+    def _calc_V_in(self, context, output: BasicVector):
+        output.SetFromVector(self._x(context)[:6] if self._fresh(context) else np.zeros(6))
+
+    def _calc_gripper(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._x(context)[6] if self._fresh(context) else 0.0)
+
+
+class LcmPedalReceiver(_LatchingReceiver):
+    """Turns lcmt_pedal_state messages into the pedal-source port.
+
+    .. pydrake_system::
+
+        name: LcmPedalReceiver
+        input_ports:
+        - pedal_message
+        output_ports:
+        - pedal
+        - pedal_status
+
+    - ``pedal_message`` (abstract): the lcmt_pedal_state from an LcmSubscriberSystem.
+    - ``pedal`` (1): 1 only if the latched message says pressed and connected, else 0; 0 before
+      the first message and, with ``timeout_s``, once the latched message is older than that.
+    - ``pedal_status`` (2): [message_age_s, rejected_count] (inf age before the first message).
+      A message with a negative utime is rejected.
+    """
+
+    def __init__(self, period_s: float = DEFAULT_PERIOD, timeout_s: Optional[float] = None):
+        super().__init__("pedal_message", lcmt_pedal_state, 1, period_s, timeout_s)
+        self.DeclareVectorOutputPort("pedal", 1, self._calc_pedal,
+                                     prerequisites_of_calc=self._state_and_time())
+        self.DeclareVectorOutputPort("pedal_status", 2, self._calc_status,
+                                     prerequisites_of_calc=self._state_and_time())
+
+    def _parse(self, message):
+        if message.utime < 0:
+            return None, f"negative utime {message.utime}"
+        return [1.0 if (message.pressed and message.connected) else 0.0], None
+
+    def _calc_pedal(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._x(context)[0] if self._fresh(context) else 0.0)
+
+
+def _add_source(builder, lcm, channel, name, message_type, receiver):
+    subscriber = builder.AddSystem(
+        LcmSubscriberSystem.Make(channel=channel, lcm_type=message_type, lcm=lcm))
+    subscriber.set_name(f"{name}_subscriber")
+    builder.AddSystem(receiver)
+    receiver.set_name(name)
+    builder.Connect(subscriber.get_output_port(), receiver.get_input_port(0))
+    return receiver
+
+
+def add_lcm_haptic_source(builder, lcm, channel: str, name: str = "haptic_source", *,
+                          period_s: float = DEFAULT_PERIOD,
+                          timeout_s: Optional[float] = None) -> LcmHapticReceiver:
+    """Adds an LcmSubscriberSystem on ``channel`` and an LcmHapticReceiver (named ``name``).
+
+    Returns the receiver; its ``V_in``, ``gripper_opening`` and ``haptic_status`` ports are the
+    source's ports. ``lcm`` (a DrakeLcm) is the caller's: the Diagram must contain
+    ``LcmInterfaceSystem(lcm)``, or the caller must pump ``lcm.HandleSubscriptions``.
+    """
+    return _add_source(builder, lcm, channel, name, lcmt_haptic_state,
+                       LcmHapticReceiver(period_s=period_s, timeout_s=timeout_s))
+
+
+def add_lcm_pedal_source(builder, lcm, channel: str, name: str = "pedal_source", *,
+                         period_s: float = DEFAULT_PERIOD,
+                         timeout_s: Optional[float] = None) -> LcmPedalReceiver:
+    """Adds an LcmSubscriberSystem on ``channel`` and an LcmPedalReceiver (named ``name``).
+
+    Returns the receiver (ports ``pedal``, ``pedal_status``); see add_lcm_haptic_source for who
+    owns and pumps ``lcm``.
+    """
+    return _add_source(builder, lcm, channel, name, lcmt_pedal_state,
+                       LcmPedalReceiver(period_s=period_s, timeout_s=timeout_s))
+
+
+# ------------------------------------------------------------------ surgeon side: publishers
+def _now_utime() -> int:
+    return int(time.time() * 1e6)
+
+
+def _make_lc(lcm_url: Optional[str], lc):
+    if lc is not None:
+        return lc
+    import lcm as lcm_module
+    return lcm_module.LCM(lcm_url) if lcm_url else lcm_module.LCM()
+
+
+class HapticPublisher:
+    """Publishes lcmt_haptic_state with the ``lcm`` Python module (surgeon-side bridge).
+
+    Args:
+        channel: LCM channel (LcmHaptic.channel).
+        lcm_url: LCM URL, e.g. ``udpm://239.255.76.67:7667?ttl=1``; None for LCM's default
+            (``$LCM_DEFAULT_URL``). Ignored when ``lc`` is given.
+        lc: an existing ``lcm.LCM`` instance to publish on.
+
+    Values are sent as given (no checks): the receiver rejects and counts bad ones, so a
+    misbehaving device shows on the patient side.
+    """
+
+    def __init__(self, channel: str = LcmHaptic.channel, lcm_url: Optional[str] = None, lc=None):
+        self.channel = channel
+        self.lc = _make_lc(lcm_url, lc)
+
+    def publish(self, V_in, gripper: float, buttons: int = 0,
+                utime: Optional[int] = None) -> lcmt_haptic_state:
+        """Sends V_in ([wx,wy,wz,vx,vy,vz] in {in}), gripper (0..1) and buttons; returns the message."""
+        message = lcmt_haptic_state()
+        message.utime = _now_utime() if utime is None else int(utime)
+        twist = [float(x) for x in np.asarray(V_in, dtype=float).reshape(-1)]
+        if len(twist) != 6:
+            raise ValueError(f"V_in has {len(twist)} values; expected 6")
+        message.twist = twist
+        message.gripper = float(gripper)
+        message.buttons = int(buttons)
+        self.lc.publish(self.channel, message.encode())
+        return message
+
+
+class PedalPublisher:
+    """Publishes lcmt_pedal_state with the ``lcm`` Python module (surgeon-side bridge).
+
+    Arguments as HapticPublisher (default channel LcmPedals.channel).
+    """
+
+    def __init__(self, channel: str = LcmPedals.channel, lcm_url: Optional[str] = None, lc=None):
+        self.channel = channel
+        self.lc = _make_lc(lcm_url, lc)
+
+    def publish(self, pressed: bool, connected: bool = True,
+                utime: Optional[int] = None) -> lcmt_pedal_state:
+        """Sends the pedal state; returns the message."""
+        message = lcmt_pedal_state()
+        message.utime = _now_utime() if utime is None else int(utime)
+        message.pressed = bool(pressed)
+        message.connected = bool(connected)
+        self.lc.publish(self.channel, message.encode())
+        return message

@@ -1,0 +1,329 @@
+"""Force Dimension Omega.7 read directly through the Force Dimension SDK (optional extra).
+
+The Python bindings are the PyPI package ``forcedimension-core`` (import name
+``forcedimension_core``; v1.0.0 binds SDK >= 3.16). They load the SDK's native ``libdrd`` with
+ctypes from ``$FDSDK/lib/release/lin-<machine>-gcc/libdrd.so.*`` (or ``~/.local/lib``,
+``/usr/local/lib``), and fail at import when it is absent. Neither is a dependency of this
+project: install them on the machine that has the device::
+
+    pip install forcedimension-core
+    # Force Dimension SDK >= 3.16 from forcedimension.com, unpacked, then:
+    export FDSDK=/opt/forcedimension/sdk-3.17.x
+
+Nothing here imports the SDK until an ``OmegaDevice`` is opened; when something is missing,
+``OmegaUnavailable`` says exactly what and how to install it, and ``check()`` gives the
+start-up line.
+
+What is read (dhd calls): getLinearVelocity (m/s, the SDK's estimate over its velocity window),
+getAngularVelocityRad (rad/s), the gripper gap (getGripperGap, m) or angle (getGripperAngleRad,
+rad, sign depends on left/right handed devices so its magnitude is used) mapped linearly to
+0 (closed) .. 1 (open) with ``OmegaConfig``'s closed/open values, and getButtonMask. Velocities
+are in the device base frame, which is {in}. This driver commands no force unless
+``OmegaConfig.zero_force`` asks for it (then the SDK's gravity compensation holds the handle);
+that path and the default gripper range are untested on hardware here: calibrate them.
+"""
+
+import ctypes
+import dataclasses
+import glob
+import importlib
+import importlib.util
+import math
+import os
+import platform
+import sys
+from typing import Optional
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from uadt_drake.drivers.lcm_haptic import haptic_message_problem
+
+PIP_PACKAGE = "forcedimension-core"
+MODULE = "forcedimension_core"
+SDK_MIN_VERSION = "3.16"
+_INSTALL_SDK = (f"install the Force Dimension SDK >= {SDK_MIN_VERSION} (forcedimension.com) and "
+                "export FDSDK=<its directory>")
+
+# dhd device types (forcedimension_core.constants.DeviceType).
+_OMEGA7_TYPES = {35: "Omega.7 right", 37: "Omega.7 left"}
+
+
+class OmegaUnavailable(RuntimeError):
+    """The Omega.7 cannot be used: the bindings, the SDK library or the device is missing."""
+
+
+class OmegaReadError(RuntimeError):
+    """A dhd read call failed (returned -1)."""
+
+
+@dataclasses.dataclass
+class OmegaConfig:
+    """How to open and read the Omega.7.
+
+    ``device_index`` -1 opens the first available device (dhd.open), otherwise dhd.openID.
+    ``gripper_source`` is "gap" (closed/open in m) or "angle" (closed/open in rad, magnitude);
+    the opening is (value - gripper_closed) / (gripper_open - gripper_closed), clipped to
+    [0, 1]. The defaults (0 .. 25 mm) are unverified: measure your device.
+    ``zero_force`` enables forces and commands zero force/torque/gripper force at every read,
+    so the SDK's gravity compensation holds the handle (untested here).
+    """
+
+    device_index: int = -1
+    gripper_source: str = "gap"
+    gripper_closed: float = 0.0
+    gripper_open: float = 0.025
+    zero_force: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class OmegaSample:
+    """One read of the device."""
+
+    V_in: np.ndarray
+    """(6,) [wx, wy, wz, vx, vy, vz] in {in}, rad/s and m/s."""
+    gripper: float
+    """0 closed .. 1 open."""
+    buttons: int
+    """Bit i set while button i is pressed."""
+
+
+def libdrd_search_paths() -> list:
+    """The files forcedimension-core tries for libdrd on this OS (Linux/macOS), in its order."""
+    if sys.platform.startswith("linux"):
+        pattern, plain, plat, compiler = "libdrd.so*", "libdrd.so", "lin", "gcc"
+    elif sys.platform == "darwin":
+        pattern, plain, plat, compiler = "libdrd*.dylib", "libdrd.dylib", "mac", "clang"
+    else:
+        return []
+    found = []
+    for variable in ("FDSDK", "FORCEDIM_SDK"):
+        root = os.environ.get(variable)
+        if root:
+            folder = os.path.join(root, "lib", "release", f"{plat}-{platform.machine()}-{compiler}")
+            found += sorted(glob.glob(os.path.join(folder, pattern)))
+    for folder in (os.path.expanduser("~/.local/lib"), "/usr/local/lib"):
+        found += [os.path.join(folder, plain)] + sorted(glob.glob(os.path.join(folder, pattern)))
+    return found
+
+
+def _sdk_lib_folder() -> str:
+    return os.path.join("$FDSDK", "lib", "release", f"lin-{platform.machine()}-gcc")
+
+
+def find_libdrd() -> Optional[str]:
+    """The libdrd file forcedimension-core would load, or None."""
+    for path in libdrd_search_paths():
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def load_dhd():
+    """Imports ``forcedimension_core.dhd``; raises OmegaUnavailable naming what is missing."""
+    if importlib.util.find_spec(MODULE) is None:
+        raise OmegaUnavailable(
+            f"{PIP_PACKAGE} not installed: pip install {PIP_PACKAGE}; it also needs the Force "
+            f"Dimension SDK's libdrd.so: {_INSTALL_SDK}")
+    if sys.platform != "win32" and find_libdrd() is None:
+        fdsdk = os.environ.get("FDSDK")
+        if not fdsdk:
+            where = "$FDSDK is not set"
+        else:
+            where = f"nothing matches {_sdk_lib_folder().replace('$FDSDK', fdsdk)}/libdrd.so*"
+        raise OmegaUnavailable(
+            f"Force Dimension SDK library libdrd.so not found ({where}; also looked in "
+            f"~/.local/lib and /usr/local/lib): {_INSTALL_SDK}")
+    try:
+        return importlib.import_module(f"{MODULE}.dhd")
+    except Exception as e:  # the bindings raise ImportError when ctypes cannot load libdrd
+        raise OmegaUnavailable(
+            f"{PIP_PACKAGE} could not load libdrd ({find_libdrd()}): {e}; the SDK must be "
+            f">= {SDK_MIN_VERSION} and libusb-1.0 installed") from e
+
+
+class OmegaDevice:
+    """An open Omega.7. Use as a context manager or call close().
+
+    Args:
+        config: OmegaConfig.
+        dhd: the ``forcedimension_core.dhd`` module (loaded lazily when None); tests pass a
+            stand-in with the same functions.
+
+    Raises:
+        OmegaUnavailable: bindings or SDK library missing, no device, or a device without a
+            gripper.
+    """
+
+    def __init__(self, config: Optional[OmegaConfig] = None, *, dhd=None):
+        self.config = config if config is not None else OmegaConfig()
+        if self.config.gripper_source not in ("gap", "angle"):
+            raise ValueError(f"gripper_source {self.config.gripper_source!r}: expected 'gap' or 'angle'")
+        if self.config.gripper_open == self.config.gripper_closed:
+            raise ValueError("gripper_open must differ from gripper_closed")
+        self._dhd = dhd if dhd is not None else load_dhd()
+        d = self._dhd
+        index = self.config.device_index
+        self._id = d.open() if index < 0 else d.openID(index)
+        if self._id < 0:
+            raise OmegaUnavailable(
+                f"no Force Dimension device found (dhd.open: {d.errorGetLastStr()}): is the Omega.7 "
+                "plugged in and powered, and may this user access it (udev rules)?")
+        self.name = d.getSystemName(self._id) or "unknown device"
+        self.device_type = _OMEGA7_TYPES.get(int(d.getSystemType(self._id)), self.name)
+        if not d.hasGripper(self._id):
+            d.close(self._id)
+            self._id = -1
+            raise OmegaUnavailable(f"{self.name} has no gripper: an Omega.7 is needed")
+        if self.config.zero_force:
+            d.enableForce(True, self._id)
+        self._v = [0.0, 0.0, 0.0]
+        self._w = [0.0, 0.0, 0.0]
+        self._g = ctypes.c_double()
+
+    @property
+    def is_open(self) -> bool:
+        return self._id >= 0
+
+    def _check(self, result, call):
+        if result is None or result < 0:
+            raise OmegaReadError(f"dhd.{call} failed: {self._dhd.errorGetLastStr()}")
+
+    def read(self) -> OmegaSample:
+        """Reads velocities, gripper and buttons; raises OmegaReadError if a call fails.
+
+        The SDK's velocity estimator errors (TIMEOUT) until it has two samples in its window,
+        so the first read after opening may fail: poll at a steady rate.
+        """
+        if not self.is_open:
+            raise OmegaReadError("device is closed")
+        d, ID = self._dhd, self._id
+        if self.config.zero_force:
+            self._check(d.setForceAndTorqueAndGripperForce([0.0] * 3, [0.0] * 3, 0.0, ID),
+                        "setForceAndTorqueAndGripperForce")
+        self._check(d.getLinearVelocity(self._v, ID), "getLinearVelocity")
+        self._check(d.getAngularVelocityRad(self._w, ID), "getAngularVelocityRad")
+        if self.config.gripper_source == "gap":
+            self._check(d.getGripperGap(self._g, ID), "getGripperGap")
+            value = self._g.value
+        else:
+            self._check(d.getGripperAngleRad(self._g, ID), "getGripperAngleRad")
+            value = abs(self._g.value)
+        buttons = int(d.getButtonMask(ID))
+        return OmegaSample(V_in=np.array([*self._w, *self._v], dtype=float),
+                           gripper=self.normalize_gripper(value), buttons=buttons)
+
+    def normalize_gripper(self, value: float) -> float:
+        """Gap (m) or angle magnitude (rad) -> 0 closed .. 1 open, clipped (NaN stays NaN)."""
+        c = self.config
+        x = (value - c.gripper_closed) / (c.gripper_open - c.gripper_closed)
+        return float(np.clip(x, 0.0, 1.0)) if math.isfinite(x) else float("nan")
+
+    def close(self) -> None:
+        if self.is_open:
+            if self.config.zero_force:
+                self._dhd.enableForce(False, self._id)
+            self._dhd.close(self._id)
+            self._id = -1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def check(config: Optional[OmegaConfig] = None) -> tuple:
+    """(found, start-up line): opens and closes the device once.
+
+    "haptic: Omega.7 found (<name>)" or "haptic: Omega.7 missing (<what and how to install>)".
+    """
+    try:
+        with OmegaDevice(config) as device:
+            return True, f"haptic: Omega.7 found ({device.device_type})"
+    except OmegaUnavailable as e:
+        return False, f"haptic: Omega.7 missing ({e})"
+
+
+class OmegaHapticSource(LeafSystem):
+    """The Omega.7 as a haptic source, polled in a periodic discrete update.
+
+    .. pydrake_system::
+
+        name: OmegaHapticSource
+        output_ports:
+        - V_in
+        - gripper_opening
+        - haptic_status
+
+    - ``V_in`` (6): the handle twist in {in}, [wx, wy, wz, vx, vy, vz] (rad/s, m/s), from the
+      last poll; zero when that poll failed or was rejected (haptic_message_problem: non-finite,
+      |v| > 1 m/s, |w| > 10 rad/s) and before the first good poll.
+    - ``gripper_opening`` (1): 0 closed .. 1 open; the last good value is held through bad polls
+      (0 before the first).
+    - ``haptic_status`` (2): [age_s of the last good poll (context time, inf before the first),
+      failed or rejected polls].
+
+    The device is read from the simulator thread, so the Diagram must run at real-time rate 1
+    for the poll period to mean anything. The system owns the device when it opened it (pass a
+    config) and closes it in close(); pass an open OmegaDevice to keep ownership.
+    """
+
+    def __init__(self, device=None, period_s: float = 1e-3):
+        super().__init__()
+        if not period_s > 0:
+            raise ValueError(f"period_s {period_s} must be > 0")
+        self._owns = not isinstance(device, OmegaDevice) and not hasattr(device, "read")
+        self._device = OmegaDevice(device) if self._owns else device
+        # [V_in(6), gripper, t_good, failures, have_good]
+        self._x_index = self.DeclareDiscreteState(np.zeros(10))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._poll)
+        deps = {self.all_state_ticket(), self.time_ticket()}
+        self.DeclareVectorOutputPort("V_in", 6, self._calc_V_in, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("gripper_opening", 1, self._calc_gripper,
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("haptic_status", 2, self._calc_status,
+                                     prerequisites_of_calc=deps)
+
+    @property
+    def device(self):
+        return self._device
+
+    def _poll(self, context, discrete_state):
+        x = discrete_state.get_mutable_vector(self._x_index).get_mutable_value()
+        try:
+            sample = self._device.read()
+            problem = haptic_message_problem(sample.V_in, sample.gripper)
+        except OmegaReadError:
+            sample, problem = None, "read failed"
+        if problem is None:
+            x[:6] = sample.V_in
+            x[6] = sample.gripper
+            x[7] = context.get_time()
+            x[9] = 1.0
+        else:
+            x[:6] = 0.0
+            x[8] += 1.0
+
+    def _x(self, context):
+        return context.get_discrete_state(self._x_index).get_value()
+
+    def _calc_V_in(self, context, output: BasicVector):
+        output.SetFromVector(self._x(context)[:6])
+
+    def _calc_gripper(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._x(context)[6])
+
+    def _calc_status(self, context, output: BasicVector):
+        x = self._x(context)
+        output.SetFromVector([context.get_time() - x[7] if x[9] else math.inf, x[8]])
+
+    def close(self) -> None:
+        if self._owns:
+            self._device.close()

@@ -1,0 +1,317 @@
+"""The foot pedals on an Arduino Nano over USB serial (firmware/foot_pedals).
+
+The Nano sends the ASCII line ``1\\n`` while both pedals are pressed and ``0\\n`` otherwise,
+at 20 Hz and at once on every change, 115200 baud. The host side here is two layers:
+
+- ``PedalSerialReader`` owns a background thread that keeps the port open (re-opening it
+  with exponential back-off after an unplug), parses the lines and latches the last valid
+  one with its time. ``state()`` never blocks beyond a short lock.
+- ``SerialPedalSource`` is the Drake system: it polls the reader in a periodic discrete
+  update and exports the same ``pedal`` port as the scripted and constant pedal sources.
+
+Fail-safe rules (all give "released"): no valid line for ``stale_after`` seconds, port
+closed or unplugged, anything that is not exactly ``0`` or ``1`` on a line (ignored, the
+last valid value stays latched but still goes stale), and everything received during the
+first ``reset_grace`` seconds after opening (the Nano resets when the port is opened and
+its bootloader may print noise), including the rest of a line begun during that time.
+
+No ``from __future__ import annotations`` here: pydrake.common.yaml reads the real type
+hints of ``SerialPedals``.
+"""
+
+import dataclasses
+import errno
+import math
+import os
+import threading
+import time
+import typing
+
+import numpy as np
+import serial
+from pydrake.systems.framework import LeafSystem
+
+_READ_TIMEOUT = 0.05
+"""pyserial read timeout (s): the longest the thread waits before it checks for close()."""
+_MAX_LINE = 32
+"""Bytes without a newline after which the pending line is dropped as malformed."""
+_MISSING_ERRNOS = (errno.ENOENT, errno.ENODEV, errno.ENXIO)
+
+
+@dataclasses.dataclass
+class SerialPedals:
+    """Both foot pedals on an Arduino Nano over USB serial (firmware/foot_pedals).
+
+    ``port`` is a device path (e.g. ``/dev/ttyUSB0``, or better a stable
+    ``/dev/serial/by-id/...`` link) or a pyserial URL (``socket://host:port``, ``loop://``)."""
+    port: str = "/dev/ttyUSB0"
+    baudrate: int = 115200
+    stale_after: float = 0.1
+    """Seconds without a valid line after which the pedals read released (the Nano sends
+    every 0.05 s)."""
+    reset_grace: float = 1.5
+    """Seconds after opening during which all input is discarded (the Nano's reset and
+    bootloader)."""
+    reconnect_initial: float = 0.1
+    """First delay (s) before re-opening after a failed open or a lost port."""
+    reconnect_max: float = 2.0
+    """The re-open delay doubles after each failure up to this (s)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PedalState:
+    """A snapshot of the reader."""
+    pressed: bool
+    """True only if the port is open, the last valid line was ``1`` and it is at most
+    ``stale_after`` seconds old."""
+    connected: bool
+    """The port is open."""
+    age: float
+    """Seconds since the last valid line (inf if none yet)."""
+    malformed: int
+    """Lines that were not exactly ``0`` or ``1`` (after the reset grace)."""
+    reconnects: int
+    """Open attempts after the first one (retries after a failed open or a lost port)."""
+    discarded: int = 0
+    """Bytes dropped during the reset grace (and the rest of a line begun in it)."""
+
+
+def _open_port(port: str, baudrate: int, timeout: float):
+    if "://" in port:
+        return serial.serial_for_url(port, baudrate=baudrate, timeout=timeout)
+    return serial.Serial(port, baudrate, timeout=timeout)
+
+
+def _reason(exc: BaseException) -> str:
+    """The short cause of an open/read failure, e.g. 'No such file or directory'."""
+    code = getattr(exc, "errno", None)
+    if isinstance(code, int) and code > 0:
+        return os.strerror(code)
+    return str(exc) or type(exc).__name__
+
+
+class PedalSerialReader:
+    """Reads the pedal line protocol from a serial port on a background thread.
+
+    The thread starts in the constructor; ``close()`` (or leaving a ``with`` block) stops it
+    and closes the port. ``state(now)`` is safe to call from any thread at any rate.
+    """
+
+    def __init__(self, config: SerialPedals = None):
+        self._config = config if config is not None else SerialPedals()
+        if self._config.stale_after <= 0:
+            raise ValueError("stale_after must be > 0")
+        if self._config.reconnect_initial <= 0 or self._config.reconnect_max < self._config.reconnect_initial:
+            raise ValueError("need 0 < reconnect_initial <= reconnect_max")
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        # Shared with the thread, guarded by _lock.
+        self._value = None          # last valid line of the current connection: 0, 1 or None
+        self._value_time = -math.inf  # monotonic time of the last valid line (any connection)
+        self._connected = False
+        self._malformed = 0
+        self._reconnects = 0
+        self._discarded = 0
+        self._last_error = ""
+        self._thread = threading.Thread(target=self._run, name=f"pedals {self._config.port}", daemon=True)
+        self._thread.start()
+
+    @property
+    def config(self) -> SerialPedals:
+        return self._config
+
+    @property
+    def last_error(self) -> str:
+        """Why the port last failed to open or was lost ('' if it never did)."""
+        with self._lock:
+            return self._last_error
+
+    def state(self, now: typing.Optional[float] = None) -> PedalState:
+        """The pedals as of ``now`` (time.monotonic() seconds; default: the current time)."""
+        if now is None:
+            now = time.monotonic()
+        with self._lock:
+            value, value_time, connected = self._value, self._value_time, self._connected
+            malformed, reconnects, discarded = self._malformed, self._reconnects, self._discarded
+        age = max(0.0, now - value_time) if value_time > -math.inf else math.inf
+        pressed = connected and value == 1 and age <= self._config.stale_after
+        return PedalState(pressed=pressed, connected=connected, age=age, malformed=malformed,
+                          reconnects=reconnects, discarded=discarded)
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Stops the thread and closes the port (idempotent)."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
+
+    # The thread.
+
+    def _run(self) -> None:
+        cfg = self._config
+        delay = cfg.reconnect_initial
+        first = True
+        while not self._stop.is_set():
+            if not first:
+                with self._lock:
+                    self._reconnects += 1
+            first = False
+            try:
+                port = _open_port(cfg.port, cfg.baudrate, _READ_TIMEOUT)
+            except Exception as exc:  # SerialException, OSError, ValueError (bad URL): retry
+                with self._lock:
+                    self._last_error = _reason(exc)
+                self._stop.wait(delay)
+                delay = min(2.0 * delay, cfg.reconnect_max)
+                continue
+            delay = cfg.reconnect_initial
+            try:
+                self._read_until_lost(port)
+            except Exception as exc:  # unplugged / hang-up: SerialException, OSError
+                with self._lock:
+                    self._last_error = _reason(exc)
+            finally:
+                with self._lock:
+                    self._connected = False
+                    self._value = None
+                try:
+                    port.close()
+                except Exception:
+                    pass
+            if not self._stop.is_set():
+                self._stop.wait(delay)
+                delay = min(2.0 * delay, cfg.reconnect_max)
+
+    def _read_until_lost(self, port) -> None:
+        try:
+            port.reset_input_buffer()  # bytes queued before this open are not this session's
+        except Exception:
+            pass
+        grace_end = time.monotonic() + self._config.reset_grace
+        with self._lock:
+            self._connected = True
+            self._value = None
+        line = bytearray()
+        skip_line = False  # the pending line began in the grace (or overflowed): drop it whole
+        while not self._stop.is_set():
+            chunk = port.read(port.in_waiting or 1)
+            if not chunk:
+                continue
+            now = time.monotonic()
+            if now < grace_end:
+                # The pending line began in the grace unless the chunk ends with a newline.
+                skip_line = not chunk.endswith(b"\n")
+                with self._lock:
+                    self._discarded += len(chunk)
+                continue
+            accepted, malformed, discarded = None, 0, 0
+            for byte in chunk:
+                if byte != 0x0A:
+                    if skip_line:
+                        discarded += 1
+                    elif len(line) >= _MAX_LINE:
+                        malformed += 1
+                        discarded += len(line) + 1
+                        line.clear()
+                        skip_line = True
+                    else:
+                        line.append(byte)
+                    continue
+                if skip_line:
+                    discarded += 1
+                    skip_line = False
+                else:
+                    text = bytes(line).rstrip(b"\r")
+                    if text == b"1" or text == b"0":
+                        accepted = 1 if text == b"1" else 0
+                    else:
+                        malformed += 1
+                line.clear()
+            with self._lock:
+                if accepted is not None:
+                    self._value = accepted
+                    self._value_time = now
+                self._malformed += malformed
+                self._discarded += discarded
+
+
+class SerialPedalSource(LeafSystem):
+    """The foot pedals from the Arduino Nano, polled from a PedalSerialReader.
+
+    .. pydrake_system::
+
+        name: SerialPedalSource
+        output_ports:
+        - pedal
+        - pedal_status
+
+    - ``pedal`` (1): 1 while both pedals are pressed, else 0 (as every pedal source).
+    - ``pedal_status`` (3): [connected (1/0), age (s since the last valid line, inf if
+      none), malformed line count].
+
+    Every ``period`` s (and at initialization) a discrete update polls the reader and
+    latches the result into discrete state; the outputs are that state, so they depend on
+    the context only. ``pedal`` is 0 unless the port is open, the last valid line was ``1``
+    and it is at most ``stale_after`` s old by the wall clock: silence, an unplugged or
+    hung-up port, garbage (which is ignored and goes stale) and the Nano's reset after
+    opening all read as released. It is 0 until the first poll.
+
+    Pass a SerialPedals config (the system then owns its reader; ``close()`` stops it) or a
+    running PedalSerialReader (its owner closes it).
+    """
+
+    def __init__(self, source: typing.Union[SerialPedals, PedalSerialReader] = None, *, period: float = 0.001):
+        super().__init__()
+        if period <= 0:
+            raise ValueError("period must be > 0")
+        if isinstance(source, PedalSerialReader):
+            self._reader, self._owns_reader = source, False
+        else:
+            self._reader, self._owns_reader = PedalSerialReader(source), True
+        self._pedal_index = self.DeclareDiscreteState(1)
+        self._status_index = self.DeclareDiscreteState(np.array([0.0, math.inf, 0.0]))
+        self.DeclareStateOutputPort("pedal", self._pedal_index)
+        self.DeclareStateOutputPort("pedal_status", self._status_index)
+        self.DeclareInitializationDiscreteUpdateEvent(self._poll)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._poll)
+
+    @property
+    def reader(self) -> PedalSerialReader:
+        return self._reader
+
+    def close(self) -> None:
+        """Stops the reader if this system created it."""
+        if self._owns_reader:
+            self._reader.close()
+
+    def _poll(self, context, discrete_state) -> None:
+        s = self._reader.state()
+        discrete_state.get_mutable_vector(self._pedal_index).SetAtIndex(0, 1.0 if s.pressed else 0.0)
+        discrete_state.get_mutable_vector(self._status_index).SetFromVector(
+            [1.0 if s.connected else 0.0, s.age, float(s.malformed)])
+
+
+def check(config: SerialPedals) -> tuple[bool, str]:
+    """Start-up check: opens the port briefly. Returns (found, one-line message), e.g.
+    ``(True, "pedals: /dev/ttyUSB0 found")`` or
+    ``(False, "pedals: /dev/ttyUSB0 missing (No such file or directory)")``.
+
+    Opening the port resets a Nano, as the reader's own open will again."""
+    try:
+        port = _open_port(config.port, config.baudrate, 0)
+    except Exception as exc:
+        code = getattr(exc, "errno", None)
+        if code in _MISSING_ERRNOS:
+            return False, f"pedals: {config.port} missing ({_reason(exc)})"
+        hint = "; is the user in the 'dialout' group?" if code == errno.EACCES else ""
+        return False, f"pedals: {config.port} unavailable ({_reason(exc)}{hint})"
+    try:
+        port.close()
+    except Exception:
+        pass
+    return True, f"pedals: {config.port} found"

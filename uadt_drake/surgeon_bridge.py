@@ -1,0 +1,254 @@
+"""The surgeon-side process: reads the Omega.7 and the foot pedals and publishes them over LCM.
+
+It runs on the surgeon's machine; the patient-side Diagram receives the messages with
+``uadt_drake.drivers.lcm_haptic.add_lcm_haptic_source`` / ``add_lcm_pedal_source``. Every tick
+(``rate_hz``, wall clock) it publishes one ``uadt.lcmt_haptic_state`` and one
+``uadt.lcmt_pedal_state``, until ``duration`` seconds have passed or Ctrl-C.
+
+Haptic input (``haptic``):
+- ``"zero"``: the handle held still (zero twist, gripper 0).
+- ``"omega"``: the Omega.7 through the Force Dimension SDK (uadt_drake.drivers.omega). A failed
+  read publishes a zero twist with the last good gripper opening.
+- a path to a haptic CSV (``t,vx,vy,vz,wx,wy,wz,gripper,pedal``): replayed in real time from
+  the bridge's start, each row held until the next (zero twist before the first row, the last
+  row held after the file ends, as ScriptedHapticSource does).
+
+Pedal input (``pedals``):
+- ``"pressed"`` / ``"released"``: constant.
+- a path to a haptic CSV: its ``pedal`` column, replayed on the same clock.
+- ``"serial:<port>"``: the Arduino Nano via uadt_drake.drivers.pedal_serial (``<port>`` is a
+  device path or a pyserial URL).
+- None (default): the haptic CSV's own pedal column when ``haptic`` is a CSV, else "released".
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from uadt_drake.drivers.lcm_haptic import HapticPublisher, LcmHaptic, LcmPedals, PedalPublisher
+from uadt_drake.systems.haptic_source import HapticScript, load_haptic_csv
+
+
+class _ZeroHaptic:
+    def sample(self, t):
+        return np.zeros(6), 0.0, 0
+
+    def close(self):
+        pass
+
+
+class _ScriptHaptic:
+    def __init__(self, script: HapticScript):
+        self._script = script
+
+    def sample(self, t):
+        i = self._script.index_at(t)
+        if i < 0:
+            return np.zeros(6), float(self._script.gripper[0]), 0
+        return self._script.V_in[i], float(self._script.gripper[i]), 0
+
+    def close(self):
+        pass
+
+
+class _OmegaHaptic:
+    def __init__(self):
+        from uadt_drake.drivers.omega import OmegaDevice, OmegaReadError
+        self._device = OmegaDevice()
+        self.line = f"haptic: Omega.7 found ({self._device.device_type})"
+        self._read_error = OmegaReadError
+        self._gripper = 0.0
+        self.failures = 0
+
+    def sample(self, t):
+        try:
+            s = self._device.read()
+        except self._read_error:
+            self.failures += 1
+            return np.zeros(6), self._gripper, 0
+        if math.isfinite(s.gripper):
+            self._gripper = s.gripper
+        return s.V_in, s.gripper, s.buttons
+
+    def close(self):
+        self._device.close()
+
+
+class _ConstantPedals:
+    def __init__(self, pressed: bool):
+        self._pressed = pressed
+
+    def sample(self, t):
+        return self._pressed, True
+
+    def close(self):
+        pass
+
+
+class _ScriptPedals:
+    def __init__(self, script: HapticScript):
+        self._script = script
+
+    def sample(self, t):
+        i = self._script.index_at(t)
+        return (i >= 0 and self._script.pedal[i] == 1.0), True
+
+    def close(self):
+        pass
+
+
+class _SerialPedals:
+    def __init__(self, port: str):
+        from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals
+        self._reader = PedalSerialReader(SerialPedals(port=port))
+
+    def sample(self, t):
+        s = self._reader.state()
+        return bool(s.pressed), bool(s.connected)
+
+    def close(self):
+        self._reader.close()
+
+
+def _make_haptic(haptic: str):
+    if haptic == "zero":
+        return _ZeroHaptic()
+    if haptic == "omega":
+        return _OmegaHaptic()
+    if Path(haptic).suffix.lower() == ".csv" or Path(haptic).is_file():
+        return _ScriptHaptic(load_haptic_csv(haptic))
+    raise ValueError(f"haptic {haptic!r}: expected 'zero', 'omega' or a haptic CSV path")
+
+
+def _make_pedals(pedals: Optional[str], haptic_source):
+    if pedals is None:
+        if isinstance(haptic_source, _ScriptHaptic):
+            return _ScriptPedals(haptic_source._script)
+        return _ConstantPedals(False)
+    if pedals in ("pressed", "released"):
+        return _ConstantPedals(pedals == "pressed")
+    if pedals.startswith("serial:"):
+        port = pedals[len("serial:"):]
+        if not port:
+            raise ValueError("pedals 'serial:' needs a port, e.g. serial:/dev/ttyUSB0")
+        return _SerialPedals(port)
+    if Path(pedals).suffix.lower() == ".csv" or Path(pedals).is_file():
+        return _ScriptPedals(load_haptic_csv(pedals))
+    raise ValueError(
+        f"pedals {pedals!r}: expected 'pressed', 'released', 'serial:<port>' or a haptic CSV path")
+
+
+def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = LcmHaptic.channel,
+                       pedal_channel: str = LcmPedals.channel, rate_hz: float = 1000.0,
+                       haptic: str = "zero", pedals: Optional[str] = None,
+                       duration: Optional[float] = None, lc=None, log=print) -> int:
+    """Publishes haptic and pedal messages at ``rate_hz`` until ``duration`` (s) or Ctrl-C.
+
+    Args:
+        lcm_url: LCM URL (None: LCM's default / $LCM_DEFAULT_URL); for two hosts use e.g.
+            ``udpm://239.255.76.67:7667?ttl=1``.
+        haptic_channel, pedal_channel: the channels the patient side subscribes to.
+        rate_hz: publish rate (wall clock).
+        haptic: "zero", "omega" or a haptic CSV path (see the module docstring).
+        pedals: "pressed", "released", "serial:<port>", a haptic CSV path, or None.
+        duration: seconds to run; None runs until Ctrl-C.
+        lc: an existing ``lcm.LCM`` to publish on instead of opening ``lcm_url``.
+        log: where the start-up and end lines go (None for silence).
+
+    Returns the number of ticks published. The last message sent on Ctrl-C or at the end is
+    a zero twist with the pedals released, so the patient side stops even if it latches.
+    """
+    if not rate_hz > 0:
+        raise ValueError(f"rate_hz {rate_hz} must be > 0")
+    if duration is not None and not duration >= 0:
+        raise ValueError(f"duration {duration} must be >= 0 or None")
+    if lc is None:
+        import lcm as lcm_module
+        lc = lcm_module.LCM(lcm_url) if lcm_url else lcm_module.LCM()
+    haptic_pub = HapticPublisher(haptic_channel, lc=lc)
+    pedal_pub = PedalPublisher(pedal_channel, lc=lc)
+    haptic_source = _make_haptic(haptic)
+    pedal_source = None
+    say = log or (lambda *_: None)
+    period = 1.0 / rate_hz
+    ticks = 0
+    last_gripper = 0.0
+    try:
+        pedal_source = _make_pedals(pedals, haptic_source)
+        if isinstance(haptic_source, _OmegaHaptic):
+            say(haptic_source.line)
+        say(f"surgeon bridge: haptic={haptic} pedals={pedals or 'auto'} -> {lcm_url or 'default LCM'} "
+            f"({haptic_channel}, {pedal_channel}) at {rate_hz:g} Hz"
+            + (f" for {duration:g} s" if duration is not None else " until Ctrl-C"))
+        t0 = time.monotonic()
+        next_tick = t0
+        while True:
+            now = time.monotonic()
+            t = now - t0
+            if duration is not None and t >= duration:
+                break
+            V_in, gripper, buttons = haptic_source.sample(t)
+            pressed, connected = pedal_source.sample(t)
+            utime = int(time.time() * 1e6)
+            haptic_pub.publish(V_in, gripper, buttons, utime=utime)
+            pedal_pub.publish(pressed, connected, utime=utime)
+            if math.isfinite(gripper):
+                last_gripper = min(max(float(gripper), 0.0), 1.0)
+            ticks += 1
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:
+                next_tick = time.monotonic()  # fell behind by more than a tick: don't burst
+    except KeyboardInterrupt:
+        pass
+    finally:
+        try:
+            utime = int(time.time() * 1e6)
+            haptic_pub.publish(np.zeros(6), last_gripper, 0, utime=utime)
+            pedal_pub.publish(False, True, utime=utime)
+        finally:
+            haptic_source.close()
+            if pedal_source is not None:
+                pedal_source.close()
+    say(f"surgeon bridge: stopped after {ticks} ticks")
+    return ticks
+
+
+def main(argv=None) -> int:
+    """``python -m uadt_drake.surgeon_bridge --haptic omega --pedals serial:/dev/ttyUSB0``"""
+    import argparse
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lcm-url", default=None, help="e.g. udpm://239.255.76.67:7667?ttl=1")
+    parser.add_argument("--haptic-channel", default=LcmHaptic.channel)
+    parser.add_argument("--pedal-channel", default=LcmPedals.channel)
+    parser.add_argument("--rate-hz", type=float, default=1000.0)
+    parser.add_argument("--haptic", default="zero", help="zero | omega | <haptic CSV>")
+    parser.add_argument("--pedals", default=None,
+                        help="pressed | released | serial:<port> | <haptic CSV> (default: the "
+                             "haptic CSV's pedal column, else released)")
+    parser.add_argument("--duration", type=float, default=None)
+    args = parser.parse_args(argv)
+    from uadt_drake.drivers.omega import OmegaUnavailable
+    try:
+        run_surgeon_bridge(lcm_url=args.lcm_url, haptic_channel=args.haptic_channel,
+                           pedal_channel=args.pedal_channel, rate_hz=args.rate_hz,
+                           haptic=args.haptic, pedals=args.pedals, duration=args.duration)
+    except OmegaUnavailable as e:
+        print(f"haptic: Omega.7 missing ({e})", file=sys.stderr)
+        return 1
+    except ValueError as e:  # bad arguments, HapticScriptError
+        print(f"surgeon bridge: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
