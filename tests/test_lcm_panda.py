@@ -174,3 +174,31 @@ def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, chann
     # Shutdown left a zero-velocity command as the last word on the channel.
     wait_until(lambda: False, 0.2, bus)
     assert commands and np.all(np.array(commands[-1].joint_velocity) == 0.0)
+
+
+def test_losing_the_arms_status_ends_the_run_with_zero_velocity(sim_driver, channels, tmp_path):
+    command, status = channels
+    scenario = load_scenario("default")
+    scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0)
+    bus = lcm.LCM(URL)
+    commands = []
+    bus.subscribe(command, lambda _, data: commands.append(lcmt_panda_command.decode(data)))
+    import threading
+
+    killer = threading.Timer(0.0, lambda: None)
+
+    def kill_driver_when_moving():
+        # The driver dies once the run is under way (SIGKILL: no goodbye).
+        wait_until(lambda: len(commands) > 1500, 30, bus)
+        sim_driver.kill()
+
+    killer = threading.Thread(target=kill_driver_when_moving, daemon=True)
+    killer.start()
+    lines = []
+    code = run(scenario, duration=20.0, log_path=str(tmp_path / "hw.npz"), out=lines.append)
+    killer.join(5)
+    assert code == 1, lines
+    assert any(line.startswith("stopped: device error: panda: no status") for line in lines), lines
+    assert any("zero velocity sent" in line for line in lines)
+    log = dict(np.load(tmp_path / "hw.npz"))
+    assert log["t"][-1] < 10.0           # it stopped at the fault, not at the end of the run

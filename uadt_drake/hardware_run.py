@@ -111,14 +111,59 @@ def shutdown(scenario: Scenario, teleop) -> list[str]:
     return done
 
 
-def device_fault(teleop, context) -> str | None:
-    """A fault that must end the run, from the drivers' status ports (None if all is well)."""
+class PandaStatusWatch:
+    """The arm's status must keep coming: no new lcmt_panda_status for ``timeout`` s of wall
+    time is a device error (the driver died, the cable is out, the robot stopped)."""
+
+    def __init__(self, subscriber, timeout: float):
+        self._subscriber = subscriber
+        self._timeout = timeout
+        self._count = -1
+        self._since = time.monotonic()
+
+    def fault(self, root_context) -> str | None:
+        # Messages the LCM handler has received (a tiny positive timeout: 0 would block).
+        count = self._subscriber.WaitForMessage(max(self._count, 0), timeout=1e-6)
+        now = time.monotonic()
+        if count != self._count:
+            self._count, self._since = count, now
+            return None
+        if now - self._since > self._timeout:
+            return f"panda: no status for {now - self._since:.3f} s"
+        return None
+
+
+def fault_watches(teleop) -> list:
+    """Everything that can declare a device error during a run: objects with
+    ``fault(root_context) -> str | None``."""
+    watches = []
+    scenario = teleop.scenario
+    if isinstance(scenario.panda, LcmPanda):
+        subscriber = teleop.station.diagram.GetSubsystemByName("panda.status_subscriber")
+        watches.append(PandaStatusWatch(subscriber, scenario.panda.status_loss_timeout))
     for system in teleop.diagram.GetSystems():
         fault = getattr(system, "fault_message", None)
         if callable(fault):
-            message = fault(system.GetMyContextFromRoot(context))
-            if message:
-                return f"{system.get_name()}: {message}"
+            watches.append(_SystemFault(system))
+    return watches
+
+
+class _SystemFault:
+    """A driver system's own fault report, ``fault_message(context)``."""
+
+    def __init__(self, system):
+        self._system = system
+
+    def fault(self, root_context) -> str | None:
+        message = self._system.fault_message(self._system.GetMyContextFromRoot(root_context))
+        return f"{self._system.get_name()}: {message}" if message else None
+
+
+def device_fault(watches, root_context) -> str | None:
+    for watch in watches:
+        message = watch.fault(root_context)
+        if message:
+            return message
     return None
 
 
@@ -138,9 +183,10 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print)
     simulator = Simulator(teleop.diagram)
     simulator.set_target_realtime_rate(1.0)
     faults = []
+    watches = fault_watches(teleop)
 
     def monitor(context):
-        message = device_fault(teleop, context)
+        message = device_fault(watches, context)
         if message:
             faults.append(message)
             return EventStatus.Failed(None, message)

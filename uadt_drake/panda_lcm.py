@@ -37,6 +37,8 @@ class LcmPanda:
     status_channel: str = "PANDA_STATUS"
     status_timeout: float = 2.0
     """How long start-up waits for the first status message (s)."""
+    status_loss_timeout: float = 0.1
+    """During a run, no new status for this long (s, wall time) is a device error."""
 
 
 class PandaDriverError(RuntimeError):

@@ -200,6 +200,8 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "log_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s (100 Hz or faster)"),
     "haptic.gripper_opening": (lambda x: 0 <= x <= 1, "an opening in [0, 1]"),
     "haptic.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "panda.status_timeout": (lambda x: 0 < x <= 60, "a timeout in (0, 60] s"),
+    "panda.status_loss_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "pedals.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "haptic.gripper_source": (lambda x: x in ("gap", "angle"), "'gap' or 'angle'"),
     "panda.time_step": (lambda x: 0 < x <= 0.002, "a plant time step in (0, 0.002] s"),
