@@ -88,8 +88,14 @@ def _driver_check(config, buses) -> tuple[bool, str]:
         return False, f"{role}: check failed ({type(e).__name__}: {e})"
 
 
+def _epos4_check(config):
+    from uadt_drake.drivers.epos4 import check
+
+    return check(config)
+
+
 def _closeables(diagram):
-    return [system for system in diagram.GetSystems() if callable(getattr(system, "close", None))]
+    return [system for system in _all_systems(diagram) if callable(getattr(system, "close", None))]
 
 
 def shutdown(scenario: Scenario, teleop) -> list[str]:
@@ -141,11 +147,22 @@ def fault_watches(teleop) -> list:
     if isinstance(scenario.panda, LcmPanda):
         subscriber = teleop.station.diagram.GetSubsystemByName("panda.status_subscriber")
         watches.append(PandaStatusWatch(subscriber, scenario.panda.status_loss_timeout))
-    for system in teleop.diagram.GetSystems():
+    for system in _all_systems(teleop.diagram):
         fault = getattr(system, "fault_message", None)
         if callable(fault):
             watches.append(_SystemFault(system))
     return watches
+
+
+def _all_systems(diagram):
+    """Every LeafSystem of ``diagram``, inside sub-diagrams too."""
+    from pydrake.systems.framework import Diagram
+
+    for system in diagram.GetSystems():
+        if isinstance(system, Diagram):
+            yield from _all_systems(system)
+        else:
+            yield system
 
 
 class _SystemFault:

@@ -20,6 +20,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.lcm import DrakeLcmParams
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
+from uadt_drake.drivers.epos4 import Epos4Gripper
 from uadt_drake.drivers.omega import OmegaConfig
 from uadt_drake.drivers.pedal_serial import SerialPedals
 from uadt_drake.panda_lcm import LcmPanda
@@ -165,7 +166,7 @@ class Scenario:
     pedals: typing.Union[ScriptedPedals, ConstantPedals, LcmPedals, SerialPedals] = dc.field(
         default_factory=ScriptedPedals)
     panda: typing.Union[SimPanda, LcmPanda] = dc.field(default_factory=SimPanda)
-    gripper_drive: SimGripper = dc.field(default_factory=SimGripper)
+    gripper_drive: typing.Union[SimGripper, Epos4Gripper] = dc.field(default_factory=SimGripper)
     mapping: Mapping = dc.field(default_factory=Mapping)
     robot: Robot = dc.field(default_factory=Robot)
     gripper: Gripper = dc.field(default_factory=Gripper)

@@ -184,8 +184,18 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     builder.ExportInput(velocity_input.get_input_port(), "panda.velocity_commanded")
     builder.ExportOutput(positions.get_output_port(0), "panda.position_measured")
     builder.ExportOutput(positions.get_output_port(1), "panda.velocity_estimated")
-    builder.ExportInput(jaw_reference.get_input_port(0), "gripper.position_commanded")
-    builder.ExportOutput(jaw_demux.get_output_port(0), "gripper.position_measured")
+    from uadt_drake.drivers.epos4 import Epos4Gripper
+
+    if isinstance(scenario.gripper_drive, Epos4Gripper):
+        # A real jaw drive beside the simulated arm: the drive takes the set-point, the
+        # simulated jaw shows where the drive says the jaw is.
+        drive_in, drive_out = add_epos4(builder, scenario)
+        builder.Connect(drive_out, jaw_reference.get_input_port(0))
+        builder.ExportInput(drive_in, "gripper.position_commanded")
+        builder.ExportOutput(drive_out, "gripper.position_measured")
+    else:
+        builder.ExportInput(jaw_reference.get_input_port(0), "gripper.position_commanded")
+        builder.ExportOutput(jaw_demux.get_output_port(0), "gripper.position_measured")
     builder.ExportOutput(plant.get_net_actuation_output_port(panda), "panda.net_actuation")
     builder.ExportOutput(plant.get_net_actuation_output_port(jaw_instance), "gripper.net_actuation")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
@@ -218,5 +228,18 @@ def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
 def add_jaw_drive(builder: DiagramBuilder, scenario: Scenario):
     """The jaw drive of a station without a simulated plant: (set-point input, measured
     output). A simulated drive here is ideal (the jaw is where it was told to be)."""
+    from uadt_drake.drivers.epos4 import Epos4Gripper
+
+    if isinstance(scenario.gripper_drive, Epos4Gripper):
+        return add_epos4(builder, scenario)
     jaw = builder.AddNamedSystem("gripper.ideal_drive", PassThrough(1))
     return jaw.get_input_port(), jaw.get_output_port()
+
+
+def add_epos4(builder: DiagramBuilder, scenario: Scenario):
+    """The EPOS4 jaw drive over CANopen: (set-point input, measured output)."""
+    from uadt_drake.drivers.epos4 import Epos4GripperDrive
+
+    drive = builder.AddNamedSystem("gripper.epos4", Epos4GripperDrive(
+        scenario.gripper_drive, period=scenario.gripper.update_period))
+    return drive.GetInputPort("jaw_position_desired"), drive.GetOutputPort("jaw_position_measured")
