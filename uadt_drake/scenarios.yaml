@@ -31,3 +31,35 @@ idle:
   haptic: !ZeroHaptic {}
   pedals: !ConstantPedals
     pressed: false
+
+# The hardware path on one machine, without hardware: run `uadt-drake panda-sim-driver` in
+# one terminal, then `uadt-drake run --scenario sim_driver --duration 12` in another.
+sim_driver:
+  duration: 12.0
+  haptic: !ScriptedHaptic
+    file: sessions/demo.csv
+  pedals: !ScriptedPedals {}
+  panda: !LcmPanda {}
+  mapping: *paper_mapping
+
+# The patient side of the paper's set-up: the Panda through drake-franka-driver, the
+# surgeon's Omega.7 and pedals over LCM from `uadt-drake surgeon-bridge`, the jaw on an
+# EPOS4 at CAN node 1. Multicast stays on this host (ttl=0) until lcm_buses says otherwise.
+hardware:
+  haptic: !LcmHaptic {}
+  pedals: !LcmPedals {}
+  panda: !LcmPanda {}
+  gripper_drive: !Epos4Gripper
+    interface: socketcan
+    channel: can0
+    node_id: 1
+  mapping: *paper_mapping
+
+# Everything on the patient-side machine: the Omega.7 by USB, the pedals' Arduino by serial.
+hardware_local:
+  haptic: !Omega7 {}
+  pedals: !SerialPedals
+    port: /dev/ttyUSB0
+  panda: !LcmPanda {}
+  gripper_drive: !Epos4Gripper {}
+  mapping: *paper_mapping

@@ -291,10 +291,8 @@ def median_frequency(x, fs: float, nperseg: int | None = None) -> np.ndarray | f
     scalar = p.ndim == 1
     p = p.reshape(p.shape[0], -1)
     df = f[1] - f[0]
-    lo = np.clip(f - df / 2, 0.0, f[-1])
-    hi = np.clip(f + df / 2, 0.0, f[-1])
-    hi[-1] = max(hi[-1], f[-1])
-    lo[0] = 0.0
+    lo = np.clip(f - df / 2, 0.0, fs / 2)
+    hi = np.clip(f + df / 2, 0.0, fs / 2)
     result = np.full(p.shape[1], np.nan)
     for c in range(p.shape[1]):
         area = p[:, c] * df
@@ -421,10 +419,11 @@ def compare_conditions(recordings: Sequence[EmgRecording | tuple], normalisation
             statistic, p_value, n_pairs = _wilcoxon(block["freehand"]["values"], block["teleoperated"]["values"])
             block["wilcoxon"] = {"statistic": statistic, "p": p_value, "n_pairs": n_pairs}
             result[name] = block
+    rms_norm = normalise({k: f.rms for k, f in feats.items()}, normalisation)
+    mdf_norm = normalise({k: f.mdf for k, f in feats.items()}, normalisation)
     result["per_recording"] = {
         key: {"rms_raw": f.rms, "mdf_hz": f.mdf, "n_segments": f.n_segments,
-              "rms": normalise({k: g.rms for k, g in feats.items()}, normalisation)[key],
-              "mdf": normalise({k: g.mdf for k, g in feats.items()}, normalisation)[key]}
+              "rms": rms_norm[key], "mdf": mdf_norm[key]}
         for key, f in feats.items()}
     return result
 
