@@ -16,6 +16,13 @@ from conftest import angle_between, view_displacement
 
 ALPHA_T = 0.2           # default scenario
 RCM_BOUND = 0.1e-3      # m; the issue's RMS target, used here as a bound on the maximum
+PRESS = 0.01            # the pedals close here (a fresh press: they start released)
+RAMP = 0.3              # default safety.engage_ramp; a smoothstep ramp loses RAMP/2 of travel
+
+
+def moving_time(duration):
+    """Seconds of full-speed motion equivalent to a command held from PRESS to ``duration``."""
+    return duration - PRESS - RAMP / 2
 
 
 def run(scenario):
@@ -55,11 +62,11 @@ def test_idle_scenario_holds_still():
 def test_lateral_command_moves_the_tip_that_way_while_the_shaft_pivots_about_the_rcm(
         session_scenario, hand, expected_view_direction):
     duration = 1.0
-    scenario = session_scenario([dict(t=0.0, pedal=1, **hand), dict(t=duration, pedal=1)],
+    scenario = session_scenario([dict(t=0.0), dict(t=PRESS, pedal=1, **hand), dict(t=duration, pedal=1)],
                                 duration=duration + 0.3)
     _, log = run(scenario)
     d_C = view_displacement(log, 0, -1)
-    expected = ALPHA_T * 0.02 * duration * np.array(expected_view_direction)   # 4 mm
+    expected = ALPHA_T * 0.02 * moving_time(duration) * np.array(expected_view_direction)   # ~3.4 mm
     assert angle_between(d_C, expected) < 0.05
     assert abs(np.linalg.norm(d_C) - np.linalg.norm(expected)) < 0.1 * np.linalg.norm(expected)
     # The shaft turned (a pivot, not a translation) by about the tip travel over the lever...
@@ -77,12 +84,12 @@ def test_lateral_command_moves_the_tip_that_way_while_the_shaft_pivots_about_the
 
 def test_insertion_slides_the_shaft_along_itself_through_the_rcm(session_scenario):
     duration = 1.0
-    scenario = session_scenario([dict(t=0.0, vx=-0.02, pedal=1), dict(t=duration, pedal=1)],
+    scenario = session_scenario([dict(t=0.0), dict(t=PRESS, vx=-0.02, pedal=1), dict(t=duration, pedal=1)],
                                 duration=duration + 0.3)
     _, log = run(scenario)
     shaft = log["R_WF"][0][:, 0]
     d_W = log["p_WF"][-1] - log["p_WF"][0]
-    insertion = ALPHA_T * 0.02 * duration   # 4 mm deeper
+    insertion = ALPHA_T * 0.02 * moving_time(duration)   # ~3.4 mm deeper
     assert np.dot(d_W, shaft) == pytest.approx(insertion, rel=0.05)
     assert np.linalg.norm(d_W - np.dot(d_W, shaft) * shaft) < 0.02e-3       # no lateral motion
     assert angle_between(shaft, log["R_WF"][-1][:, 0]) < 1e-4               # no turning
@@ -93,12 +100,12 @@ def test_insertion_slides_the_shaft_along_itself_through_the_rcm(session_scenari
 
 def test_roll_turns_the_forceps_about_its_shaft(session_scenario):
     duration = 1.0
-    scenario = session_scenario([dict(t=0.0, wx=0.6, pedal=1), dict(t=duration, pedal=1)],
+    scenario = session_scenario([dict(t=0.0), dict(t=PRESS, wx=0.6, pedal=1), dict(t=duration, pedal=1)],
                                 duration=duration + 0.3)
     _, log = run(scenario)
     roll = shaft_roll(log["R_WF"])[-1]
     # alpha_r * (R_C_in w_in) . x_F with R_C_in = RotZ(180 deg) and x_F along the view's x.
-    expected = -0.5 * 0.6 * duration * np.dot(log["R_WC"][:, 0], log["R_WF"][0][:, 0])
+    expected = -0.5 * 0.6 * moving_time(duration) * np.dot(log["R_WC"][:, 0], log["R_WF"][0][:, 0])
     assert roll == pytest.approx(expected, rel=0.05)
     assert angle_between(log["R_WF"][0][:, 0], log["R_WF"][-1][:, 0]) < 1e-4
     assert np.linalg.norm(log["p_WF"][-1] - log["p_WF"][0]) < 0.02e-3
@@ -121,10 +128,11 @@ def test_gripper_opens_and_closes_the_jaw(session_scenario):
 @pytest.mark.parametrize("k, decays", [(20.0, True), (0.0, False)])
 def test_drift_correction_pulls_the_shaft_back_to_the_rcm(session_scenario, k, decays):
     """Displace the nominal RCM 0.3 mm across the shaft: with k the shaft returns to it."""
-    scenario = session_scenario([dict(t=0.0, pedal=1)], duration=0.5, k=k)
+    scenario = session_scenario([dict(t=0.0), dict(t=PRESS, pedal=1)], duration=0.5, k=k)
     teleop = build_teleop_diagram(scenario)
     simulator = Simulator(teleop.diagram)
     simulator.Initialize()
+    simulator.AdvanceTo(0.05)   # engaged
     mapper = teleop.controller.rcm_mapper
     mapper_context = mapper.GetMyMutableContextFromRoot(simulator.get_mutable_context())
     p_W_rcm = mapper.nominal_rcm(mapper_context)

@@ -1,76 +1,159 @@
-"""Tests for PedalGate: motion passes only while both pedals are pressed (pedal == 1)."""
+"""PedalGate: the dual-pedal gate and motion supervisor (fresh press, ramp-in, watchdogs,
+bad samples). Stepped one control tick at a time with EvalUniquePeriodicDiscreteUpdate."""
+
+import math
 
 import numpy as np
 import pytest
 
-from uadt_drake.systems.pedal_gate import PedalGate
+from uadt_drake.systems.pedal_gate import (ENGAGED, GRIPPER_FAULT, GRIPPER_HEARTBEAT, HAPTIC_STALE, IDLE,
+                                           LATCHED, PEDAL_STALE, ROBOT_STALE, PedalGate)
 
-V_IN = np.array([0.1, -0.2, 0.3, 0.004, -0.005, 0.006])   # [w; v], distinct values
-
-
-def gated(V_in, pedal, gate=None, context=None):
-    gate = gate or PedalGate()
-    context = context or gate.CreateDefaultContext()
-    gate.GetInputPort("V_in").FixValue(context, np.asarray(V_in, dtype=float))
-    gate.GetInputPort("pedal").FixValue(context, np.array([pedal], dtype=float))
-    return np.array(gate.GetOutputPort("V_in_gated").Eval(context))
+V = np.array([0.1, -0.2, 0.3, 0.01, 0.02, -0.03])
+DT = 0.001
 
 
-def test_ports():
-    gate = PedalGate()
-    assert gate.GetInputPort("V_in").size() == 6
-    assert gate.GetInputPort("pedal").size() == 1
-    assert gate.GetOutputPort("V_in_gated").size() == 6
-    assert gate.GetOutputPort("enabled").size() == 1
+class Gate:
+    def __init__(self, connect_status=True, **kwargs):
+        self.gate = PedalGate(period=DT, **kwargs)
+        self.context = self.gate.CreateDefaultContext()
+        self.inputs = dict(V_in=V, pedal=[0.0])
+        if connect_status:
+            self.inputs.update(haptic_status=[0.0, 0.0], pedal_status=[0.0, 0.0], robot_status=[0.0],
+                               gripper_status=[1.0, 0.0, 1.0])
+
+    def set(self, **values):
+        self.inputs.update(values)
+
+    def out(self):
+        for name, value in self.inputs.items():
+            self.gate.GetInputPort(name).FixValue(self.context, np.asarray(value, dtype=float))
+        return (self.gate.GetOutputPort("V_in_gated").Eval(self.context).copy(),
+                self.gate.GetOutputPort("enabled").Eval(self.context)[0])
+
+    def tick(self, n=1):
+        for _ in range(n):
+            self.out()
+            self.context.SetDiscreteState(self.gate.EvalUniquePeriodicDiscreteUpdate(self.context))
+        return self.out()
+
+    @property
+    def state(self):
+        return self.gate.GetOutputPort("safety_state").Eval(self.context)
 
 
-def enabled(pedal, V_in=V_IN):
-    gate = PedalGate()
-    context = gate.CreateDefaultContext()
-    gate.GetInputPort("V_in").FixValue(context, np.asarray(V_in, dtype=float))
-    gate.GetInputPort("pedal").FixValue(context, np.array([pedal], dtype=float))
-    return gate.GetOutputPort("enabled").Eval(context)[0]
+def engaged_gate(**kwargs):
+    g = Gate(**kwargs)
+    g.tick()                       # released: armed
+    g.set(pedal=[1.0])
+    g.tick()                       # fresh press: engaged
+    return g
 
 
-def test_enabled_is_one_exactly_when_pressed():
-    assert enabled(1.0) == 1.0
+def test_released_pedals_pass_nothing():
+    g = Gate()
+    for _ in range(5):
+        out, enabled = g.tick()
+        assert np.all(out == 0) and enabled == 0
 
 
-@pytest.mark.parametrize("pedal", [0.0, 0.5, 0.999, 2.0, float("nan")])
-def test_enabled_is_zero_when_released(pedal):
-    assert enabled(pedal) == 0.0
+def test_pedals_held_from_the_start_do_not_engage():
+    g = Gate()
+    g.set(pedal=[1.0])
+    out, enabled = g.tick(50)
+    assert np.all(out == 0) and enabled == 0 and g.state[0] == IDLE
 
 
-def test_passes_exactly_when_pressed():
-    np.testing.assert_array_equal(gated(V_IN, 1.0), V_IN)
+def test_fresh_press_engages_and_passes_the_twist_exactly():
+    g = engaged_gate()
+    out, enabled = g.out()
+    assert enabled == 1 and g.state[0] == ENGAGED
+    np.testing.assert_array_equal(out, V)   # no ramp configured
 
 
-@pytest.mark.parametrize("pedal", [0.0, 0.5, 0.999, 1.0 + 1e-9, 2.0, -1.0, float("nan"),
-                                   float("inf")])
-def test_closed_unless_pedal_is_exactly_one(pedal):
-    np.testing.assert_array_equal(gated(V_IN, pedal), np.zeros(6))
+@pytest.mark.parametrize("pedal", [0.5, 0.999, 1.0 + 1e-9, 2.0, -1.0, math.nan])
+def test_anything_but_exactly_one_is_released(pedal):
+    g = engaged_gate()
+    g.set(pedal=[pedal])
+    out, enabled = g.out()
+    assert np.all(out == 0) and enabled == 0
 
 
-@pytest.mark.parametrize("index", range(6))
-@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
-def test_non_finite_twist_is_never_passed(index, bad):
-    V_in = V_IN.copy()
-    V_in[index] = bad
-    out = gated(V_in, 1.0)
-    np.testing.assert_array_equal(out, np.zeros(6))
+def test_release_closes_at_once_and_a_new_press_is_needed():
+    g = engaged_gate()
+    g.set(pedal=[0.0])
+    out, _ = g.out()
+    assert np.all(out == 0)
+    g.tick()
+    assert g.state[0] == IDLE
+    g.set(pedal=[1.0])
+    out, enabled = g.tick()
+    assert enabled == 1 and np.all(out == V)
 
 
-def test_gate_reopens_and_closes_with_the_pedal():
-    # The same context, the pedal toggled: no latching, no stale cached output.
-    gate = PedalGate()
-    context = gate.CreateDefaultContext()
-    sequence = [(1.0, V_IN), (0.0, np.zeros(6)), (1.0, V_IN), (0.5, np.zeros(6)), (1.0, V_IN)]
-    for pedal, expected in sequence:
-        np.testing.assert_array_equal(gated(V_IN, pedal, gate, context), expected)
+def test_engage_ramp_is_a_smoothstep_over_the_ramp_time():
+    g = engaged_gate(engage_ramp=0.1)
+    scales = []
+    for _ in range(120):
+        out, _ = g.tick()
+        scales.append(out[0] / V[0])
+    scales = np.array(scales)
+    assert scales[0] > 0 and np.all(np.diff(scales) >= -1e-12)
+    assert np.all(scales[98:] == pytest.approx(1.0))
+    r = 0.05                      # half way: smoothstep(0.5) = 0.5
+    assert scales[int(r / DT) - 2] == pytest.approx(0.5, abs=0.03)
+    assert np.abs(np.diff(scales)).max() < 2.0 * 1.5 * DT / 0.1   # no step: at most ~1.5x the mean slope
 
 
-def test_follows_a_changing_twist_while_pressed():
-    gate = PedalGate()
-    context = gate.CreateDefaultContext()
-    np.testing.assert_array_equal(gated(V_IN, 1.0, gate, context), V_IN)
-    np.testing.assert_array_equal(gated(-2 * V_IN, 1.0, gate, context), -2 * V_IN)
+@pytest.mark.parametrize("bad", [
+    [math.nan, 0, 0, 0, 0, 0], [0, 0, 0, 0, math.inf, 0], [0, 0, 0, 0, 0, 1.5], [11.0, 0, 0, 0, 0, 0]])
+def test_a_bad_sample_is_dropped_and_counted_but_does_not_latch(bad):
+    g = engaged_gate()
+    g.set(V_in=bad)
+    out, _ = g.tick()
+    assert np.all(out == 0)
+    assert g.state[3] == 1.0 and g.state[0] == ENGAGED
+    g.set(V_in=V)
+    out, enabled = g.tick()
+    assert enabled == 1 and np.all(out == V)
+
+
+@pytest.mark.parametrize("inputs, code", [
+    (dict(haptic_status=[0.051, 0.0]), HAPTIC_STALE),
+    (dict(pedal_status=[0.101, 0.0]), PEDAL_STALE),
+    (dict(pedal_status=[math.inf, 0.0]), PEDAL_STALE),
+    (dict(robot_status=[0.051]), ROBOT_STALE),
+    (dict(gripper_status=[1.0, 0.0, 0.0]), GRIPPER_HEARTBEAT),
+    (dict(gripper_status=[0.0, 1.0, 1.0]), GRIPPER_FAULT),
+])
+def test_a_watchdog_stops_the_twist_and_recovery_needs_a_fresh_press(inputs, code):
+    g = engaged_gate()
+    healthy = {name: g.inputs[name] for name in inputs}
+    g.set(**inputs)
+    out, enabled = g.out()
+    assert np.all(out == 0) and enabled == 0          # closed on the current inputs
+    g.tick()
+    assert g.state[0] == LATCHED and g.state[2] == code
+    g.set(**healthy)                                   # the device is back...
+    out, enabled = g.tick(10)
+    assert np.all(out == 0) and enabled == 0           # ...but the pedals were never released
+    g.set(pedal=[0.0])
+    g.tick()
+    assert g.state[0] == IDLE
+    g.set(pedal=[1.0])
+    out, enabled = g.tick()
+    assert enabled == 1 and np.all(out == V)
+
+
+def test_a_fault_present_blocks_engaging():
+    g = Gate()
+    g.tick()
+    g.set(pedal=[1.0], robot_status=[1.0])
+    out, enabled = g.tick(5)
+    assert enabled == 0 and g.state[0] == IDLE
+
+
+def test_unconnected_status_inputs_count_as_healthy():
+    g = engaged_gate(connect_status=False)
+    out, enabled = g.out()
+    assert enabled == 1 and np.all(out == V)

@@ -267,16 +267,16 @@ def test_source_in_a_diagram_follows_the_pedals(make_reader, nano):
     reader = connected_reader(make_reader, nano)
     step = _simulated_source(reader)
     pedal, status = step()
-    assert pedal == 0.0 and status[0] == 1.0 and status[1] == math.inf and status[2] == 0.0
+    assert pedal == 0.0 and status[0] == math.inf and status[1] == 0.0
 
     nano.write(b"1\n")
     wait_until(lambda: step()[0] == 1.0, what="pedal port 1 after '1'")
     nano.write(b"0\n")
     wait_until(lambda: step()[0] == 0.0, what="pedal port 0 after '0'")
     nano.write(b"junk\n")
-    wait_until(lambda: step()[1][2] == 1.0, what="the malformed count on pedal_status")
+    wait_until(lambda: step()[1][1] == 1.0, what="the malformed count on pedal_status")
     pedal, status = step()
-    assert pedal == 0.0 and status[0] == 1.0 and status[1] < 60.0
+    assert pedal == 0.0 and status[0] < 60.0
 
 
 def test_source_releases_on_silence(make_reader, nano):

@@ -30,25 +30,37 @@ from scipy.linalg import lapack
 _FEASIBILITY_TOLERANCE = 1e-9
 
 
-def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max) -> tuple[np.ndarray, np.ndarray]:
-    """Box on the next joint velocity from the position, velocity and acceleration limits.
+def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None,
+                    j_max=None) -> tuple[np.ndarray, np.ndarray]:
+    """Box on the next joint velocity from the position, velocity, acceleration and (with
+    ``a_prev`` and ``j_max``) jerk limits.
 
-    The position bound never asks for motion: a joint at or past a limit may stop or move
-    back, but it is not pushed back by the bound itself."""
-    lo = np.maximum(np.maximum(np.minimum((q_lower - q) / dt, 0.0), -v_max), v_prev - a_max * dt)
-    hi = np.minimum(np.minimum(np.maximum((q_upper - q) / dt, 0.0), v_max), v_prev + a_max * dt)
+    Approaching a position limit, a joint may move only as fast as it can still stop at the
+    limit under ``a_max`` (v <= sqrt(2 a_max d)), so it slows and stops smoothly. The
+    position bound never asks for motion: a joint at or past a limit may stop or move back,
+    but it is not pushed back by the bound itself."""
+    to_upper = np.maximum(q_upper - q, 0.0)
+    to_lower = np.maximum(q - q_lower, 0.0)
+    hi = np.minimum(np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt), v_max)
+    lo = -np.minimum(np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt), v_max)
+    lo = np.maximum(lo, v_prev - a_max * dt)
+    hi = np.minimum(hi, v_prev + a_max * dt)
+    if j_max is not None and a_prev is not None:
+        lo = np.maximum(lo, v_prev + (a_prev - j_max * dt) * dt)
+        hi = np.minimum(hi, v_prev + (a_prev + j_max * dt) * dt)
     return lo, hi
 
 
-def solve_two_variable(s: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """max alpha, then min beta^2, over {0 <= alpha <= 1, lo <= alpha s + beta n <= hi}.
+def solve_two_variable(s: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       alpha_max: float = 1.0):
+    """max alpha, then min beta^2, over {0 <= alpha <= alpha_max, lo <= alpha s + beta n <= hi}.
 
     For each alpha the admissible beta form an interval [max_i(c_i - alpha d_i),
     min_j(e_j - alpha g_j)]; it is non-empty while every lower line stays below every upper
     line, which bounds alpha pair by pair. The largest admissible alpha follows in one
     vectorized pass over the 7 x 7 pairs, and beta is the admissible value closest to 0.
     Returns (alpha, beta), or None when no (alpha, beta) is admissible."""
-    alpha_lo, alpha_hi = 0.0, 1.0
+    alpha_lo, alpha_hi = 0.0, float(alpha_max)
     flat = np.abs(n) < 1e-12
     if flat.any():  # a joint the null space cannot move bounds alpha directly
         for s_i, lo_i, hi_i in zip(s[flat], lo[flat], hi[flat]):

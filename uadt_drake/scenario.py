@@ -139,6 +139,46 @@ class Gripper:
 
 
 @dc.dataclass
+class Safety:
+    """The safety layer: watchdogs, engage ramp, command limits and the virtual fixture."""
+    engage_ramp: float = 0.3
+    """Time over which the command ramps in after the pedals close (s)."""
+    haptic_timeout: float = 0.05
+    """A haptic sample older than this stops the motion (s)."""
+    pedal_timeout: float = 0.1
+    """A pedal signal older than this stops the motion (s)."""
+    robot_timeout: float = 0.05
+    """A robot status older than this stops the motion (s)."""
+    max_haptic_linear_speed: float = 1.0
+    """A haptic sample faster than this is dropped as absurd (m/s)."""
+    max_haptic_angular_speed: float = 10.0
+    """A haptic sample faster than this is dropped as absurd (rad/s)."""
+    cartesian_limit_fraction: float = 0.5
+    """Fraction of the Panda's Cartesian velocity limits (1.7 m/s, 2.5 rad/s) a command may use."""
+    jerk_limit_fraction: float = 0.5
+    """Fraction of the Panda's joint jerk limits a command may use."""
+    singularity_slowdown: float = 17.0
+    """Condition number of the end-effector Jacobian where commands start to slow down
+    (MoveIt Servo's threshold; about 9 at the default posture)."""
+    singularity_stop: float = 30.0
+    """Condition number where commands stop."""
+    lumen_clearance: float = 0.001
+    """Clearance kept between the shaft and the laryngoscope's inner wall (m)."""
+    shaft_radius: float = 0.002
+    """Radius of the forceps shaft (m)."""
+    lumen_radius: float = 0.008
+    """Inner radius of the laryngoscope (m)."""
+    lumen_length: float = 0.12
+    """Length of the laryngoscope from its entrance (m)."""
+    tip_workspace_radius: float = 0.007
+    """The tip stays within this distance of the laryngoscope axis (m)."""
+    tip_depth_range: typing.List[float] = dc.field(default_factory=lambda: [0.10, 0.142])
+    """The tip stays within this depth range along the laryngoscope axis from its entrance (m)."""
+    fixture_margin: float = 0.001
+    """Distance from a boundary where the fixture starts to slow the approach (m)."""
+
+
+@dc.dataclass
 class InitialPosture:
     """How the starting posture is solved: the shaft through the laryngoscope entrance at
     the RCM location, along the laryngoscope's axis; IK picks the joints."""
@@ -170,6 +210,7 @@ class Scenario:
     mapping: Mapping = dc.field(default_factory=Mapping)
     robot: Robot = dc.field(default_factory=Robot)
     gripper: Gripper = dc.field(default_factory=Gripper)
+    safety: Safety = dc.field(default_factory=Safety)
     initial_posture: InitialPosture = dc.field(default_factory=InitialPosture)
     base_dir: str = ""
     """Folder that relative file names in this scenario are taken from (set by the loader)."""
@@ -227,6 +268,23 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "gripper.update_period": (lambda x: 0 < x <= 0.1, "a period in (0, 0.1] s"),
     "gripper.max_motor_torque": (lambda x: 0 < x <= 0.5, "a torque in (0, 0.5] N·m (the paper's motor limit)"),
     "initial_posture.q_seed": (lambda v: len(v) == 7, "7 joint angles in rad"),
+    "safety.engage_ramp": (lambda x: 0 <= x <= 5, "a ramp time in [0, 5] s"),
+    "safety.haptic_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "safety.pedal_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "safety.robot_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "safety.max_haptic_linear_speed": (_positive, "a speed > 0 m/s"),
+    "safety.max_haptic_angular_speed": (_positive, "a speed > 0 rad/s"),
+    "safety.cartesian_limit_fraction": (_fraction, "a fraction in (0, 1]"),
+    "safety.jerk_limit_fraction": (_fraction, "a fraction in (0, 1]"),
+    "safety.singularity_slowdown": (lambda x: x > 1, "a condition number > 1"),
+    "safety.singularity_stop": (lambda x: x > 1, "a condition number > 1"),
+    "safety.lumen_clearance": (_nonnegative, "a clearance >= 0 m"),
+    "safety.shaft_radius": (_positive, "a radius > 0 m"),
+    "safety.lumen_radius": (_positive, "a radius > 0 m"),
+    "safety.lumen_length": (_positive, "a length > 0 m"),
+    "safety.tip_workspace_radius": (_positive, "a radius > 0 m"),
+    "safety.tip_depth_range": (lambda v: len(v) == 2 and v[0] < v[1], "[min, max] depths in m, min < max"),
+    "safety.fixture_margin": (_positive, "a margin > 0 m"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
 }
 
@@ -344,6 +402,12 @@ def _check_cross_fields(s: Scenario, where: str) -> None:
     if isinstance(s.pedals, ScriptedPedals) and not isinstance(s.haptic, ScriptedHaptic):
         raise ScenarioError(f"{where}: field 'pedals' is !ScriptedPedals, which reads the scripted haptic "
                             "file, but 'haptic' is not !ScriptedHaptic; use !ConstantPedals")
+    if not s.safety.singularity_stop > s.safety.singularity_slowdown:
+        raise ScenarioError(f"{where}: field 'safety.singularity_stop' ({s.safety.singularity_stop}) must "
+                            f"exceed 'safety.singularity_slowdown' ({s.safety.singularity_slowdown})")
+    if not s.safety.lumen_radius > s.safety.shaft_radius + s.safety.lumen_clearance:
+        raise ScenarioError(f"{where}: field 'safety.lumen_clearance': the shaft ({s.safety.shaft_radius} m) "
+                            f"plus the clearance must fit in the lumen ({s.safety.lumen_radius} m)")
     for device in (s.haptic, s.pedals, s.panda):
         bus = getattr(device, "lcm_bus", None)
         if bus is not None and s.lcm_buses and bus not in s.lcm_buses:

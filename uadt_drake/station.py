@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -25,7 +26,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, Multibody
 from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
 from pydrake.solvers import Solve
 from pydrake.systems.controllers import InverseDynamicsController
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
                                        DiscreteTimeIntegrator, Multiplexer, PassThrough)
 
@@ -38,6 +39,9 @@ EE_FRAME = "panda_link8"
 
 # Franka Emika Panda joint acceleration limits (rad/s²), from Franka's control parameters.
 PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+# ... their jerk limits (rad/s³), and the Cartesian velocity limits of the flange (m/s, rad/s).
+PANDA_JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
+PANDA_CARTESIAN_SPEED_LIMITS = (1.7, 2.5)
 
 
 def configure_parser(parser: Parser) -> Parser:
@@ -73,13 +77,15 @@ class JointLimits:
     q_upper: np.ndarray
     v_max: np.ndarray
     a_max: np.ndarray
+    j_max: np.ndarray
 
 
 def panda_limits(plant: MultibodyPlant) -> JointLimits:
     """The Panda's joint limits, as parsed from its model (position, velocity) and Franka's
     published acceleration limits."""
     return JointLimits(plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits(),
-                       plant.GetVelocityUpperLimits(), PANDA_ACCELERATION_LIMITS.copy())
+                       plant.GetVelocityUpperLimits(), PANDA_ACCELERATION_LIMITS.copy(),
+                       PANDA_JERK_LIMITS.copy())
 
 
 def scene_pose(directives: str, frame_name: str) -> RigidTransform:
@@ -217,6 +223,9 @@ def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
     builder.ExportInput(v_in, "panda.velocity_commanded")
     builder.ExportOutput(q_out, "panda.position_measured")
     builder.ExportOutput(v_out, "panda.velocity_estimated")
+    age = builder.AddNamedSystem("panda.status_age", MessageAge(
+        builder.GetSubsystemByName("panda.status_subscriber"), period=scenario.robot.control_period))
+    builder.ExportOutput(age.get_output_port(), "panda.status_age")
     jaw_in, jaw_out = add_jaw_drive(builder, scenario)
     builder.ExportInput(jaw_in, "gripper.position_commanded")
     builder.ExportOutput(jaw_out, "gripper.position_measured")
@@ -242,4 +251,34 @@ def add_epos4(builder: DiagramBuilder, scenario: Scenario):
 
     drive = builder.AddNamedSystem("gripper.epos4", Epos4GripperDrive(
         scenario.gripper_drive, period=scenario.gripper.update_period))
+    builder.ExportOutput(drive.GetOutputPort("gripper_status"), "gripper.status")
     return drive.GetInputPort("jaw_position_desired"), drive.GetOutputPort("jaw_position_measured")
+
+
+class MessageAge(LeafSystem):
+    """Wall-clock age (s) of the newest message an LcmSubscriberSystem has received.
+
+    .. pydrake_system::
+
+        name: MessageAge
+        output_ports:
+        - age
+
+    Latched every ``period`` s from the subscriber's message count; inf before the first."""
+
+    def __init__(self, subscriber, *, period: float):
+        super().__init__()
+        self._subscriber = subscriber
+        self._count = 0
+        self._since = None
+        self._age = self.DeclareDiscreteState(np.array([np.inf]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self.DeclareStateOutputPort("age", self._age)
+
+    def _update(self, context, discrete_state):
+        now = time.monotonic()
+        count = self._subscriber.WaitForMessage(self._count, timeout=1e-6)  # 0 would block
+        if count != self._count:
+            self._count, self._since = count, now
+        discrete_state.set_value(self._age, [np.inf if self._since is None else now - self._since])

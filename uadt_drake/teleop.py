@@ -28,7 +28,7 @@ from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_
 from uadt_drake.drivers.pedal_serial import SerialPedals, SerialPedalSource
 from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimPanda,
                                  ZeroHaptic)
-from uadt_drake.station import (EE_FRAME, TIP_FRAME, make_controller_plant, make_hardware_station,
+from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
                                 make_simulated_station, panda_limits, scene_pose, solve_initial_posture)
 from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
 from uadt_drake.systems.ee_twist_transform import EeTwistTransform
@@ -137,7 +137,11 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
 
     haptic = add_haptic_source(builder, scenario, lcm_buses)
     pedals = add_pedal_source(builder, scenario, lcm_buses)
-    gate = builder.AddNamedSystem("pedal_gate", PedalGate())
+    sf = scenario.safety
+    gate = builder.AddNamedSystem("pedal_gate", PedalGate(
+        period=r.control_period, engage_ramp=sf.engage_ramp, haptic_timeout=sf.haptic_timeout,
+        pedal_timeout=sf.pedal_timeout, robot_timeout=sf.robot_timeout,
+        max_linear_speed=sf.max_haptic_linear_speed, max_angular_speed=sf.max_haptic_angular_speed))
     kinematics = builder.AddNamedSystem("tool_kinematics", ToolKinematics(
         controller_plant, controller_plant.GetFrameByName(TIP_FRAME), controller_plant.GetFrameByName(EE_FRAME)))
     mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(
@@ -147,7 +151,10 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     diff_ik = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
         controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
         q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
-        v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max))
+        v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
+        j_max=sf.jerk_limit_fraction * limits.j_max,
+        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
+        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop)))
     g = scenario.gripper
     gripper = builder.AddNamedSystem("gripper_controller", GripperController(
         period=g.update_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
@@ -155,6 +162,9 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
 
     builder.Connect(haptic.GetOutputPort("V_in"), gate.GetInputPort("V_in"))
     builder.Connect(pedals.GetOutputPort("pedal"), gate.GetInputPort("pedal"))
+    for source, status in ((haptic, "haptic_status"), (pedals, "pedal_status")):
+        if source.HasOutputPort(status):
+            builder.Connect(source.GetOutputPort(status), gate.GetInputPort(status))
     builder.Connect(gate.GetOutputPort("V_in_gated"), mapper.GetInputPort("V_in"))
     builder.Connect(gate.GetOutputPort("enabled"), mapper.GetInputPort("enabled"))
     builder.Connect(kinematics.GetOutputPort("X_WF"), mapper.GetInputPort("X_WF"))
@@ -189,6 +199,10 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
                     station.diagram.GetInputPort("panda.velocity_commanded"))
     builder.Connect(controller.gripper_controller.GetOutputPort("jaw_position_desired"),
                     station.diagram.GetInputPort("gripper.position_commanded"))
+    for station_port, gate_port in (("panda.status_age", "robot_status"), ("gripper.status", "gripper_status")):
+        if station.diagram.HasOutputPort(station_port):
+            builder.Connect(station.diagram.GetOutputPort(station_port),
+                            controller.pedal_gate.GetInputPort(gate_port))
 
     loggers = {}
     if log:

@@ -21,8 +21,8 @@ A comma-separated file with a header row and one row per sample::
   anything else almost always means the unit is wrong, and is reported as such.
 - Exactly the eight channel columns ``emg1`` .. ``emg8`` (raw Myo values, int8 counts, or
   any linear unit; RMS is reported in that unit). Names are case-insensitive, surrounding
-  spaces and a UTF-8 BOM are ignored, column order is free, other columns (e.g. a Myo
-  Connect/MyoMex export's ``quat_*``/``acc_*`` columns) are ignored.
+  spaces and a UTF-8 BOM are ignored, column order is free, other columns (e.g. IMU
+  columns of a combined export) are ignored.
 - Timestamps must be strictly increasing (a repeated or decreasing timestamp is an error,
   not re-sorted); all values must be finite numbers; at least one 500 ms segment of
   samples is required. Samples are assumed uniformly spaced at the estimated rate (gaps

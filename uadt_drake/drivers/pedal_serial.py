@@ -251,8 +251,8 @@ class SerialPedalSource(LeafSystem):
         - pedal_status
 
     - ``pedal`` (1): 1 while both pedals are pressed, else 0 (as every pedal source).
-    - ``pedal_status`` (3): [connected (1/0), age (s since the last valid line, inf if
-      none), malformed line count].
+    - ``pedal_status`` (2): [age (s since the last valid line; inf if none or if the port
+      is not connected), malformed line count], as every pedal source's status.
 
     Every ``period`` s (and at initialization) a discrete update polls the reader and
     latches the result into discrete state; the outputs are that state, so they depend on
@@ -274,7 +274,7 @@ class SerialPedalSource(LeafSystem):
         else:
             self._reader, self._owns_reader = PedalSerialReader(source), True
         self._pedal_index = self.DeclareDiscreteState(1)
-        self._status_index = self.DeclareDiscreteState(np.array([0.0, math.inf, 0.0]))
+        self._status_index = self.DeclareDiscreteState(np.array([math.inf, 0.0]))
         self.DeclareStateOutputPort("pedal", self._pedal_index)
         self.DeclareStateOutputPort("pedal_status", self._status_index)
         self.DeclareInitializationDiscreteUpdateEvent(self._poll)
@@ -293,7 +293,7 @@ class SerialPedalSource(LeafSystem):
         s = self._reader.state()
         discrete_state.get_mutable_vector(self._pedal_index).SetAtIndex(0, 1.0 if s.pressed else 0.0)
         discrete_state.get_mutable_vector(self._status_index).SetFromVector(
-            [1.0 if s.connected else 0.0, s.age, float(s.malformed)])
+            [s.age if s.connected else math.inf, float(s.malformed)])
 
 
 def check(config: SerialPedals) -> tuple[bool, str]:

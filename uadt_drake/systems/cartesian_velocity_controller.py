@@ -8,7 +8,10 @@ in joint-velocity mode.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.linalg import lapack
 from pydrake.multibody.inverse_kinematics import (
     DifferentialInverseKinematicsParameters,
     DifferentialInverseKinematicsStatus,
@@ -21,6 +24,11 @@ from uadt_drake.diff_ik import (min_norm_velocity, null_space_decomposition, sol
                                  velocity_bounds)
 
 SOLVED, NO_SOLUTION, STUCK = 0, 1, 2
+# What limited the command (the ``limit`` output).
+NO_LIMIT, JOINT_LIMITS, SINGULARITY, CARTESIAN_SPEED, BRAKING = 0, 1, 2, 3, 4
+LIMIT_NAMES = {NO_LIMIT: "none", JOINT_LIMITS: "joint position/velocity/acceleration/jerk limits",
+               SINGULARITY: "near a singularity", CARTESIAN_SPEED: "Cartesian speed limit",
+               BRAKING: "braking (no admissible velocity in the commanded direction)"}
 _STUCK_SCALING = 0.01
 
 
@@ -37,6 +45,7 @@ class CartesianVelocityController(LeafSystem):
         - v_commanded
         - diff_ik_status
         - twist_scaling
+        - limit
 
     - ``V_WE_E`` (6): desired spatial velocity of the end-effector E in W, expressed in E,
       [w; v] (rad/s, m/s).
@@ -44,6 +53,7 @@ class CartesianVelocityController(LeafSystem):
     - ``v_commanded`` (7): joint velocity command (rad/s), latched every ``period`` s.
     - ``diff_ik_status`` (1): 0 solved, 1 no solution (braking), 2 stuck (scaling < 1 %).
     - ``twist_scaling`` (1): alpha, the fraction of V_WE_E realized (1 when no limit binds).
+    - ``limit`` (1): what limited the command (LIMIT_NAMES).
 
     Each period it solves Drake's differential-IK program: the joint velocity whose end-
     effector twist has the direction of V_WE_E and as much of its magnitude as the limits
@@ -52,9 +62,18 @@ class CartesianVelocityController(LeafSystem):
     within the acceleration limits. If no such velocity exists (a direction change faster
     than the acceleration limits allow), the previous command is braked at the acceleration
     limit. There is no null-space centering, so a zero twist from rest gives v = 0.
+
+    Optional limits (the safety layer): joint jerk ``j_max`` (the acceleration changes by at
+    most j_max·dt per step, braking included); Cartesian ``cartesian_speed_limits`` (m/s,
+    rad/s) on the end-effector twist; ``singularity_thresholds`` (slow, stop) on the
+    condition number of J: above ``slow`` the twist is scaled down linearly to 0 at ``stop``,
+    so near a singularity the arm slows and stops instead of answering a small command with
+    a large joint velocity. Approaching a joint limit, a joint moves no faster than it can
+    still stop at the limit.
     """
 
-    def __init__(self, plant, frame_E, *, period: float, q_lower, q_upper, v_max, a_max):
+    def __init__(self, plant, frame_E, *, period: float, q_lower, q_upper, v_max, a_max, j_max=None,
+                 cartesian_speed_limits=None, singularity_thresholds=None):
         super().__init__()
         n = plant.num_velocities()
         self._plant = plant
@@ -65,68 +84,105 @@ class CartesianVelocityController(LeafSystem):
         self._q_upper = np.asarray(q_upper, dtype=float)
         self._v_max = np.asarray(v_max, dtype=float)
         self._a_max = np.asarray(a_max, dtype=float)
+        self._j_max = None if j_max is None else np.asarray(j_max, dtype=float)
+        self._cartesian = cartesian_speed_limits            # (m/s, rad/s) or None
+        self._singularity = singularity_thresholds          # (slow down, stop) or None
         params = DifferentialInverseKinematicsParameters(plant.num_positions(), n)
         params.set_time_step(self._period)
         params.set_joint_position_limits((self._q_lower, self._q_upper))
         params.set_joint_velocity_limits((-self._v_max, self._v_max))
         params.set_joint_acceleration_limits((-self._a_max, self._a_max))
         params.set_joint_centering_gain(np.zeros((n, n)))
+        if cartesian_speed_limits is not None:
+            v_lim, w_lim = cartesian_speed_limits
+            params.set_end_effector_translational_velocity_limits(-np.full(3, v_lim), np.full(3, v_lim))
+            params.set_end_effector_angular_speed_limit(w_lim)
         self._params = params
 
         self._V_port = self.DeclareVectorInputPort(name="V_WE_E", size=6)
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
         self._v_index = self.DeclareDiscreteState(n)
-        self._status_index = self.DeclareDiscreteState(np.array([SOLVED, 1.0]))
+        self._a_index = self.DeclareDiscreteState(n)
+        # [status, alpha, limit code]
+        self._status_index = self.DeclareDiscreteState(np.array([SOLVED, 1.0, NO_LIMIT]))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._period, offset_sec=0.0, update=self._update)
         self.DeclareStateOutputPort("v_commanded", self._v_index)
-        self.DeclareVectorOutputPort(
-            name="diff_ik_status", size=1,
-            calc=lambda context, out: out.SetAtIndex(0, context.get_discrete_state(self._status_index).GetAtIndex(0)),
-            prerequisites_of_calc={self.discrete_state_ticket(self._status_index)})
-        self.DeclareVectorOutputPort(
-            name="twist_scaling", size=1,
-            calc=lambda context, out: out.SetAtIndex(0, context.get_discrete_state(self._status_index).GetAtIndex(1)),
-            prerequisites_of_calc={self.discrete_state_ticket(self._status_index)})
+        for index, name in enumerate(("diff_ik_status", "twist_scaling", "limit")):
+            self.DeclareVectorOutputPort(
+                name=name, size=1,
+                calc=lambda context, out, i=index: out.SetAtIndex(
+                    0, context.get_discrete_state(self._status_index).GetAtIndex(i)),
+                prerequisites_of_calc={self.discrete_state_ticket(self._status_index)})
 
     @property
     def parameters(self) -> DifferentialInverseKinematicsParameters:
         """The limits, as Drake's DifferentialInverseKinematicsParameters."""
         return self._params
 
-    def solve(self, q, v_prev, V_WE_E) -> tuple[np.ndarray, int, float]:
+    def solve(self, q, v_prev, V_WE_E, a_prev=None) -> tuple[np.ndarray, int, float]:
         """One differential-IK step: (v_next, status, alpha)."""
+        return self.solve_detailed(q, v_prev, V_WE_E, a_prev)[:3]
+
+    def _speed_cap(self, J_WE_E, V_WE_E) -> tuple[float, int]:
+        """The largest alpha the Cartesian speed limits and the distance from singularity allow."""
+        cap, code = 1.0, NO_LIMIT
+        if self._singularity is not None:
+            eigenvalues = lapack.dsyevd(J_WE_E @ J_WE_E.T, compute_v=0)[0]
+            condition = math.sqrt(eigenvalues[-1] / eigenvalues[0]) if eigenvalues[0] > 0 else math.inf
+            slow, stop = self._singularity
+            if condition > slow:
+                cap, code = max(0.0, (stop - condition) / (stop - slow)), SINGULARITY
+        if self._cartesian is not None:
+            w, v = V_WE_E[:3], V_WE_E[3:]
+            for speed, limit in ((math.sqrt(v.dot(v)), self._cartesian[0]), (math.sqrt(w.dot(w)), self._cartesian[1])):
+                if speed * cap > limit:
+                    cap, code = limit / speed, CARTESIAN_SPEED
+        return cap, code
+
+    def solve_detailed(self, q, v_prev, V_WE_E, a_prev=None) -> tuple[np.ndarray, int, float, int]:
+        """One differential-IK step: (v_next, status, alpha, limit code)."""
         self._plant.SetPositions(self._plant_context, q)
         J_WE_E = self._plant.CalcJacobianSpatialVelocity(
             self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
             self._plant.world_frame(), self._frame_E)
         lo, hi = velocity_bounds(q, v_prev, self._period, self._q_lower, self._q_upper,
-                                 self._v_max, self._a_max)
+                                 self._v_max, self._a_max, a_prev, self._j_max)
+        cap, cap_code = self._speed_cap(J_WE_E, V_WE_E)
         v_star = min_norm_velocity(J_WE_E, V_WE_E)
-        if v_star is not None and (v_star >= lo).all() and (v_star <= hi).all():
-            return v_star, SOLVED, 1.0
+        if v_star is not None:
+            v_capped = v_star * cap
+            if (v_capped >= lo).all() and (v_capped <= hi).all():
+                return v_capped, SOLVED, cap, cap_code
         decomposition = null_space_decomposition(J_WE_E, V_WE_E)
         if decomposition is None:
             result = DoDifferentialInverseKinematics(q, v_prev, V_WE_E, J_WE_E, self._params)
             if result.status == DifferentialInverseKinematicsStatus.kNoSolutionFound:
-                return self._brake(v_prev), NO_SOLUTION, 0.0
+                return self._brake(v_prev, a_prev), NO_SOLUTION, 0.0, BRAKING
             status = STUCK if result.status == DifferentialInverseKinematicsStatus.kStuck else SOLVED
-            return np.clip(result.joint_velocities, lo, hi), status, float("nan")
+            return np.clip(result.joint_velocities, lo, hi), status, float("nan"), SINGULARITY
         v_star, null = decomposition
-        solution = solve_two_variable(v_star, null, lo, hi)
+        solution = solve_two_variable(v_star, null, lo, hi, alpha_max=cap)
         if solution is None:
-            return self._brake(v_prev), NO_SOLUTION, 0.0
+            return self._brake(v_prev, a_prev), NO_SOLUTION, 0.0, BRAKING
         alpha, beta = solution
         v_next = np.clip(alpha * v_star + beta * null, lo, hi)
-        return v_next, (STUCK if alpha < _STUCK_SCALING and np.any(V_WE_E) else SOLVED), alpha
+        code = cap_code if alpha >= cap - 1e-12 and cap < 1.0 else JOINT_LIMITS
+        return v_next, (STUCK if alpha < _STUCK_SCALING and np.any(V_WE_E) else SOLVED), alpha, code
 
-    def _brake(self, v_prev):
-        step = self._a_max * self._period
-        return v_prev - np.clip(v_prev, -step, step)
+    def _brake(self, v_prev, a_prev=None):
+        """Toward rest at the acceleration limit, the acceleration itself jerk-limited."""
+        dt = self._period
+        a = np.clip(-v_prev / dt, -self._a_max, self._a_max)
+        if a_prev is not None and self._j_max is not None:
+            a = np.clip(a, a_prev - self._j_max * dt, a_prev + self._j_max * dt)
+        return v_prev + a * dt
 
     def _update(self, context, discrete_state):
-        v_next, status, alpha = self.solve(
-            self._q_port.Eval(context), context.get_discrete_state(self._v_index).value(),
-            self._V_port.Eval(context))
+        v_prev = context.get_discrete_state(self._v_index).value()
+        a_prev = context.get_discrete_state(self._a_index).value()
+        v_next, status, alpha, code = self.solve_detailed(
+            self._q_port.Eval(context), v_prev, self._V_port.Eval(context), a_prev)
         discrete_state.set_value(self._v_index, v_next)
-        discrete_state.set_value(self._status_index, [float(status), alpha])
+        discrete_state.set_value(self._a_index, (v_next - v_prev) / self._period)
+        discrete_state.set_value(self._status_index, [float(status), alpha, float(code)])

@@ -1,13 +1,22 @@
-"""The dual-pedal gate: motion passes only while both pedals are pressed (paper, II-A)."""
+"""The dual-pedal gate and motion supervisor: motion passes only while both pedals are pressed
+(paper, II-A), only after a fresh press, ramped in, and never through a stale or bad signal."""
 
-from __future__ import annotations
+import math
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+# Modes of the gate.
+IDLE, ENGAGED, LATCHED = 0.0, 1.0, 2.0
+# Why the gate latched (``safety_state[2]``).
+NO_FAULT, HAPTIC_STALE, PEDAL_STALE, ROBOT_STALE, GRIPPER_HEARTBEAT, GRIPPER_FAULT = range(6)
+FAULT_NAMES = {NO_FAULT: "none", HAPTIC_STALE: "haptic input stale", PEDAL_STALE: "pedal signal stale",
+               ROBOT_STALE: "robot status stale", GRIPPER_HEARTBEAT: "EPOS4 heartbeat missed",
+               GRIPPER_FAULT: "EPOS4 fault"}
+
 
 class PedalGate(LeafSystem):
-    """Passes the haptic twist while the both-pedals signal is 1, else outputs zero.
+    """Passes the haptic twist only while the surgeon has engaged with both pedals.
 
     .. pydrake_system::
 
@@ -15,39 +24,136 @@ class PedalGate(LeafSystem):
         input_ports:
         - V_in
         - pedal
+        - haptic_status (optional)
+        - pedal_status (optional)
+        - robot_status (optional)
+        - gripper_status (optional)
         output_ports:
         - V_in_gated
         - enabled
+        - safety_state
 
     - ``V_in`` (6): haptic twist in {in}, [w; v] (rad/s, m/s).
-    - ``pedal`` (1): 1 when both pedals are pressed. Anything other than exactly 1 (0, a
-      half-pressed analog value, NaN) closes the gate: only a clear "both pressed" moves.
-    - ``V_in_gated`` (6): ``V_in`` when the gate is open, zero otherwise. A twist with a
-      non-finite component is never passed.
-    - ``enabled`` (1): 1 while the gate is open (both pedals pressed), else 0. Downstream
-      blocks that would otherwise move the robot on their own (the RCM mapper's drift
-      correction) hold still while it is 0: with the pedals released, nothing moves.
+    - ``pedal`` (1): 1 when both pedals are pressed. Anything but exactly 1 (0, a half-pressed
+      analog value, NaN) is "released".
+    - ``haptic_status`` (2): [age of the haptic sample (s), rejected count].
+    - ``pedal_status`` (2): [age of the pedal signal (s), rejected count].
+    - ``robot_status`` (1): age of the robot's last status (s).
+    - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
+    - ``V_in_gated`` (6): ``ramp(t) * V_in`` while engaged, zero otherwise.
+    - ``enabled`` (1): 1 while engaged. Blocks that would move the robot on their own (the
+      RCM mapper's drift correction) hold still while it is 0.
+    - ``safety_state`` (4): [mode (0 idle, 1 engaged, 2 latched), ramp 0..1, fault code (see
+      FAULT_NAMES; the last one), rejected haptic samples].
+
+    Behaviour, evaluated every ``period`` s (a decision takes effect on the next tick, and
+    the output also closes at once on the current inputs):
+
+    - idle -> engaged on a *fresh* press: the pedals must have been seen released since the
+      gate went idle (pedals held down at start-up, or through a fault, do not engage);
+    - engaged: the twist is ramped in over ``engage_ramp`` s (a smoothstep, so the command's
+      derivative is continuous too); releasing the pedals -> idle;
+    - a watchdog (haptic older than ``haptic_timeout``, pedals older than ``pedal_timeout``,
+      robot status older than ``robot_timeout``, a missed jaw-drive heartbeat or a drive
+      fault) -> latched: zero twist until the pedals are released, then idle, then a fresh
+      press;
+    - a haptic sample with a non-finite value or faster than ``max_linear_speed`` /
+      ``max_angular_speed`` is dropped (zero twist that tick) and counted.
+
+    Unconnected optional inputs count as fresh and healthy (the scripted sources).
     """
 
-    def __init__(self):
+    def __init__(self, *, period: float = 0.001, engage_ramp: float = 0.0, haptic_timeout: float = 0.05,
+                 pedal_timeout: float = 0.1, robot_timeout: float = 0.05, max_linear_speed: float = 1.0,
+                 max_angular_speed: float = 10.0):
         super().__init__()
+        self._period = float(period)
+        self._ramp_step = math.inf if engage_ramp <= 0 else self._period / engage_ramp
+        self._haptic_timeout = float(haptic_timeout)
+        self._pedal_timeout = float(pedal_timeout)
+        self._robot_timeout = float(robot_timeout)
+        self._max_v = float(max_linear_speed)
+        self._max_w = float(max_angular_speed)
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
         self._pedal_port = self.DeclareVectorInputPort(name="pedal", size=1)
+        self._haptic_status = self.DeclareVectorInputPort(name="haptic_status", size=2)
+        self._pedal_status = self.DeclareVectorInputPort(name="pedal_status", size=2)
+        self._robot_status = self.DeclareVectorInputPort(name="robot_status", size=1)
+        self._gripper_status = self.DeclareVectorInputPort(name="gripper_status", size=3)
+        # [mode, ramp, fault code, rejected haptic samples, armed (released since idle)]
+        self._state = self.DeclareDiscreteState(np.array([IDLE, 0.0, NO_FAULT, 0.0, 0.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._period, offset_sec=0.0, update=self._update)
+        self.DeclareVectorOutputPort(name="V_in_gated", size=6, calc=self._calc_gated,
+                                     prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
+        self.DeclareVectorOutputPort(name="enabled", size=1, calc=self._calc_enabled,
+                                     prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
         self.DeclareVectorOutputPort(
-            name="V_in_gated", size=6, calc=self._calc_gated,
-            prerequisites_of_calc={self.all_input_ports_ticket()})
+            name="safety_state", size=4,
+            calc=lambda context, out: out.SetFromVector(context.get_discrete_state(self._state).value()[:4]),
+            prerequisites_of_calc={self.xd_ticket()})
 
-        self.DeclareVectorOutputPort(
-            name="enabled", size=1,
-            calc=lambda context, output: output.SetAtIndex(0, float(self._pedal_port.Eval(context)[0] == 1.0)),
-            prerequisites_of_calc={self.input_port_ticket(self._pedal_port.get_index())})
+    # Inputs --------------------------------------------------------------------------
+    def _pressed(self, context) -> bool:
+        return self._pedal_port.Eval(context)[0] == 1.0
+
+    def _fault(self, context) -> int:
+        """The first watchdog that fires on the current inputs (NO_FAULT if none)."""
+        if self._haptic_status.HasValue(context) and not self._haptic_status.Eval(context)[0] <= self._haptic_timeout:
+            return HAPTIC_STALE
+        if self._pedal_status.HasValue(context) and not self._pedal_status.Eval(context)[0] <= self._pedal_timeout:
+            return PEDAL_STALE
+        if self._robot_status.HasValue(context) and not self._robot_status.Eval(context)[0] <= self._robot_timeout:
+            return ROBOT_STALE
+        if self._gripper_status.HasValue(context):
+            _, fault, heartbeat_ok = self._gripper_status.Eval(context)
+            if fault != 0.0:
+                return GRIPPER_FAULT
+            if heartbeat_ok != 1.0:
+                return GRIPPER_HEARTBEAT
+        return NO_FAULT
+
+    def _sample_ok(self, V_in) -> bool:
+        if not np.isfinite(V_in).all():
+            return False
+        w, v = V_in[:3], V_in[3:]
+        return w.dot(w) <= self._max_w ** 2 and v.dot(v) <= self._max_v ** 2
+
+    # Update --------------------------------------------------------------------------
+    def _update(self, context, discrete_state):
+        mode, ramp, fault_code, rejected, armed = context.get_discrete_state(self._state).value()
+        pressed = self._pressed(context)
+        fault = self._fault(context)
+        if not self._sample_ok(self._V_in_port.Eval(context)):
+            rejected += 1.0
+        if mode == ENGAGED:
+            if fault != NO_FAULT:
+                mode, ramp, fault_code = LATCHED, 0.0, float(fault)
+            elif not pressed:
+                mode, ramp, armed = IDLE, 0.0, 1.0
+            else:
+                ramp = min(1.0, ramp + self._ramp_step)
+        elif mode == LATCHED:
+            if not pressed:
+                mode, armed = IDLE, 1.0
+        else:  # IDLE
+            if not pressed:
+                armed = 1.0
+            elif armed and fault == NO_FAULT:
+                mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
+        discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected, armed])
+
+    # Outputs -------------------------------------------------------------------------
+    def _open(self, context) -> bool:
+        mode = context.get_discrete_state(self._state).GetAtIndex(0)
+        return mode == ENGAGED and self._pressed(context) and self._fault(context) == NO_FAULT
 
     def _calc_gated(self, context, output: BasicVector):
-        if self._pedal_port.Eval(context)[0] != 1.0:
-            output.SetZero()
-            return
         V_in = self._V_in_port.Eval(context)
-        if not np.isfinite(V_in).all():
+        if not self._open(context) or not self._sample_ok(V_in):
             output.SetZero()
             return
-        output.SetFromVector(V_in)
+        r = context.get_discrete_state(self._state).GetAtIndex(1)
+        output.SetFromVector(V_in * (r * r * (3.0 - 2.0 * r)))
+
+    def _calc_enabled(self, context, output: BasicVector):
+        output.SetAtIndex(0, 1.0 if self._open(context) else 0.0)
