@@ -315,11 +315,13 @@ def test_brakes_when_no_velocity_is_admissible():
     assert lp_max_alpha(J, -V, lo, hi) is None  # ... and -V is out of reach in one step
     v, status, alpha = slow.controller.solve(Q_HOME, v_prev, -V)   # ... reversed
     assert status == NO_SOLUTION and alpha == 0.0
-    # Each joint slows toward 0 by exactly a_max*dt (or stops), never speeds up or reverses.
-    np.testing.assert_allclose(np.abs(v), np.maximum(np.abs(v_prev) - step, 0.0), atol=1e-15)
+    # All joints slow down together (v = lambda v_prev, so the tool keeps its direction), by
+    # at most a_max*dt each; the slowest joint sets lambda; nothing speeds up or reverses.
+    lam = max(0.0, 1.0 - np.min(step / np.abs(v_prev)))
+    np.testing.assert_allclose(v, lam * v_prev, atol=1e-15)
     assert np.all(np.abs(v_prev) - np.abs(v) <= step + 1e-15)
     assert np.all(v * v_prev >= 0)
-    assert v[0] == 0.0
+    assert lam == 0.0 and np.all(v == 0.0)     # joint 0 is slower than one step: a full stop
 
 
 # --------------------------------------------------------------- (6) the LeafSystem
@@ -366,4 +368,6 @@ def test_system_reports_braking():
     assert controller.GetOutputPort("diff_ik_status").Eval(context)[0] == NO_SOLUTION
     assert controller.GetOutputPort("twist_scaling").Eval(context)[0] == 0.0
     v = np.array(controller.GetOutputPort("v_commanded").Eval(context))
-    np.testing.assert_allclose(np.abs(v), np.maximum(np.abs(v_prev) - 0.5 * DT, 0.0), atol=1e-15)
+    lam = max(0.0, 1.0 - np.min(0.5 * DT / np.abs(v_prev)))
+    np.testing.assert_allclose(v, lam * v_prev, atol=1e-15)
+    assert 0.0 < lam < 1.0

@@ -45,6 +45,13 @@ def _sim(args) -> int:
     print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
     print(f"  jaw {summary['jaw_range_rad'][0]:.3f} .. {summary['jaw_range_rad'][1]:.3f} rad, "
           f"max jaw torque {summary['jaw_torque_max_Nm']:.2g} N·m")
+    events = summary["safety_event_list"]
+    print(f"  safety events: {len(events)}" + ("" if not events else " (" + ", ".join(
+        f"{n} {kind}" for kind, n in summary["safety_events"].items()) + ")"))
+    for line in events[:20]:
+        print(f"    {line}")
+    if len(events) > 20:
+        print(f"    ... {len(events) - 20} more in the log")
     print(f"  log {summary['log']}, plot {summary['plot']}")
     if meshcat is not None:
         print(f"Meshcat recording published at {meshcat.web_url()}; press Enter to exit.", flush=True)

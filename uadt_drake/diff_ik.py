@@ -30,25 +30,42 @@ from scipy.linalg import lapack
 _FEASIBILITY_TOLERANCE = 1e-9
 
 
-def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None,
-                    j_max=None) -> tuple[np.ndarray, np.ndarray]:
-    """Box on the next joint velocity from the position, velocity, acceleration and (with
-    ``a_prev`` and ``j_max``) jerk limits.
-
-    Approaching a position limit, a joint may move only as fast as it can still stop at the
-    limit under ``a_max`` (v <= sqrt(2 a_max d)), so it slows and stops smoothly. The
-    position bound never asks for motion: a joint at or past a limit may stop or move back,
-    but it is not pushed back by the bound itself."""
+def velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None, j_max=None) -> dict:
+    """The boxes on the next joint velocity, by source: "position" (approaching a position
+    limit, a joint may move only as fast as it can still stop at the limit under a_max:
+    v <= sqrt(2 a_max d); it is never pushed back by this bound), "velocity",
+    "acceleration" and (with ``a_prev`` and ``j_max``) "jerk". Each is (lo, hi)."""
     to_upper = np.maximum(q_upper - q, 0.0)
     to_lower = np.maximum(q - q_lower, 0.0)
-    hi = np.minimum(np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt), v_max)
-    lo = -np.minimum(np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt), v_max)
-    lo = np.maximum(lo, v_prev - a_max * dt)
-    hi = np.minimum(hi, v_prev + a_max * dt)
+    parts = {
+        "position": (-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt),
+                     np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt)),
+        "velocity": (-v_max, v_max),
+        "acceleration": (v_prev - a_max * dt, v_prev + a_max * dt),
+    }
     if j_max is not None and a_prev is not None:
-        lo = np.maximum(lo, v_prev + (a_prev - j_max * dt) * dt)
-        hi = np.minimum(hi, v_prev + (a_prev + j_max * dt) * dt)
+        parts["jerk"] = (v_prev + (a_prev - j_max * dt) * dt, v_prev + (a_prev + j_max * dt) * dt)
+    return parts
+
+
+def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None,
+                    j_max=None) -> tuple[np.ndarray, np.ndarray]:
+    """Box on the next joint velocity: the intersection of velocity_bound_parts."""
+    parts = velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev, j_max)
+    lo = np.maximum.reduce([part[0] for part in parts.values()])
+    hi = np.minimum.reduce([part[1] for part in parts.values()])
     return lo, hi
+
+
+def binding_bound(v, parts, tolerance=1e-9) -> str | None:
+    """Which kind of bound holds ``v`` back ("position" first, then "velocity", then the
+    rest), or None if no bound is tight."""
+    for name in ("position", "velocity", "acceleration", "jerk"):
+        if name in parts:
+            lo, hi = parts[name]
+            if np.any(v <= lo + tolerance) or np.any(v >= hi - tolerance):
+                return name
+    return None
 
 
 def solve_two_variable(s: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndarray,

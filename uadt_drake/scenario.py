@@ -143,6 +143,8 @@ class Safety:
     """The safety layer: watchdogs, engage ramp, command limits and the virtual fixture."""
     engage_ramp: float = 0.3
     """Time over which the command ramps in after the pedals close (s)."""
+    command_filter_time_constant: float = 0.03
+    """Time constant of the first-order smoothing of the engaged command (s); 0: none."""
     haptic_timeout: float = 0.05
     """A haptic sample older than this stops the motion (s)."""
     pedal_timeout: float = 0.1
@@ -269,6 +271,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "gripper.max_motor_torque": (lambda x: 0 < x <= 0.5, "a torque in (0, 0.5] N·m (the paper's motor limit)"),
     "initial_posture.q_seed": (lambda v: len(v) == 7, "7 joint angles in rad"),
     "safety.engage_ramp": (lambda x: 0 <= x <= 5, "a ramp time in [0, 5] s"),
+    "safety.command_filter_time_constant": (lambda x: 0 <= x <= 0.5, "a time constant in [0, 0.5] s"),
     "safety.haptic_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "safety.pedal_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "safety.robot_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),

@@ -10,6 +10,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from uadt_drake.station import TIP_FRAME
+from uadt_drake.systems.safety_events import KINDS, events_to_arrays
 from uadt_drake.teleop import TeleopDiagram, build_teleop_diagram
 
 TWIST_LAYOUT = "wx,wy,wz,vx,vy,vz"
@@ -83,7 +84,9 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
     p_WF, R_WF = tip_poses(teleop, q)
     mapper = teleop.controller.rcm_mapper
     p_W_rcm = mapper.nominal_rcm(mapper.GetMyContextFromRoot(context))
+    events = events_to_arrays(teleop.safety_events.events() if teleop.safety_events else [])
     return {
+        **events,
         "t": t,
         "q": q,
         "v": data["v"],
@@ -127,6 +130,10 @@ def summarize(log: dict, wall_time: float) -> dict:
         "jaw_range_rad": [float(np.min(log["jaw"])), float(np.max(log["jaw"]))],
         "jaw_torque_max_Nm": float(np.nanmax(np.abs(log["jaw_torque"]))) if np.isfinite(log["jaw_torque"]).any() else float("nan"),
         "diff_ik_limited_samples": int(np.sum(log["diff_ik_status"] != 0)),
+        "safety_events": {kind: int(np.sum(log["events_kind"] == kind)) for kind in KINDS
+                          if np.any(log["events_kind"] == kind)},
+        "safety_event_list": [f"{t:7.3f} s  {kind}: {cause}" for t, kind, cause in
+                              zip(log["events_t"], log["events_kind"], log["events_cause"])],
     }
 
 

@@ -37,6 +37,7 @@ from uadt_drake.systems.haptic_source import ScriptedHapticSource, ZeroHapticSou
 from uadt_drake.systems.pedal_gate import PedalGate
 from uadt_drake.systems.pedal_source import ConstantPedalSource, ScriptedPedalSource
 from uadt_drake.systems.rcm_mapper import RcmMapper
+from uadt_drake.systems.safety_events import SafetyEventLog
 from uadt_drake.systems.tool_kinematics import ToolKinematics
 
 # What the session log records, port by port (log name -> system name, port name).
@@ -82,6 +83,7 @@ class TeleopDiagram:
     p_W_rcm: np.ndarray | None
     loggers: dict
     meshcat: Meshcat | None
+    safety_events: SafetyEventLog | None = None
 
 
 def view_rotation(scenario: Scenario) -> RotationMatrix:
@@ -139,7 +141,8 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     pedals = add_pedal_source(builder, scenario, lcm_buses)
     sf = scenario.safety
     gate = builder.AddNamedSystem("pedal_gate", PedalGate(
-        period=r.control_period, engage_ramp=sf.engage_ramp, haptic_timeout=sf.haptic_timeout,
+        period=r.control_period, engage_ramp=sf.engage_ramp,
+        filter_time_constant=sf.command_filter_time_constant, haptic_timeout=sf.haptic_timeout,
         pedal_timeout=sf.pedal_timeout, robot_timeout=sf.robot_timeout,
         max_linear_speed=sf.max_haptic_linear_speed, max_angular_speed=sf.max_haptic_angular_speed))
     kinematics = builder.AddNamedSystem("tool_kinematics", ToolKinematics(
@@ -203,6 +206,7 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
         if station.diagram.HasOutputPort(station_port):
             builder.Connect(station.diagram.GetOutputPort(station_port),
                             controller.pedal_gate.GetInputPort(gate_port))
+    safety_events = add_safety_event_log(builder, scenario, controller, station)
 
     loggers = {}
     if log:
@@ -225,7 +229,21 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     diagram = builder.Build()
     diagram.set_name("uadt_teleop")
     return TeleopDiagram(diagram, scenario, controller, station, station.plant, controller_plant,
-                         q0, p_W_rcm, loggers, meshcat)
+                         q0, p_W_rcm, loggers, meshcat, safety_events)
+
+
+def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller: TeleopController,
+                         station) -> SafetyEventLog:
+    """Adds the event log, watching the gate, differential IK, fixture, sources and jaw drive."""
+    log = builder.AddNamedSystem("safety_events", SafetyEventLog(period=scenario.robot.control_period))
+    builder.Connect(controller.pedal_gate.GetOutputPort("safety_state"), log.GetInputPort("safety_state"))
+    builder.Connect(controller.cartesian_velocity_controller.GetOutputPort("limit"), log.GetInputPort("ik_limit"))
+    for source, port in ((controller.haptic_source, "haptic_status"), (controller.pedal_source, "pedal_status")):
+        if source.HasOutputPort(port):
+            builder.Connect(source.GetOutputPort(port), log.GetInputPort(port))
+    if station.diagram.HasOutputPort("gripper.status"):
+        builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
+    return log
 
 
 def _context_at(plant: MultibodyPlant, q: np.ndarray):

@@ -20,15 +20,20 @@ from pydrake.multibody.inverse_kinematics import (
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
-from uadt_drake.diff_ik import (min_norm_velocity, null_space_decomposition, solve_two_variable,
-                                 velocity_bounds)
+from uadt_drake.diff_ik import (binding_bound, min_norm_velocity, null_space_decomposition,
+                                 solve_two_variable, velocity_bound_parts, velocity_bounds)
 
 SOLVED, NO_SOLUTION, STUCK = 0, 1, 2
-# What limited the command (the ``limit`` output).
-NO_LIMIT, JOINT_LIMITS, SINGULARITY, CARTESIAN_SPEED, BRAKING = 0, 1, 2, 3, 4
-LIMIT_NAMES = {NO_LIMIT: "none", JOINT_LIMITS: "joint position/velocity/acceleration/jerk limits",
-               SINGULARITY: "near a singularity", CARTESIAN_SPEED: "Cartesian speed limit",
+# What limited the command (the ``limit`` output). Acceleration/jerk smoothing and braking
+# are routine (every engage, release and change of direction); the others are limits.
+NO_LIMIT, SMOOTHING, JOINT_POSITION, JOINT_VELOCITY, SINGULARITY, CARTESIAN_SPEED, BRAKING = range(7)
+JOINT_LIMITS = JOINT_POSITION
+LIMIT_NAMES = {NO_LIMIT: "none", SMOOTHING: "acceleration/jerk smoothing", JOINT_POSITION: "joint position limit",
+               JOINT_VELOCITY: "joint velocity limit", SINGULARITY: "near a singularity",
+               CARTESIAN_SPEED: "Cartesian speed limit",
                BRAKING: "braking (no admissible velocity in the commanded direction)"}
+_BOUND_CODES = {"position": JOINT_POSITION, "velocity": JOINT_VELOCITY, "acceleration": SMOOTHING,
+                "jerk": SMOOTHING}
 _STUCK_SCALING = 0.01
 
 
@@ -146,8 +151,10 @@ class CartesianVelocityController(LeafSystem):
         J_WE_E = self._plant.CalcJacobianSpatialVelocity(
             self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
             self._plant.world_frame(), self._frame_E)
-        lo, hi = velocity_bounds(q, v_prev, self._period, self._q_lower, self._q_upper,
-                                 self._v_max, self._a_max, a_prev, self._j_max)
+        parts = velocity_bound_parts(q, v_prev, self._period, self._q_lower, self._q_upper,
+                                     self._v_max, self._a_max, a_prev, self._j_max)
+        lo = np.maximum.reduce([part[0] for part in parts.values()])
+        hi = np.minimum.reduce([part[1] for part in parts.values()])
         cap, cap_code = self._speed_cap(J_WE_E, V_WE_E)
         v_star = min_norm_velocity(J_WE_E, V_WE_E)
         if v_star is not None:
@@ -167,16 +174,21 @@ class CartesianVelocityController(LeafSystem):
             return self._brake(v_prev, a_prev), NO_SOLUTION, 0.0, BRAKING
         alpha, beta = solution
         v_next = np.clip(alpha * v_star + beta * null, lo, hi)
-        code = cap_code if alpha >= cap - 1e-12 and cap < 1.0 else JOINT_LIMITS
+        if alpha >= cap - 1e-12 and cap < 1.0:
+            code = cap_code
+        else:
+            code = _BOUND_CODES.get(binding_bound(v_next, parts), SMOOTHING)
         return v_next, (STUCK if alpha < _STUCK_SCALING and np.any(V_WE_E) else SOLVED), alpha, code
 
     def _brake(self, v_prev, a_prev=None):
-        """Toward rest at the acceleration limit, the acceleration itself jerk-limited."""
-        dt = self._period
-        a = np.clip(-v_prev / dt, -self._a_max, self._a_max)
-        if a_prev is not None and self._j_max is not None:
-            a = np.clip(a, a_prev - self._j_max * dt, a_prev + self._j_max * dt)
-        return v_prev + a * dt
+        """Toward rest within the acceleration limits, all joints scaled down together: the
+        end-effector keeps the direction it had (a pivot stays a pivot while it brakes)."""
+        speed = np.abs(v_prev)
+        moving = speed > 1e-15
+        if not moving.any():
+            return np.zeros_like(v_prev)
+        shrink = float(np.min(self._a_max[moving] * self._period / speed[moving]))
+        return v_prev * max(0.0, 1.0 - shrink)
 
     def _update(self, context, discrete_state):
         v_prev = context.get_discrete_state(self._v_index).value()

@@ -52,7 +52,10 @@ class PedalGate(LeafSystem):
     - idle -> engaged on a *fresh* press: the pedals must have been seen released since the
       gate went idle (pedals held down at start-up, or through a fault, do not engage);
     - engaged: the twist is ramped in over ``engage_ramp`` s (a smoothstep, so the command's
-      derivative is continuous too); releasing the pedals -> idle;
+      derivative is continuous too) and smoothed by a first-order filter with time constant
+      ``filter_time_constant`` s (steps of the hand become ramps the arm can follow within
+      its acceleration limits; it also damps tremor); releasing the pedals -> idle, and the
+      output is zero at once (no filter tail);
     - a watchdog (haptic older than ``haptic_timeout``, pedals older than ``pedal_timeout``,
       robot status older than ``robot_timeout``, a missed jaw-drive heartbeat or a drive
       fault) -> latched: zero twist until the pedals are released, then idle, then a fresh
@@ -63,12 +66,14 @@ class PedalGate(LeafSystem):
     Unconnected optional inputs count as fresh and healthy (the scripted sources).
     """
 
-    def __init__(self, *, period: float = 0.001, engage_ramp: float = 0.0, haptic_timeout: float = 0.05,
+    def __init__(self, *, period: float = 0.001, engage_ramp: float = 0.0, filter_time_constant: float = 0.0,
+                 haptic_timeout: float = 0.05,
                  pedal_timeout: float = 0.1, robot_timeout: float = 0.05, max_linear_speed: float = 1.0,
                  max_angular_speed: float = 10.0):
         super().__init__()
         self._period = float(period)
         self._ramp_step = math.inf if engage_ramp <= 0 else self._period / engage_ramp
+        self._filter_gain = 1.0 if filter_time_constant <= 0 else min(1.0, self._period / filter_time_constant)
         self._haptic_timeout = float(haptic_timeout)
         self._pedal_timeout = float(pedal_timeout)
         self._robot_timeout = float(robot_timeout)
@@ -82,6 +87,8 @@ class PedalGate(LeafSystem):
         self._gripper_status = self.DeclareVectorInputPort(name="gripper_status", size=3)
         # [mode, ramp, fault code, rejected haptic samples, armed (released since idle)]
         self._state = self.DeclareDiscreteState(np.array([IDLE, 0.0, NO_FAULT, 0.0, 0.0]))
+        # The smoothed twist (first order, time constant filter_time_constant), reset when not engaged.
+        self._filtered = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._period, offset_sec=0.0, update=self._update)
         self.DeclareVectorOutputPort(name="V_in_gated", size=6, calc=self._calc_gated,
                                      prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
@@ -123,7 +130,9 @@ class PedalGate(LeafSystem):
         mode, ramp, fault_code, rejected, armed = context.get_discrete_state(self._state).value()
         pressed = self._pressed(context)
         fault = self._fault(context)
-        if not self._sample_ok(self._V_in_port.Eval(context)):
+        V_in = self._V_in_port.Eval(context)
+        sample_ok = self._sample_ok(V_in)
+        if not sample_ok:
             rejected += 1.0
         if mode == ENGAGED:
             if fault != NO_FAULT:
@@ -141,6 +150,12 @@ class PedalGate(LeafSystem):
             elif armed and fault == NO_FAULT:
                 mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
         discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected, armed])
+        if mode == ENGAGED:
+            filtered = context.get_discrete_state(self._filtered).value()
+            target = V_in if sample_ok else np.zeros(6)
+            discrete_state.set_value(self._filtered, filtered + self._filter_gain * (target - filtered))
+        else:
+            discrete_state.set_value(self._filtered, np.zeros(6))
 
     # Outputs -------------------------------------------------------------------------
     def _open(self, context) -> bool:
@@ -148,12 +163,15 @@ class PedalGate(LeafSystem):
         return mode == ENGAGED and self._pressed(context) and self._fault(context) == NO_FAULT
 
     def _calc_gated(self, context, output: BasicVector):
-        V_in = self._V_in_port.Eval(context)
-        if not self._open(context) or not self._sample_ok(V_in):
+        if not self._open(context) or not self._sample_ok(self._V_in_port.Eval(context)):
             output.SetZero()
             return
         r = context.get_discrete_state(self._state).GetAtIndex(1)
-        output.SetFromVector(V_in * (r * r * (3.0 - 2.0 * r)))
+        if self._filter_gain < 1.0:
+            V = context.get_discrete_state(self._filtered).value()
+        else:
+            V = self._V_in_port.Eval(context)
+        output.SetFromVector(V * (r * r * (3.0 - 2.0 * r)))
 
     def _calc_enabled(self, context, output: BasicVector):
         output.SetAtIndex(0, 1.0 if self._open(context) else 0.0)

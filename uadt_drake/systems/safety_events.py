@@ -1,0 +1,142 @@
+"""The safety event log: every watchdog, limit, fixture, rejected input, fault and recovery,
+with its time and cause."""
+
+import dataclasses
+
+import numpy as np
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from uadt_drake.systems.cartesian_velocity_controller import BRAKING, LIMIT_NAMES, NO_LIMIT, SMOOTHING
+
+ROUTINE_LIMITS = (SMOOTHING, BRAKING)
+from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED
+
+FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
+                 3: "tip at the shallowest depth", 4: "tip at the deepest depth"}
+KINDS = ("watchdog", "fault", "limit", "fixture", "rejected_input", "recovery", "pedals")
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyEvent:
+    t: float
+    kind: str
+    cause: str
+
+
+class SafetyEventLog(LeafSystem):
+    """Watches the safety signals and records each change as an event.
+
+    .. pydrake_system::
+
+        name: SafetyEventLog
+        input_ports:
+        - safety_state
+        - ik_limit
+        - fixture_status (optional)
+        - haptic_status (optional)
+        - pedal_status (optional)
+        - gripper_status (optional)
+
+    - ``safety_state`` (4): the pedal gate's [mode, ramp, fault code, dropped haptic samples].
+    - ``ik_limit`` (1): the differential-IK ``limit`` code (LIMIT_NAMES).
+    - ``fixture_status`` (3): the virtual fixture's [active constraint, margins].
+    - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
+    - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
+
+    Every ``period`` s a publish event compares the inputs with the previous step and appends
+    a SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
+    or fixture becoming active or inactive, rejected input (counts that grew), the gate's
+    recovery (pedals released after a latch, then a fresh press) and normal engage/release.
+    ``events()`` returns them. Recording is a side effect of a publish event; it never
+    changes what the Diagram computes.
+    """
+
+    def __init__(self, *, period: float):
+        super().__init__()
+        self._ports = {
+            "safety_state": self.DeclareVectorInputPort("safety_state", 4),
+            "ik_limit": self.DeclareVectorInputPort("ik_limit", 1),
+            "fixture_status": self.DeclareVectorInputPort("fixture_status", 3),
+            "haptic_status": self.DeclareVectorInputPort("haptic_status", 2),
+            "pedal_status": self.DeclareVectorInputPort("pedal_status", 2),
+            "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
+        }
+        self._events: list[SafetyEvent] = []
+        self._previous = None
+        self._debounce = max(1, int(round(0.01 / period)))
+        self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
+        self.DeclareInitializationPublishEvent(self._reset)
+        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._record)
+
+    def events(self) -> list[SafetyEvent]:
+        return list(self._events)
+
+    def _read(self, context) -> dict:
+        values = {}
+        for name, port in self._ports.items():
+            values[name] = port.Eval(context).copy() if port.HasValue(context) else None
+        return values
+
+    def _reset(self, context):
+        self._events = []
+        self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
+        self._previous = self._read(context)
+        return EventStatus.Succeeded()
+
+    def _add(self, t, kind, cause):
+        self._events.append(SafetyEvent(float(t), kind, cause))
+
+    def _record(self, context):
+        now = self._read(context)
+        before = self._previous if self._previous is not None else now
+        self._previous = now
+        t = context.get_time()
+        mode0, _, _, dropped0 = before["safety_state"]
+        mode1, _, code1, dropped1 = now["safety_state"]
+        if mode1 != mode0:
+            if mode1 == LATCHED:
+                kind = "fault" if FAULT_NAMES[int(code1)].startswith("EPOS4 fault") else "watchdog"
+                self._add(t, kind, f"{FAULT_NAMES[int(code1)]}: motion stopped")
+            elif mode0 == LATCHED and mode1 == IDLE:
+                self._add(t, "recovery", "pedals released after the stop; a fresh press re-engages")
+            elif mode1 == ENGAGED:
+                self._add(t, "pedals", "engaged (fresh press)")
+            elif mode0 == ENGAGED and mode1 == IDLE:
+                self._add(t, "pedals", "released")
+        if dropped1 > dropped0:
+            self._add(t, "rejected_input", f"haptic sample dropped (non-finite or absurd; {int(dropped1)} so far)")
+        # Limits: a change that persists for ``debounce`` steps; smoothing and braking are
+        # routine (every engage, release and change of direction) and not events.
+        limit = int(now["ik_limit"][0])
+        limit = NO_LIMIT if limit in ROUTINE_LIMITS else limit
+        self._limit_candidate, self._limit_count = ((limit, self._limit_count + 1)
+                                                    if limit == self._limit_candidate else (limit, 1))
+        if self._limit_count == self._debounce and limit != self._limit_logged:
+            self._add(t, "limit", f"command limited: {LIMIT_NAMES[limit]}" if limit != NO_LIMIT
+                      else f"limit released ({LIMIT_NAMES[self._limit_logged]})")
+            self._limit_logged = limit
+        if now["fixture_status"] is not None:
+            f0, f1 = int(before["fixture_status"][0]), int(now["fixture_status"][0])
+            if f1 != f0:
+                self._add(t, "fixture", f"command reduced: {FIXTURE_NAMES[f1]}" if f1
+                          else f"fixture released ({FIXTURE_NAMES[f0]})")
+        for name, what in (("haptic_status", "haptic message rejected"), ("pedal_status", "pedal input malformed")):
+            if now[name] is not None and now[name][1] > before[name][1]:
+                self._add(t, "rejected_input", f"{what} ({int(now[name][1])} so far)")
+        if now["gripper_status"] is not None:
+            _, fault0, beat0 = before["gripper_status"]
+            _, fault1, beat1 = now["gripper_status"]
+            if fault1 and not fault0:
+                self._add(t, "fault", "EPOS4 fault: the jaw holds")
+            if beat0 and not beat1:
+                self._add(t, "watchdog", "EPOS4 heartbeat missed: the jaw holds")
+            if (fault0 and not fault1) or (beat1 and not beat0):
+                self._add(t, "recovery", "EPOS4 back to normal")
+        return EventStatus.Succeeded()
+
+
+def events_to_arrays(events) -> dict:
+    """The events as three arrays for the .npz session log."""
+    return {"events_t": np.array([e.t for e in events], dtype=float),
+            "events_kind": np.array([e.kind for e in events], dtype=str),
+            "events_cause": np.array([e.cause for e in events], dtype=str)}
