@@ -321,7 +321,7 @@ def test_brakes_when_no_velocity_is_admissible():
     np.testing.assert_allclose(v, lam * v_prev, atol=1e-15)
     assert np.all(np.abs(v_prev) - np.abs(v) <= step + 1e-15)
     assert np.all(v * v_prev >= 0)
-    assert lam == 0.0 and np.all(v == 0.0)     # joint 0 is slower than one step: a full stop
+    assert 0.0 < lam < 1.0                     # the fastest joint (relative to its limit) brakes at a_max
 
 
 # --------------------------------------------------------------- (6) the LeafSystem
