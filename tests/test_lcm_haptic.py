@@ -195,14 +195,15 @@ def test_udpm_second_process_haptic_and_pedals(publisher_process):
     assert 0.0 <= age < 1.0 and rejected == 0
     assert math.isfinite(rig.pedal_status()[0]) and rig.pedal_status()[1] == 0
 
-    # Malformed messages are rejected and counted; the last valid values stay latched.
+    # Malformed messages are rejected and counted: the twist drops to zero (a dropped sample
+    # moves nothing), the gripper set-point holds.
     pub.haptic([math.nan, 0, 0, 0, 0, 0], 0.5)
     rig.wait_until(lambda: rig.haptic_status()[1] == 1, "NaN twist rejected")
-    np.testing.assert_array_equal(rig.V_in(), TWIST_A)
+    np.testing.assert_array_equal(rig.V_in(), np.zeros(6))
     assert rig.gripper() == 0.4
     pub.haptic(TWIST_B, 3.0)
     rig.wait_until(lambda: rig.haptic_status()[1] == 2, "gripper 3 rejected")
-    np.testing.assert_array_equal(rig.V_in(), TWIST_A)
+    np.testing.assert_array_equal(rig.V_in(), np.zeros(6))
     assert rig.gripper() == 0.4
     # The age keeps growing while only rejected messages arrive.
     age_before = rig.haptic_status()[0]
@@ -283,8 +284,8 @@ def test_memq_in_process_latch_reject_and_counts():
     for count, message in enumerate(bad, start=1):
         publish(rig.lcm, "H", message)
         rig.wait_until(lambda: rig.haptic_status()[1] == count, f"rejection {count}")
-        np.testing.assert_array_equal(rig.V_in(), TWIST_A)
-        assert rig.gripper() == 0.75
+        np.testing.assert_array_equal(rig.V_in(), np.zeros(6))     # a dropped sample moves nothing
+        assert rig.gripper() == 0.75                               # the jaw set-point holds
     # The same message sitting on the subscriber's output is counted once.
     rig.step(0.05)
     assert rig.haptic_status()[1] == len(bad)
@@ -565,3 +566,15 @@ def test_generated_python_is_fresh(tmp_path):
         assert filecmp.cmp(fresh / name, committed / name, shallow=False), (
             f"uadt_drake/lcmtypes/uadt/{name} differs from lcm-gen's output; regenerate: "
             "see uadt_drake/lcmtypes/README.md")
+
+
+def test_an_undecodable_datagram_is_rejected_not_fatal():
+    rig = Rig("memq://", "H", "P")
+    publish(rig.lcm, "H", haptic_message(1, TWIST_A, 0.75))
+    rig.wait_until(lambda: rig.gripper() == 0.75, "first message")
+    rig.lcm.Publish("H", b"\x01\x02 not an lcmt_haptic_state")
+    rig.wait_until(lambda: rig.haptic_status()[1] == 1, "garbage rejected")
+    np.testing.assert_array_equal(rig.V_in(), np.zeros(6))
+    publish(rig.lcm, "H", haptic_message(2, TWIST_B, 0.5))
+    rig.wait_until(lambda: rig.gripper() == 0.5, "valid again")
+    np.testing.assert_array_equal(rig.V_in(), TWIST_B)

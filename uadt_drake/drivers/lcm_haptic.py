@@ -27,6 +27,7 @@ field types at run time.
 
 import dataclasses
 import math
+import struct
 import time
 from typing import Optional
 
@@ -85,6 +86,22 @@ def haptic_message_problem(twist, gripper) -> Optional[str]:
     return None
 
 
+class RawLcmMessage:
+    """An LCM "type" that keeps a message's bytes undecoded, so that the receiver, not the
+    subscriber, decodes it: a malformed datagram is then rejected and counted instead of
+    stopping the Diagram with a decode error."""
+
+    def __init__(self, data: bytes = b""):
+        self.data = data
+
+    @staticmethod
+    def decode(data):
+        return RawLcmMessage(bytes(data))
+
+    def encode(self) -> bytes:
+        return self.data
+
+
 class _LatchingReceiver(LeafSystem):
     """Shared machinery: a periodic unrestricted update latches each new, valid message.
 
@@ -102,7 +119,8 @@ class _LatchingReceiver(LeafSystem):
             raise ValueError(f"timeout_s {timeout_s} must be > 0 or None")
         self._n = num_values
         self._timeout_s = timeout_s
-        default_message = message_type()
+        self._message_type = message_type
+        default_message = RawLcmMessage()
         self._input = self.DeclareAbstractInputPort(input_name, AbstractValue.Make(default_message))
         # The subscriber's output before any message is a default-constructed message: treat it
         # as already seen. (A real message equal to the default, all zeros with utime 0, is
@@ -117,16 +135,23 @@ class _LatchingReceiver(LeafSystem):
     def _parse(self, message):
         raise NotImplementedError
 
+    def _on_reject(self, x):
+        """What a rejected message does to the latched values (default: nothing)."""
+
     def _latch(self, context, state):
-        message = self._input.Eval(context)
-        encoded = message.encode()
+        encoded = self._input.Eval(context).encode()
         if encoded == context.get_abstract_state(self._seen_index).get_value():
             return EventStatus.DidNothing()
         state.get_mutable_abstract_state(self._seen_index).set_value(encoded)
         x = state.get_mutable_discrete_state(self._state_index).get_mutable_value()
-        values, _reason = self._parse(message)
+        try:
+            message = self._message_type.decode(encoded)
+        except (ValueError, IndexError, struct.error):
+            message = None
+        values, _reason = self._parse(message) if message is not None else (None, "undecodable")
         if values is None:
             x[self._n + 1] += 1.0
+            self._on_reject(x)
         else:
             x[:self._n] = values
             x[self._n] = context.get_time()
@@ -173,7 +198,8 @@ class LcmHapticReceiver(_LatchingReceiver):
 
     Every ``period_s`` a periodic unrestricted update looks at the input; a message not seen before
     is checked (haptic_message_problem): a bad one is counted and dropped, the last valid one
-    stays latched. Before the first valid message, and when ``timeout_s`` is given and the
+    stays latched, with zero twist (a dropped sample moves nothing); a datagram that does not
+    decode is rejected the same way. Before the first valid message, and when ``timeout_s`` is given and the
     latched message is older than that, the outputs are zero twist and gripper 0. The outputs
     depend on state and time only (no direct feedthrough).
     """
@@ -186,6 +212,9 @@ class LcmHapticReceiver(_LatchingReceiver):
                                      prerequisites_of_calc=self._state_and_time())
         self.DeclareVectorOutputPort("haptic_status", 2, self._calc_status,
                                      prerequisites_of_calc=self._state_and_time())
+
+    def _on_reject(self, x):
+        x[:6] = 0.0   # a dropped sample moves nothing: zero twist until the next valid one
 
     def _parse(self, message):
         problem = haptic_message_problem(message.twist, message.gripper)
@@ -236,8 +265,9 @@ class LcmPedalReceiver(_LatchingReceiver):
 
 
 def _add_source(builder, lcm, channel, name, message_type, receiver):
+    # Bytes in, decoded by the receiver (see RawLcmMessage).
     subscriber = builder.AddSystem(
-        LcmSubscriberSystem.Make(channel=channel, lcm_type=message_type, lcm=lcm))
+        LcmSubscriberSystem.Make(channel=channel, lcm_type=RawLcmMessage, lcm=lcm))
     subscriber.set_name(f"{name}_subscriber")
     builder.AddSystem(receiver)
     receiver.set_name(name)

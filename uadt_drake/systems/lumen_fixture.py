@@ -1,0 +1,336 @@
+"""The lumen fixture: a virtual fixture that keeps the forceps inside the laryngoscope.
+
+It sits between the RCM mapper and the end-effector twist transform and only ever *reduces*
+the RCM-constrained twist V_WC_C that the mapper commands.
+
+Frames (monogram notation, all right-handed):
+
+- W   world.
+- L   the laryngoscope (``X_WL``, constant): origin at the centre of the entrance, x along
+      the lumen axis into the patient. A point's *depth* is its L x coordinate; its *radial
+      distance* is its distance from the L x axis.
+- C   the mapper's application frame (``X_WC``, per step): origin on the shaft at the point
+      nearest the nominal RCM, orientation the fixed view frame. The twist is about C's
+      origin, measured in W, expressed in C, Drake order [w; v] (rad/s, m/s).
+- F   the forceps tip (``X_WF``, measured): origin at the tip, x along the shaft towards it.
+
+Constraints, each written g(pose) >= 0 with g the distance left to its boundary (m):
+
+1. lumen wall: the part of the shaft inside the tube (depths 0 .. ``lumen_length``) stays
+   within ``lumen_radius - shaft_radius - clearance`` of the axis. Along the shaft line the
+   radial distance is the norm of an affine function of depth, hence convex, so the worst
+   point of that segment is one of its two ends: where the shaft line crosses depth
+   ``lumen_length`` (or the tip, if the tip is shallower) and where it crosses the entrance
+   plane. Pivoting near the entrance the first one is the one that matters; the entrance
+   end is checked too, at no extra cost when it is far from the wall.
+2. tip radial workspace: the tip stays within ``tip_radius`` of the axis.
+3. tip depth within ``tip_depth_range`` = (min, max) (codes 3: too shallow, 4: too deep).
+
+Reduction rule. In L, the tool's rigid motion moves a material point p with
+v_p = v + w x (p - p_C), and a constraint changes at g_dot = -n.v_p, n its outward normal
+(for the lumen ends, which slide along the shaft as it moves, n is the exact "effective"
+normal n - (n.x_shaft / x_shaft.x_L) x_L, so pure insertion does not count as motion
+towards the wall). The twist is split as V = M x + V_corr with x = [w (3), s]: the
+rotation about C and the insertion speed along the shaft, M x = [w; s x_shaft], and V_corr =
+[0; lateral part of v] (the mapper's drift correction, passed on unchanged). The outward
+speed is then a.x + u_corr with a = M^T [(p - p_C) x n; n] and u_corr its V_corr part. For
+every constraint with g < ``margin`` (others are skipped, so a command far from every
+boundary passes bit-for-bit) the outward speed is limited to
+
+    allowed = (g / margin) |n| |v_p|        (|v_p| from this step's input command),
+
+further capped at g / ``period`` so that no step crosses a boundary at first order: full
+speed at ``margin``, a proportional slow-down inside it, zero at the boundary. x is
+projected onto that half space, x' = x - max(0, a.x + u_corr - allowed) a / |a|^2, which
+moves only x's component along a: the part of the command along the wall (a pivot
+tangent to it, the roll, an insertion that does not change g) and any part moving away
+from the boundary pass unchanged. The constraints are applied in turn, twice, so that the
+second of two simultaneously active constraints does not undo the first.
+
+Outside a boundary (g < 0) the same formula asks for an *inward* speed of
+(|g| / margin) |n| |v_p| (at most |n| |v_p|), so a command has no outward speed there and
+recovers. When the projection would make the command larger (it has to add inward motion
+that the command did not have), its other components are shortened to pay for it, and if
+even that is not enough the command becomes a pure inward motion of the same norm. This is
+what keeps the discretisation from creeping out: a twist held for one period moves the
+point along a chord, and riding a curved wall (the lumen, the tip cylinder, or a depth plane
+seen by a tip that swings about C) each step ends about (|v_p| period)^2 / (2 R) outside,
+R the wall's radius of curvature relative to the motion. Without the recovery that creep
+adds up for as long as the tool rides the wall (0.25 mm per second at 5 cm/s, 1 ms and a
+5 mm allowance); with it the overshoot settles at about margin |v_p| period / (2 R)
+(5 um there).
+
+Guarantees: |x'| <= |x| (hence |V'| <= |V| up to rounding, V_corr being orthogonal to
+M x), V' = V exactly when no constraint is within ``margin``, and V' has no outward speed at
+a boundary, counting the drift correction's share. It does not guarantee the robot stays inside: it bounds the *commanded*
+velocity from the measured pose; the robot's tracking error, the one-period delay and the
+discretisation above can still overshoot by a fraction of a millimetre, and the drift
+correction V_corr is never modified (if it alone pushes outward faster than the command
+can compensate without growing, the excess passes). Two constraints that want opposite
+motions (not possible with a sane geometry) are resolved only approximately.
+
+The computation is a handful of 3-vector operations; it runs every control step in Python.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from uadt_drake.spatial import cross3
+
+NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP = 0, 1, 2, 3, 4
+"""The ``fixture_status[0]`` codes (uadt_drake.systems.safety_events.FIXTURE_NAMES)."""
+
+_MIN_AXIAL_COSINE = 0.1
+"""Below this cosine between the shaft and the axis (84 deg) the shaft line's crossing of a
+depth plane is meaningless (and far away); the tip stands in for it."""
+_MIN_RADIAL = 1e-12
+"""A point this close to the axis (m) has no outward direction; its radial constraint is
+skipped (it is then ~ the allowance from the wall, far outside any sane margin)."""
+
+
+class LumenFixture(LeafSystem):
+    """Reduces the RCM-constrained twist so the shaft and tip stay inside the laryngoscope.
+
+    .. pydrake_system::
+
+        name: LumenFixture
+        input_ports:
+        - V_WC_C
+        - X_WC
+        - X_WF
+        output_ports:
+        - V_WC_C_admissible
+        - fixture_status
+
+    - ``V_WC_C`` (6): the mapper's twist of the tool about {C}'s origin, measured in W,
+      expressed in C, [w; v] (rad/s, m/s).
+    - ``X_WC`` (RigidTransform): pose of {C} in W (origin on the shaft, view orientation).
+    - ``X_WF`` (RigidTransform): measured pose of the tip frame F in W.
+    - ``V_WC_C_admissible`` (6): the reduced twist, same point, frames and order as the input.
+    - ``fixture_status`` (3): [code, lumen margin, tip margin]. code: the constraint that
+      reduced the command most this step, 0 none (the command passed unchanged), 1 lumen
+      wall, 2 tip radial workspace, 3 tip too shallow, 4 tip too deep. lumen margin (m): the
+      distance left between the shaft and the wall allowance (lumen_radius - shaft_radius -
+      clearance) over the shaft's segment inside the tube, negative if violated. tip margin
+      (m): the smallest of the tip's radial and two depth margins.
+
+    The rule, its frames and what it does and does not guarantee are in the module
+    docstring.
+
+    Parameters:
+        X_WL: RigidTransform of the laryngoscope frame L in W (origin at the entrance
+            centre, x along the lumen into the patient).
+        lumen_radius: inner radius of the laryngoscope (m).
+        shaft_radius: radius of the forceps shaft (m).
+        clearance: clearance kept from the inner wall (m), >= 0.
+        lumen_length: length of the laryngoscope from its entrance (m).
+        tip_radius: largest distance of the tip from the axis (m).
+        tip_depth_range: (min, max) depth of the tip along the axis from the entrance (m).
+        margin: distance from a boundary where the slow-down starts (m).
+        period: the control period the command is held for (s).
+    """
+
+    def __init__(self, *, X_WL: RigidTransform, lumen_radius: float, shaft_radius: float,
+                 clearance: float, lumen_length: float, tip_radius: float,
+                 tip_depth_range, margin: float, period: float):
+        super().__init__()
+        for name, value in (("lumen_radius", lumen_radius), ("shaft_radius", shaft_radius),
+                            ("lumen_length", lumen_length), ("tip_radius", tip_radius),
+                            ("margin", margin), ("period", period)):
+            if not value > 0:
+                raise ValueError(f"LumenFixture: {name} must be > 0, got {value}")
+        if not clearance >= 0:
+            raise ValueError(f"LumenFixture: clearance must be >= 0, got {clearance}")
+        allowance = float(lumen_radius) - float(shaft_radius) - float(clearance)
+        if not allowance > 0:
+            raise ValueError(
+                f"LumenFixture: the shaft ({shaft_radius} m) plus the clearance ({clearance} m) "
+                f"must fit in the lumen ({lumen_radius} m)")
+        depth_min, depth_max = (float(d) for d in tip_depth_range)
+        if not depth_min < depth_max:
+            raise ValueError(f"LumenFixture: tip_depth_range must be (min, max) with min < max, "
+                             f"got {tuple(tip_depth_range)}")
+        self.params = FixtureParams(
+            lumen_allowance=allowance, lumen_length=float(lumen_length),
+            tip_radius=float(tip_radius), depth_min=depth_min, depth_max=depth_max,
+            margin=float(margin), period=float(period))
+        T_WL = X_WL.GetAsMatrix4()
+        self._R_LW = T_WL[:3, :3].T.copy()
+        self._p_WL = T_WL[:3, 3].copy()
+
+        self._V_port = self.DeclareVectorInputPort(name="V_WC_C", size=6)
+        self._X_WC_port = self.DeclareAbstractInputPort(
+            name="X_WC", model_value=AbstractValue.Make(RigidTransform()))
+        self._X_WF_port = self.DeclareAbstractInputPort(
+            name="X_WF", model_value=AbstractValue.Make(RigidTransform()))
+        # Both outputs come from one computation per step.
+        self._result_cache = self.DeclareCacheEntry(
+            description="admissible twist and status",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make((np.zeros(6), np.zeros(3))),
+                calc=self._calc_result),
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+        self.DeclareVectorOutputPort(
+            name="V_WC_C_admissible", size=6,
+            calc=lambda context, output: output.SetFromVector(
+                self._result_cache.Eval(context)[0]),
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+        self.DeclareVectorOutputPort(
+            name="fixture_status", size=3,
+            calc=lambda context, output: output.SetFromVector(
+                self._result_cache.Eval(context)[1]),
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def _calc_result(self, context, abstract_value):
+        T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+        T_WF = self._X_WF_port.Eval(context).GetAsMatrix4()
+        R_LW = self._R_LW
+        R_LC = R_LW @ T_WC[:3, :3]
+        p_LC = R_LW @ (T_WC[:3, 3] - self._p_WL)
+        p_LF = R_LW @ (T_WF[:3, 3] - self._p_WL)
+        x_L = R_LW @ T_WF[:3, 0]
+        abstract_value.set_value(admissible_twist(
+            np.asarray(self._V_port.Eval(context)), R_LC, p_LC, p_LF, x_L, self.params))
+
+
+class FixtureParams:
+    """The fixture's geometry (m) and timing (s), as LumenFixture derives them."""
+    __slots__ = ("lumen_allowance", "lumen_length", "tip_radius", "depth_min", "depth_max",
+                 "margin", "period")
+
+    def __init__(self, *, lumen_allowance, lumen_length, tip_radius, depth_min, depth_max,
+                 margin, period):
+        self.lumen_allowance = lumen_allowance
+        self.lumen_length = lumen_length
+        self.tip_radius = tip_radius
+        self.depth_min = depth_min
+        self.depth_max = depth_max
+        self.margin = margin
+        self.period = period
+
+
+def constraint_geometry(p_LF, x_L, params: FixtureParams):
+    """The five constraints at a pose, all in L.
+
+    Returns a list of (code, g, p, n) with g the margin to the boundary (m), p the point
+    (for the lumen ends, where the shaft line crosses the depth plane, or the tip) and n its
+    outward normal (the effective one for the sliding lumen ends; None if the point is on
+    the axis), in the order lumen at ``lumen_length``, lumen at the entrance, tip radius,
+    tip too shallow, tip too deep.
+    """
+    depth_F = float(p_LF[0])
+    cosine = float(x_L[0])
+    out = []
+    for depth in (params.lumen_length, 0.0):
+        if depth_F <= depth or cosine < _MIN_AXIAL_COSINE:
+            p = p_LF                                   # the segment ends at the tip
+            sliding = False
+        else:
+            p = p_LF + ((depth - depth_F) / cosine) * x_L
+            sliding = True
+        y, z = float(p[1]), float(p[2])
+        rho = math.hypot(y, z)
+        n = None
+        if rho > _MIN_RADIAL:
+            ny, nz = y / rho, z / rho
+            # The crossing point slides along the shaft to stay at this depth: its radial
+            # rate is (n - (n.x / x.e_x) e_x).v_p for the material velocity v_p at p.
+            nx = -(ny * float(x_L[1]) + nz * float(x_L[2])) / cosine if sliding else 0.0
+            n = np.array([nx, ny, nz])
+        out.append((LUMEN_WALL, params.lumen_allowance - rho, p, n))
+    y, z = float(p_LF[1]), float(p_LF[2])
+    rho = math.hypot(y, z)
+    out.append((TIP_RADIUS, params.tip_radius - rho, p_LF,
+                np.array([0.0, y / rho, z / rho]) if rho > _MIN_RADIAL else None))
+    out.append((TIP_TOO_SHALLOW, depth_F - params.depth_min, p_LF, np.array([-1.0, 0.0, 0.0])))
+    out.append((TIP_TOO_DEEP, params.depth_max - depth_F, p_LF, np.array([1.0, 0.0, 0.0])))
+    return out
+
+
+def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
+    """The reduction on plain arrays.
+
+    Args:
+        V_WC_C: (6,) [w; v] about C's origin, expressed in C.
+        R_LC: (3, 3) orientation of C in L.  p_LC: (3,) C's origin in L.
+        p_LF: (3,) the tip in L.  x_L: (3,) the shaft axis (F's x) in L, unit.
+        params: FixtureParams.
+    Returns:
+        (V_WC_C_admissible (6,), status (3,) [code, lumen margin, tip margin]).
+    """
+    constraints = constraint_geometry(p_LF, x_L, params)
+    margin = params.margin
+    lumen_margin = min(constraints[0][1], constraints[1][1])
+    tip_margin = min(constraints[2][1], constraints[3][1], constraints[4][1])
+    near = [c for c in constraints if c[1] < margin and c[3] is not None]
+    if not near:
+        return np.array(V_WC_C, dtype=float), np.array([NONE, lumen_margin, tip_margin])
+
+    R_CL = R_LC.T
+    w = R_LC @ V_WC_C[:3]
+    v = R_LC @ V_WC_C[3:]
+    s = float(v.dot(x_L))
+    v_corr = v - s * x_L                               # lateral: the drift correction
+    x0 = np.array([w[0], w[1], w[2], s])
+    x = x0.copy()
+
+    # Per constraint: a (4,), |a|^2 and the bound on a.x, from this step's command.
+    rows = []
+    for code, g, p, n in near:
+        r = p - p_LC                                   # lever from C's origin
+        a = np.empty(4)
+        a[:3] = cross3(r, n)
+        a[3] = float(n.dot(x_L))
+        aa = float(a.dot(a))
+        if aa < 1e-24:
+            continue                                   # x cannot move this point
+        v_p = v + cross3(w, r)
+        speed = math.sqrt(float(v_p.dot(v_p))) * math.sqrt(float(n.dot(n)))
+        if g >= 0.0:
+            allowed = min(g / margin * speed, g / params.period)
+        else:
+            allowed = max(g / margin, -1.0) * speed
+        rows.append((code, a, aa, allowed - float(n.dot(v_corr))))
+
+    reduction = {}
+    for _ in range(2):
+        for code, a, aa, target in rows:               # target: the bound on a.x
+            ax = float(a.dot(x))
+            if ax <= target:
+                continue
+            x_new = _project(x, a, aa, ax, target)
+            dx = x_new - x
+            reduction[code] = reduction.get(code, 0.0) + math.sqrt(float(dx.dot(dx)))
+            x = x_new
+
+    if not reduction:
+        return np.array(V_WC_C, dtype=float), np.array([NONE, lumen_margin, tip_margin])
+    code = max(reduction, key=reduction.get)
+    dx = x - x0
+    dV = np.concatenate([R_CL @ dx[:3], (R_CL @ x_L) * dx[3]])
+    return (np.asarray(V_WC_C, dtype=float) + dV,
+            np.array([float(code), lumen_margin, tip_margin]))
+
+
+def _project(x, a, aa, ax, target):
+    """The x' nearest x with a.x' <= target and |x'| <= |x| (a.x > target)."""
+    x_new = x - ((ax - target) / aa) * a
+    if target >= 0.0:
+        return x_new                                   # only a.x shrinks: |x'| <= |x|
+    xx = float(x.dot(x))
+    if float(x_new.dot(x_new)) <= xx:
+        return x_new
+    # Adding inward motion would grow the command: shorten the rest of it to pay.
+    normal_sq = target * target / aa                   # |component along a|^2 at a.x' = target
+    if normal_sq >= xx:
+        return (-math.sqrt(xx / aa)) * a               # all of it inward, same norm
+    x_t = x - (ax / aa) * a
+    tt = float(x_t.dot(x_t))
+    beta = math.sqrt((xx - normal_sq) / tt) if tt > 0.0 else 0.0
+    return (target / aa) * a + min(beta, 1.0) * x_t
