@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from uadt_drake.systems.pedal_gate import (ENGAGED, GRIPPER_FAULT, GRIPPER_HEARTBEAT, HAPTIC_STALE, IDLE,
+from uadt_drake.systems.pedal_gate import (BAD_HAPTIC, ENGAGED, GRIPPER_FAULT, GRIPPER_HEARTBEAT, HAPTIC_STALE, IDLE,
                                            LATCHED, PEDAL_STALE, ROBOT_STALE, PedalGate)
 
 V = np.array([0.1, -0.2, 0.3, 0.01, 0.02, -0.03])
@@ -107,15 +107,38 @@ def test_engage_ramp_is_a_smoothstep_over_the_ramp_time():
 
 @pytest.mark.parametrize("bad", [
     [math.nan, 0, 0, 0, 0, 0], [0, 0, 0, 0, math.inf, 0], [0, 0, 0, 0, 0, 1.5], [11.0, 0, 0, 0, 0, 0]])
-def test_a_bad_sample_is_dropped_and_counted_but_does_not_latch(bad):
+def test_a_bad_sample_is_dropped_counted_and_stops_the_motion(bad):
     g = engaged_gate()
     g.set(V_in=bad)
-    out, _ = g.tick()
-    assert np.all(out == 0)
-    assert g.state[3] == 1.0 and g.state[0] == ENGAGED
+    out, _ = g.out()
+    assert np.all(out == 0)                            # dropped at once
+    g.tick()
+    assert g.state[3] == 1.0 and g.state[0] == LATCHED and g.state[2] == BAD_HAPTIC
     g.set(V_in=V)
+    out, enabled = g.tick(5)
+    assert enabled == 0 and np.all(out == 0)           # good samples again, but latched
+    g.set(pedal=[0.0])
+    g.tick()
+    g.set(pedal=[1.0])
     out, enabled = g.tick()
     assert enabled == 1 and np.all(out == V)
+
+
+def test_a_sample_the_source_rejected_stops_the_motion():
+    g = engaged_gate()
+    g.set(haptic_status=[0.0, 1.0])                    # the LCM receiver counted a bad message
+    g.tick()
+    assert g.state[0] == LATCHED and g.state[2] == BAD_HAPTIC
+
+
+def test_a_silent_pedal_link_does_not_count_as_a_release():
+    g = engaged_gate()
+    g.set(pedal=[0.0], pedal_status=[0.5, 0.0])        # stale: reads as released
+    g.tick(3)
+    assert g.state[0] == LATCHED and g.state[2] == PEDAL_STALE
+    g.set(pedal=[1.0], pedal_status=[0.0, 0.0])        # the link is back, pedals still down
+    out, enabled = g.tick(10)
+    assert enabled == 0 and g.state[0] == LATCHED
 
 
 @pytest.mark.parametrize("inputs, code", [

@@ -207,7 +207,7 @@ def test_map_twist_directly():
 
 
 # ----------------------------------------------------------------- the initialization latch
-def test_initialization_latches_rcm_behind_the_tip():
+def test_first_engage_latches_rcm_behind_the_tip():
     rng = np.random.default_rng(7)
     R_WF = RotationMatrix(RollPitchYaw(rng.uniform(-np.pi, np.pi, 3)))
     p_WF = rng.uniform(-0.5, 0.5, 3)
@@ -215,8 +215,15 @@ def test_initialization_latches_rcm_behind_the_tip():
     context = mapper.CreateDefaultContext()
     mapper.GetInputPort("X_WF").FixValue(context, RigidTransform(R_WF, p_WF))
     mapper.GetInputPort("V_in").FixValue(context, np.zeros(6))
+    # Not engaged yet: nothing latched, and the twist is zero whatever the hand does.
+    mapper.GetInputPort("enabled").FixValue(context, np.array([0.0]))
+    context.SetDiscreteState(mapper.EvalUniquePeriodicDiscreteUpdate(context))
+    np.testing.assert_array_equal(mapper.nominal_rcm(context), np.zeros(3))
     mapper.GetInputPort("enabled").FixValue(context, np.array([1.0]))
-    mapper.ExecuteInitializationEvents(context)
+    mapper.GetInputPort("V_in").FixValue(context, np.array([0, 0, 0, 0, 0.01, 0.0]))
+    np.testing.assert_array_equal(mapper.GetOutputPort("V_WC_C").Eval(context), np.zeros(6))
+    mapper.GetInputPort("V_in").FixValue(context, np.zeros(6))
+    context.SetDiscreteState(mapper.EvalUniquePeriodicDiscreteUpdate(context))   # first engage
     expected = p_WF - 0.13 * R_WF.matrix()[:, 0]
     np.testing.assert_allclose(mapper.nominal_rcm(context), expected, atol=1e-15)
     np.testing.assert_allclose(mapper.GetOutputPort("p_W_rcm").Eval(context), expected, atol=1e-15)
@@ -225,6 +232,10 @@ def test_initialization_latches_rcm_behind_the_tip():
     np.testing.assert_allclose(mapper.GetOutputPort("X_WC").Eval(context).translation(), expected,
                                atol=1e-14)
     np.testing.assert_allclose(mapper.GetOutputPort("V_WC_C").Eval(context), np.zeros(6), atol=1e-13)
+    # Later engagements keep the point where it was.
+    mapper.GetInputPort("X_WF").FixValue(context, RigidTransform(R_WF, p_WF + 0.01))
+    context.SetDiscreteState(mapper.EvalUniquePeriodicDiscreteUpdate(context))
+    np.testing.assert_allclose(mapper.nominal_rcm(context), expected, atol=1e-15)
 
 
 def test_nominal_rcm_from_tip_and_set_nominal_rcm():

@@ -121,7 +121,8 @@ class FrankaDriverEmulator(LeafSystem):
 
     - ``lcmt_panda_command`` (abstract): the latest command message received.
     - ``velocity`` (7): joint velocity the arm runs (rad/s): the command's, or zero when no
-      command arrived within ``expire_sec`` of wall-clock time (the driver's watchdog).
+      command arrived within ``expire_sec`` (the driver's watchdog; measured in the
+      simulation's time, which is wall-clock time when it runs in real time).
 
     A command whose ``control_mode_expected`` is not velocity, or whose joint_velocity has
     the wrong size, stops the simulation with PandaDriverError, as the driver throws.
@@ -140,7 +141,7 @@ class FrankaDriverEmulator(LeafSystem):
 
     def _update(self, context, discrete_state):
         message = self._message_port.Eval(context)
-        now = time.monotonic()
+        now = context.get_time()
         if message.utime != self._last_utime and (message.num_joint_velocity or message.control_mode_expected):
             self._last_utime = message.utime
             self._last_arrival = now
@@ -185,11 +186,32 @@ def build_panda_sim_driver(scenario, lcm, *, command_channel: str = "PANDA_COMMA
     builder.Connect(station.diagram.GetOutputPort("panda.position_measured"), encoder.GetInputPort("q"))
     builder.Connect(station.diagram.GetOutputPort("panda.velocity_estimated"), encoder.GetInputPort("v"))
     builder.Connect(emulator.get_output_port(), encoder.GetInputPort("v_commanded"))
-    status_publisher = builder.AddNamedSystem("panda.status_publisher", LcmPublisherSystem.Make(
-        channel=status_channel, lcm_type=lcmt_panda_status, lcm=lcm,
-        publish_period=scenario.robot.control_period))
+    status_publisher = builder.AddNamedSystem("panda.status_publisher", StatusPublisher(
+        lcm, status_channel, period=scenario.robot.control_period))
     builder.Connect(encoder.get_output_port(), status_publisher.get_input_port())
+    builder.ExportOutput(station.diagram.GetOutputPort("panda.position_measured"), "panda.position_measured")
     return builder.Build(), station
+
+
+class StatusPublisher(LeafSystem):
+    """Publishes the status message every ``period`` s; ``silence_from(t)`` stops it from
+    simulation time t on (fault injection: the driver or its network goes quiet)."""
+
+    def __init__(self, lcm, channel: str, *, period: float):
+        super().__init__()
+        self._lcm = lcm
+        self._channel = channel
+        self._silent_from = np.inf
+        self._in = self.DeclareAbstractInputPort("lcmt_panda_status", AbstractValue.Make(lcmt_panda_status()))
+        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish)
+
+    def silence_from(self, t: float) -> None:
+        self._silent_from = t
+
+    def _publish(self, context):
+        if context.get_time() < self._silent_from:
+            self._lcm.Publish(self._channel, self._in.Eval(context).encode())
+        return EventStatus.Succeeded()
 
 
 class PandaStatusEncoder(LeafSystem):

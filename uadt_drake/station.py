@@ -264,7 +264,9 @@ class MessageAge(LeafSystem):
         output_ports:
         - age
 
-    Latched every ``period`` s from the subscriber's message count; inf before the first."""
+    Latched every ``period`` s from the subscriber's message count, in the simulation's time
+    (wall-clock time when the Diagram runs in real time, as on the robot); inf before the
+    first."""
 
     def __init__(self, subscriber, *, period: float):
         super().__init__()
@@ -277,7 +279,7 @@ class MessageAge(LeafSystem):
         self.DeclareStateOutputPort("age", self._age)
 
     def _update(self, context, discrete_state):
-        now = time.monotonic()
+        now = context.get_time()
         count = self._subscriber.WaitForMessage(self._count, timeout=1e-6)  # 0 would block
         if count != self._count:
             self._count, self._since = count, now

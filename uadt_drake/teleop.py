@@ -149,7 +149,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
         controller_plant, controller_plant.GetFrameByName(TIP_FRAME), controller_plant.GetFrameByName(EE_FRAME)))
     mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(
         alpha_t=m.alpha_t, alpha_r=m.alpha_r, R_C_in=R_C_in, R_WC=R_WC,
-        rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever))
+        rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever, period=r.control_period))
     transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
     diff_ik = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
         controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
@@ -180,12 +180,34 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
                             R_W_in=(R_WC @ R_C_in).matrix())
 
 
+class _OneBus:
+    """Every LCM bus name served by one DrakeLcm (what LcmBuses.Find answers)."""
+
+    def __init__(self, lcm):
+        self._lcm = lcm
+
+    def Find(self, description, bus_name):
+        return self._lcm
+
+
 def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
-                         log: bool = True) -> TeleopDiagram:
-    """The whole teleoperation system on the simulated station, in one Diagram."""
+                         log: bool = True, add_extras=None, lcm=None) -> TeleopDiagram:
+    """The whole teleoperation system on the scenario's station, in one Diagram.
+
+    ``add_extras(builder, lcm_buses)``, if given, adds more systems before the Diagram is
+    built (the fault-injection rigs add device stand-ins there). ``lcm``, if given, is one
+    DrakeLcm that serves every bus of the scenario (instead of its ``lcm_buses``)."""
     builder = DiagramBuilder()
     controller_plant = make_controller_plant()
-    lcm_buses = ApplyLcmBusConfig(scenario.lcm_bus_params(), builder) if scenario.uses_lcm() else None
+    if lcm is not None:
+        from pydrake.systems.lcm import LcmInterfaceSystem
+
+        builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+        lcm_buses = _OneBus(lcm)
+    else:
+        lcm_buses = ApplyLcmBusConfig(scenario.lcm_bus_params(), builder) if scenario.uses_lcm() else None
+    if add_extras is not None:
+        add_extras(builder, lcm_buses)
     if isinstance(scenario.panda, SimPanda):
         q0 = solve_initial_posture(controller_plant, scene_pose(scenario.directives, "entrance"), scenario)
         station = make_simulated_station(scenario, q0, controller_plant)

@@ -74,6 +74,7 @@ The computation is a handful of 3-vector operations; it runs every control step 
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -89,6 +90,9 @@ NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP = 0, 1, 2, 3, 4
 _MIN_AXIAL_COSINE = 0.1
 """Below this cosine between the shaft and the axis (84 deg) the shaft line's crossing of a
 depth plane is meaningless (and far away); the tip stands in for it."""
+_TOLERANCE = 1e-9
+"""Relative slack on a.x <= target: rounding, and the tail of a converging pass, are not
+violations."""
 _MIN_RADIAL = 1e-12
 """A point this close to the axis (m) has no outward direction; its radial constraint is
 skipped (it is then ~ the allowance from the wall, far outside any sane margin)."""
@@ -298,16 +302,39 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
             allowed = max(g / margin, -1.0) * speed
         rows.append((code, a, aa, allowed - float(n.dot(v_corr))))
 
+    # The constraints in turn, twice (a projection for one can push x back out of another's
+    # half space; the second pass repairs the common cases).
     reduction = {}
     for _ in range(2):
-        for code, a, aa, target in rows:               # target: the bound on a.x
+        for code, a, aa, target in rows:
             ax = float(a.dot(x))
-            if ax <= target:
+            if _satisfied(ax, target):
                 continue
             x_new = _project(x, a, aa, ax, target)
             dx = x_new - x
-            reduction[code] = reduction.get(code, 0.0) + math.sqrt(float(dx.dot(dx)))
-            x = x_new
+            step = math.sqrt(float(dx.dot(dx)))
+            if step > 0.0:                             # 0: already all inward, nothing to take
+                reduction[code] = reduction.get(code, 0.0) + step
+                x = x_new
+
+    if len(rows) > 1 and not all(_satisfied(float(a.dot(x)), t) for _, a, _, t in rows):
+        # Two constraints at an obtuse angle (the tip at the wall and at a depth bound):
+        # alternating projections only converge geometrically. Take the exact nearest x
+        # instead, if it does not grow the command (it cannot when every target >= 0);
+        # otherwise slow what the passes left down until every target >= 0 holds.
+        exact = _nearest_admissible(x0, rows)
+        if exact is not None and float(exact[0].dot(exact[0])) <= float(x0.dot(x0)):
+            x, reduction = exact
+        else:
+            scale, binding = 1.0, NONE
+            for code, a, _, target in rows:
+                ax = float(a.dot(x))
+                if target >= 0.0 and ax > target and target < scale * ax:
+                    scale, binding = target / ax, code
+            if binding != NONE:
+                reduction[binding] = reduction.get(binding, 0.0) + (1.0 - scale) * math.sqrt(
+                    float(x.dot(x)))
+                x = scale * x
 
     if not reduction:
         return np.array(V_WC_C, dtype=float), np.array([NONE, lumen_margin, tip_margin])
@@ -316,6 +343,41 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
     dV = np.concatenate([R_CL @ dx[:3], (R_CL @ x_L) * dx[3]])
     return (np.asarray(V_WC_C, dtype=float) + dV,
             np.array([float(code), lumen_margin, tip_margin]))
+
+
+def _satisfied(ax, target):
+    """a.x <= target, with a relative slack for rounding."""
+    return ax <= target + _TOLERANCE * (abs(ax) + abs(target))
+
+
+def _nearest_admissible(x, rows):
+    """The exact nearest point to x with a_i.x' <= target_i for all rows, and how much each
+    constraint took ({code: lambda_i |a_i|}); None if the rows admit no well-posed one.
+
+    The KKT point of min |x' - x|^2: x' = x - A_S^T lambda with A_S x' = t_S on an active set
+    S, lambda >= 0, every other row satisfied; the sets are tried smallest first.
+    """
+    A = np.array([row[1] for row in rows])
+    t = np.array([row[3] for row in rows])
+    Ax = A @ x
+    for size in range(1, min(len(rows), 4) + 1):
+        for S in itertools.combinations(range(len(rows)), size):
+            A_S = A[list(S)]
+            G = A_S @ A_S.T
+            if np.linalg.cond(G) > 1e10:
+                continue                               # (near) parallel normals
+            lam = np.linalg.solve(G, Ax[list(S)] - t[list(S)])
+            if lam.min() < 0.0:
+                continue
+            y = x - A_S.T @ lam
+            Ay = A @ y
+            if all(_satisfied(Ay[i], t[i]) for i in range(len(rows))):
+                taken = {}
+                for i, l in zip(S, lam):
+                    code = rows[i][0]
+                    taken[code] = taken.get(code, 0.0) + float(l) * math.sqrt(rows[i][2])
+                return y, taken
+    return None
 
 
 def _project(x, a, aa, ax, target):

@@ -9,10 +9,10 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 # Modes of the gate.
 IDLE, ENGAGED, LATCHED = 0.0, 1.0, 2.0
 # Why the gate latched (``safety_state[2]``).
-NO_FAULT, HAPTIC_STALE, PEDAL_STALE, ROBOT_STALE, GRIPPER_HEARTBEAT, GRIPPER_FAULT = range(6)
+NO_FAULT, HAPTIC_STALE, PEDAL_STALE, ROBOT_STALE, GRIPPER_HEARTBEAT, GRIPPER_FAULT, BAD_HAPTIC = range(7)
 FAULT_NAMES = {NO_FAULT: "none", HAPTIC_STALE: "haptic input stale", PEDAL_STALE: "pedal signal stale",
                ROBOT_STALE: "robot status stale", GRIPPER_HEARTBEAT: "EPOS4 heartbeat missed",
-               GRIPPER_FAULT: "EPOS4 fault"}
+               GRIPPER_FAULT: "EPOS4 fault", BAD_HAPTIC: "bad haptic input (dropped)"}
 
 
 class PedalGate(LeafSystem):
@@ -61,7 +61,11 @@ class PedalGate(LeafSystem):
       fault) -> latched: zero twist until the pedals are released, then idle, then a fresh
       press;
     - a haptic sample with a non-finite value or faster than ``max_linear_speed`` /
-      ``max_angular_speed`` is dropped (zero twist that tick) and counted.
+      ``max_angular_speed``, or one the source itself rejected (its ``haptic_status`` count
+      grew), is dropped and counted, and latches the gate like a watchdog: bad input is a
+      fault of the device, and the motion stops at once;
+    - "released" means a fresh pedal signal saying so: a silent pedal link also reads as
+      released, but it neither unlatches the gate nor arms a new press.
 
     Unconnected optional inputs count as fresh and healthy (the scripted sources).
     """
@@ -85,8 +89,9 @@ class PedalGate(LeafSystem):
         self._pedal_status = self.DeclareVectorInputPort(name="pedal_status", size=2)
         self._robot_status = self.DeclareVectorInputPort(name="robot_status", size=1)
         self._gripper_status = self.DeclareVectorInputPort(name="gripper_status", size=3)
-        # [mode, ramp, fault code, rejected haptic samples, armed (released since idle)]
-        self._state = self.DeclareDiscreteState(np.array([IDLE, 0.0, NO_FAULT, 0.0, 0.0]))
+        # [mode, ramp, fault code, rejected haptic samples, armed (released since idle),
+        #  the haptic source's own rejected count at the last step]
+        self._state = self.DeclareDiscreteState(np.array([IDLE, 0.0, NO_FAULT, 0.0, 0.0, 0.0]))
         # The smoothed twist (first order, time constant filter_time_constant), reset when not engaged.
         self._filtered = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._period, offset_sec=0.0, update=self._update)
@@ -126,14 +131,27 @@ class PedalGate(LeafSystem):
         return w.dot(w) <= self._max_w ** 2 and v.dot(v) <= self._max_v ** 2
 
     # Update --------------------------------------------------------------------------
+    def _pedal_fresh(self, context) -> bool:
+        return not self._pedal_status.HasValue(context) or self._pedal_status.Eval(context)[0] <= self._pedal_timeout
+
     def _update(self, context, discrete_state):
-        mode, ramp, fault_code, rejected, armed = context.get_discrete_state(self._state).value()
+        mode, ramp, fault_code, rejected, armed, source_rejected = context.get_discrete_state(self._state).value()
         pressed = self._pressed(context)
+        # Only a pedal signal that is itself fresh can say "released": a silent link reads as
+        # released too, but it must not count as the surgeon letting go.
+        released = not pressed and self._pedal_fresh(context)
         fault = self._fault(context)
         V_in = self._V_in_port.Eval(context)
         sample_ok = self._sample_ok(V_in)
         if not sample_ok:
             rejected += 1.0
+        if self._haptic_status.HasValue(context):
+            now_rejected = self._haptic_status.Eval(context)[1]
+            if now_rejected > source_rejected:
+                sample_ok = False
+            source_rejected = now_rejected
+        if not sample_ok and fault == NO_FAULT:
+            fault = BAD_HAPTIC
         if mode == ENGAGED:
             if fault != NO_FAULT:
                 mode, ramp, fault_code = LATCHED, 0.0, float(fault)
@@ -142,14 +160,14 @@ class PedalGate(LeafSystem):
             else:
                 ramp = min(1.0, ramp + self._ramp_step)
         elif mode == LATCHED:
-            if not pressed:
+            if released:
                 mode, armed = IDLE, 1.0
         else:  # IDLE
-            if not pressed:
+            if released:
                 armed = 1.0
             elif armed and fault == NO_FAULT:
                 mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
-        discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected, armed])
+        discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected, armed, source_rejected])
         if mode == ENGAGED:
             filtered = context.get_discrete_state(self._filtered).value()
             target = V_in if sample_ok else np.zeros(6)

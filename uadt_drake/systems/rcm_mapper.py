@@ -36,9 +36,11 @@ Per step, with x_F the shaft axis, p_WF the tip and p_W_rcm the nominal RCM poin
   the shaft from the RCM is pulled back with gain k (1/s).
 - Output: V_WC_C = [R_CF w_F ; R_CF v_F].
 
-The nominal RCM point is latched once, when the simulation initializes, from the measured
+The nominal RCM point is latched once, the first time the pedals engage, from the measured
 tip pose and the RCM location along the shaft (``rcm_distance``, measured back from the
-tip): this is the paper's "the user specifies the RCM location along the shaft".
+tip): this is the paper's "the user specifies the RCM location along the shaft" (before
+that the twist is zero). It stays fixed across later engagements; ``set_nominal_rcm``
+places it explicitly.
 """
 
 from __future__ import annotations
@@ -87,7 +89,8 @@ class RcmMapper(LeafSystem):
     """
 
     def __init__(self, *, alpha_t: float, alpha_r: float, R_C_in: RotationMatrix,
-                 R_WC: RotationMatrix, rcm_distance: float, k: float, min_lever: float = 0.01):
+                 R_WC: RotationMatrix, rcm_distance: float, k: float, min_lever: float = 0.01,
+                 period: float = 0.001):
         super().__init__()
         for name, value in (("alpha_t", alpha_t), ("alpha_r", alpha_r),
                             ("rcm_distance", rcm_distance), ("min_lever", min_lever)):
@@ -110,7 +113,8 @@ class RcmMapper(LeafSystem):
             name="X_WF", model_value=AbstractValue.Make(RigidTransform()))
         self._enabled_port = self.DeclareVectorInputPort(name="enabled", size=1)
         self._p_W_rcm_index = self.DeclareDiscreteState(3)
-        self.DeclareInitializationDiscreteUpdateEvent(self._latch_rcm)
+        self._latched_index = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._latch_rcm)
 
         # The geometry (lever, C, Delta) is shared by the outputs; compute it once per step.
         self._geometry_cache = self.DeclareCacheEntry(
@@ -122,7 +126,8 @@ class RcmMapper(LeafSystem):
             name="V_WC_C", size=6, calc=self._calc_V_WC_C,
             prerequisites_of_calc={self._geometry_cache.ticket(),
                                    self.input_port_ticket(self._V_in_port.get_index()),
-                                   self.input_port_ticket(self._enabled_port.get_index())})
+                                   self.input_port_ticket(self._enabled_port.get_index()),
+                                   self.discrete_state_ticket(self._latched_index)})
         self.DeclareAbstractOutputPort(
             name="X_WC", alloc=lambda: AbstractValue.Make(RigidTransform()),
             calc=self._calc_X_WC, prerequisites_of_calc={self._geometry_cache.ticket()})
@@ -141,8 +146,11 @@ class RcmMapper(LeafSystem):
         return X_WF.translation() - self.rcm_distance * X_WF.rotation().matrix()[:, 0]
 
     def _latch_rcm(self, context, discrete_state):
-        X_WF = self._X_WF_port.Eval(context)
-        discrete_state.set_value(self._p_W_rcm_index, self.nominal_rcm_from_tip(X_WF))
+        """The first time the pedals engage, the nominal RCM is where the shaft is now."""
+        if context.get_discrete_state(self._latched_index).GetAtIndex(0) == 0.0 and \
+                self._enabled_port.Eval(context)[0] == 1.0:
+            discrete_state.set_value(self._p_W_rcm_index, self.nominal_rcm_from_tip(self._X_WF_port.Eval(context)))
+            discrete_state.set_value(self._latched_index, [1.0])
         return EventStatus.Succeeded()
 
     @property
@@ -156,6 +164,7 @@ class RcmMapper(LeafSystem):
     def set_nominal_rcm(self, context, p_W_rcm) -> None:
         """Places the nominal RCM point (W, m) in ``context`` (e.g. from the scene's entrance)."""
         context.SetDiscreteState(self._p_W_rcm_index, np.asarray(p_W_rcm, dtype=float))
+        context.SetDiscreteState(self._latched_index, [1.0])
 
     # Geometry --------------------------------------------------------------------------
     def _make_geometry_producer(self):
@@ -179,7 +188,8 @@ class RcmMapper(LeafSystem):
         g.rcm_error = math.sqrt(d_W.dot(d_W))
 
     def _calc_V_WC_C(self, context, output: BasicVector):
-        if self._enabled_port.Eval(context)[0] != 1.0:
+        if self._enabled_port.Eval(context)[0] != 1.0 or \
+                context.get_discrete_state(self._latched_index).GetAtIndex(0) == 0.0:
             output.SetZero()
             return
         g = self._geometry_cache.Eval(context)
