@@ -284,6 +284,47 @@ def test_tip_radial_workspace(fixture):
     assert margin_rates(R_LF, p_LF, p_LC, inward)[1] > 0
 
 
+def test_at_the_wall_and_the_shallowest_depth_both_hold_and_the_rest_passes(fixture):
+    # The tip, shallower than the lumen's end, touches the wall allowance at the minimum
+    # depth. Pivoting out and withdrawing is the corner where the two constraints' normals
+    # meet at an obtuse angle: both rates must end at zero, and the pivot along the wall and
+    # the roll, which move neither, must pass.
+    tilt = math.atan(ALLOWANCE / DEPTH_MIN)
+    R_LF, p_LF = shaft_pose(tilt, insertion=DEPTH_MIN / math.cos(tilt))
+    np.testing.assert_allclose(margins(R_LF, p_LF)[[0, 2]], 0.0, atol=1e-12)
+    u = R_LF[:, 0]
+    p_LC = nearest_to_rcm(R_LF, p_LF)
+    along = np.r_[0.2 * np.array([-u[1], u[0], 0.0]) + 0.3 * u, 0, 0, 0]
+    twist = along + np.r_[0, 0, 0.2, -0.02 * u]
+    rates = margin_rates(R_LF, p_LF, p_LC, twist)
+    assert rates[0] < -0.01 and rates[2] < -0.01
+    out, status = fixture(R_LF, p_LF, twist)
+    np.testing.assert_allclose(out, along, atol=1e-9)
+    rates = margin_rates(R_LF, p_LF, p_LC, out)
+    assert rates[0] > -1e-6 and rates[2] > -1e-6
+    assert status[0] in (LUMEN_WALL, TIP_TOO_SHALLOW)
+
+
+def test_outside_a_wall_a_slide_along_it_is_turned_slightly_inward(fixture):
+    # 0.1 mm beyond the allowance: no outward speed, and an inward one of
+    # (|g| / margin) |v_p| (|n| = 1 / cos(tilt) for the sliding end) that brings it back,
+    # paid for by a slightly slower slide, never by a larger command.
+    g = -0.1 * MARGIN
+    R_LF, p_LF = shaft_pose(tilt_for_lumen_margin(g))
+    u = R_LF[:, 0]
+    p_LC = nearest_to_rcm(R_LF, p_LF)
+    twist = np.r_[0.2 * np.array([-u[1], u[0], 0.0]), 0, 0, 0]
+    assert abs(margin_rates(R_LF, p_LF, p_LC, twist)[0]) < 1e-6
+    out, status = fixture(R_LF, p_LF, twist)
+    end = p_LF + ((LENGTH - p_LF[0]) / u[0]) * u
+    v_p = np.linalg.norm(np.cross(twist[:3], end - p_LC))
+    rate = margin_rates(R_LF, p_LF, p_LC, out)[0]
+    assert rate == pytest.approx(-g / MARGIN * v_p / u[0], rel=1e-4)
+    assert np.linalg.norm(out) <= np.linalg.norm(twist)
+    assert np.linalg.norm(out) > 0.99 * np.linalg.norm(twist)
+    assert status[0] == LUMEN_WALL and status[1] == pytest.approx(g, abs=1e-12)
+
+
 # Properties -------------------------------------------------------------------------------
 def random_pose(rng, spread=1.3):
     """A random shaft through (near) the entrance, in, near or somewhat beyond the bounds."""

@@ -264,6 +264,64 @@ def lcm_malformed() -> FaultResult:
                      rig.run(teleop), ("watchdog", "rejected_input"))
 
 
+def _epos4_rig():
+    """A rig whose jaw drive is the EPOS4 driver on a virtual CAN bus, against the simulated
+    drive (its own thread); real time, since the drive's heartbeat keeps wall-clock time."""
+    import can
+
+    from uadt_drake.drivers.epos4 import Epos4Gripper
+    from uadt_drake.drivers.epos4_sim import SimulatedEpos4
+
+    channel = f"epos4-fault-{uuid.uuid4().hex[:8]}"
+    drive = SimulatedEpos4(can.Bus(interface="virtual", channel=channel, receive_own_messages=False), node_id=1)
+    drive.start_thread()
+    rig = _Rig(gripper=Epos4Gripper(interface="virtual", channel=channel, node_id=1, heartbeat_timeout=0.1),
+               realtime=True)
+    return rig, drive
+
+
+def epos4_heartbeat() -> FaultResult:
+    rig, drive = _epos4_rig()
+    try:
+        teleop = _build(rig)
+        rig.actions += [(FAULT_AT, lambda c: drive.stop_heartbeat()), (CLEAR_AT, lambda c: drive.resume_heartbeat())]
+        simulator = rig.run(teleop)
+        return _evaluate("EPOS4 heartbeat", "the jaw drive's heartbeat stops (virtual CAN)", teleop, rig,
+                         simulator, ("watchdog",))
+    finally:
+        _close(teleop if "teleop" in locals() else None)
+        drive.close()
+
+
+def epos4_fault() -> FaultResult:
+    rig, drive = _epos4_rig()
+    try:
+        teleop = _build(rig)
+        epos4 = teleop.station.diagram.GetSubsystemByName("gripper.epos4")
+        rig.actions += [(FAULT_AT, lambda c: drive.inject_fault(0x2320)),
+                        (CLEAR_AT, lambda c: epos4._owned_driver.reset_fault())]
+        simulator = rig.run(teleop)
+        result = _evaluate("EPOS4 fault", "the jaw drive faults (EMCY, virtual CAN): the jaw holds",
+                           teleop, rig, simulator, ("watchdog", "fault"))
+        log = collect_log(teleop, simulator.get_context())
+        during = (log["t"] > FAULT_AT + 0.05) & (log["t"] < CLEAR_AT)
+        result.checks["jaw held during the fault"] = bool(np.ptp(log["jaw"][during]) < 1e-6)
+        result.survived = all(result.checks.values())
+        return result
+    finally:
+        _close(teleop if "teleop" in locals() else None)
+        drive.close()
+
+
+def _close(teleop):
+    if teleop is None:
+        return
+    from uadt_drake.hardware_run import _closeables
+
+    for system in _closeables(teleop.diagram):
+        system.close()
+
+
 def _build(rig):
     from pydrake.lcm import DrakeLcm
 
@@ -279,6 +337,8 @@ FAULTS = {
     "haptic_nan": haptic_nan,
     "haptic_absurd": haptic_absurd,
     "lcm_malformed": lcm_malformed,
+    "epos4_heartbeat": epos4_heartbeat,
+    "epos4_fault": epos4_fault,
 }
 
 

@@ -30,7 +30,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
                                        DiscreteTimeIntegrator, Multiplexer, PassThrough)
 
-from uadt_drake.scenario import MODELS_DIR, Scenario, ScenarioError
+from uadt_drake.scenario import MODELS_DIR, Scenario, ScenarioError, SimGripper
 
 CONTROLLER_DIRECTIVES = "package://uadt_drake_models/controller.dmd.yaml"
 JAW_MODEL = MODELS_DIR / "forceps" / "forceps_jaw.sdf"
@@ -152,7 +152,9 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
         [0.0, 0.0, 1.0], pos_lower_limit=scenario.gripper.jaw_closed,
         pos_upper_limit=scenario.gripper.jaw_open, damping=1e-4))
     jaw_motor = plant.AddJointActuator("jaw_motor", jaw_joint, effort_limit=scenario.gripper.max_motor_torque)
-    jaw_motor.set_controller_gains(PdControllerGains(p=scenario.gripper_drive.kp, d=scenario.gripper_drive.kd))
+    # The simulated jaw's PD servo (with a real EPOS4 it shows where the drive says the jaw is).
+    jaw_gains = scenario.gripper_drive if hasattr(scenario.gripper_drive, "kp") else SimGripper()
+    jaw_motor.set_controller_gains(PdControllerGains(p=jaw_gains.kp, d=jaw_gains.kd))
     plant.Finalize()
     plant.SetDefaultPositions(panda, q0)
 

@@ -27,47 +27,57 @@ Constraints, each written g(pose) >= 0 with g the distance left to its boundary 
 3. tip depth within ``tip_depth_range`` = (min, max) (codes 3: too shallow, 4: too deep).
 
 Reduction rule. In L, the tool's rigid motion moves a material point p with
-v_p = v + w x (p - p_C), and a constraint changes at g_dot = -n.v_p, n its outward normal
-(for the lumen ends, which slide along the shaft as it moves, n is the exact "effective"
-normal n - (n.x_shaft / x_shaft.x_L) x_L, so pure insertion does not count as motion
-towards the wall). The twist is split as V = M x + V_corr with x = [w (3), s]: the
-rotation about C and the insertion speed along the shaft, M x = [w; s x_shaft], and V_corr =
-[0; lateral part of v] (the mapper's drift correction, passed on unchanged). The outward
-speed is then a.x + u_corr with a = M^T [(p - p_C) x n; n] and u_corr its V_corr part. For
-every constraint with g < ``margin`` (others are skipped, so a command far from every
-boundary passes bit-for-bit) the outward speed is limited to
+v_p = v + w x (p - p_C), and a constraint changes at g_dot = -n.v_p, n its outward normal.
+(The lumen ends are not material points: they slide along the shaft to stay at their
+depth. Their exact rate uses the effective normal n - (n.x_shaft / x_shaft.x_L) x_L, so
+that an insertion, which leaves the shaft line in place, is not motion towards the wall.)
+The twist is split as V = M x + V_corr with x = [w (3), s], the rotation about C and the
+insertion speed along the shaft, M x = [w; s x_shaft], and V_corr = [0; the part of v
+across the shaft] (the mapper's drift correction, passed on unchanged). The outward speed
+n.v_p is then a.x + u_corr, with a = M^T [(p - p_C) x n; n] = [(p - p_C) x n; n.x_shaft]
+and u_corr = n.V_corr's velocity. For every constraint with g < ``margin`` (the others are
+skipped, so a command far from every boundary passes bit-for-bit) it is limited to
 
-    allowed = (g / margin) |n| |v_p|        (|v_p| from this step's input command),
+    allowed = (g / margin) |n| |v_p|        (|v_p| from this step's input command)
 
-further capped at g / ``period`` so that no step crosses a boundary at first order: full
-speed at ``margin``, a proportional slow-down inside it, zero at the boundary. x is
-projected onto that half space, x' = x - max(0, a.x + u_corr - allowed) a / |a|^2, which
-moves only x's component along a: the part of the command along the wall (a pivot
-tangent to it, the roll, an insertion that does not change g) and any part moving away
-from the boundary pass unchanged. The constraints are applied in turn, twice, so that the
-second of two simultaneously active constraints does not undo the first.
+and to g / ``period``, so that a very fast command does not cross in one step: full speed
+at ``margin``, a proportional slow-down inside it, zero at the boundary. x is projected on
+that half space,
+
+    x' = x - max(0, a.x + u_corr - allowed) a / |a|^2,
+
+which changes only x's component along a: the part of the command along the wall (a pivot
+tangent to it, the roll, an insertion that does not change g) and any part moving away from
+the boundary pass unchanged. With a single active constraint that is all. The constraints
+are applied in turn, twice. If some constraint is still not met after that (two active at
+an obtuse angle, typically the tip at the wall and at a depth bound, where alternating
+projections converge only geometrically), x' is instead the exact nearest x to the input
+that meets them all (the KKT point over the active set, found by trying the few subsets),
+when that does not make it larger; otherwise the result of the passes is slowed down as a
+whole until every constraint with a non-negative bound holds.
 
 Outside a boundary (g < 0) the same formula asks for an *inward* speed of
-(|g| / margin) |n| |v_p| (at most |n| |v_p|), so a command has no outward speed there and
-recovers. When the projection would make the command larger (it has to add inward motion
-that the command did not have), its other components are shortened to pay for it, and if
-even that is not enough the command becomes a pure inward motion of the same norm. This is
-what keeps the discretisation from creeping out: a twist held for one period moves the
-point along a chord, and riding a curved wall (the lumen, the tip cylinder, or a depth plane
-seen by a tip that swings about C) each step ends about (|v_p| period)^2 / (2 R) outside,
-R the wall's radius of curvature relative to the motion. Without the recovery that creep
-adds up for as long as the tool rides the wall (0.25 mm per second at 5 cm/s, 1 ms and a
-5 mm allowance); with it the overshoot settles at about margin |v_p| period / (2 R)
-(5 um there).
+(|g| / margin) |n| |v_p| (at most |n| |v_p|): a command has no outward speed there and
+recovers. When that projection would make the command larger (it adds inward motion the
+command did not have), the rest of x is shortened to pay for it, and if even that is not
+enough x becomes a pure inward motion of the same norm. This keeps the discretisation from
+creeping out: a twist held for one period moves a point along a chord, so riding a curved
+wall (the lumen, the tip cylinder, or a depth plane seen by a tip that swings about C) each
+step ends about (|v_p| period)^2 / (2 R) outside, R the wall's radius of curvature relative
+to the motion. With a boundary that only stops outward motion that adds up for as long as
+the tool rides the wall (0.25 mm per second at 5 cm/s, 1 ms, 5 mm allowance); with the
+recovery the overshoot settles near margin |v_p| period / (2 R) (5 um there).
 
-Guarantees: |x'| <= |x| (hence |V'| <= |V| up to rounding, V_corr being orthogonal to
-M x), V' = V exactly when no constraint is within ``margin``, and V' has no outward speed at
-a boundary, counting the drift correction's share. It does not guarantee the robot stays inside: it bounds the *commanded*
-velocity from the measured pose; the robot's tracking error, the one-period delay and the
-discretisation above can still overshoot by a fraction of a millimetre, and the drift
-correction V_corr is never modified (if it alone pushes outward faster than the command
-can compensate without growing, the excess passes). Two constraints that want opposite
-motions (not possible with a sane geometry) are resolved only approximately.
+Guarantees: |x'| <= |x|, hence |V'| <= |V| (up to rounding; V_corr is orthogonal to M x
+and unchanged); V' = V exactly when no constraint is within ``margin``; at and inside a
+boundary, V' has no outward speed beyond ``allowed`` for any of the constraints whose bound
+is reachable without growing the command (always the case when the drift correction does not
+push outward). What it does not guarantee: that the robot stays inside. It bounds the
+*commanded* velocity, at first order, from the measured pose; the robot's tracking error,
+the one-period delay and the discretisation above can still take the shaft or tip over a
+boundary by micrometres to a fraction of a millimetre. It never modifies V_corr: if the
+drift correction alone pushes outward faster than the pivot and insertion can cancel
+without growing, the excess passes.
 
 The computation is a handful of 3-vector operations; it runs every control step in Python.
 """
