@@ -12,8 +12,7 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from uadt_drake.systems.lumen_fixture import (
-    LUMEN_WALL, NONE, TIP_RADIUS, TIP_TOO_DEEP, TIP_TOO_SHALLOW, LumenFixture,
-    admissible_twist)
+    LUMEN_WALL, NONE, TIP_RADIUS, TIP_TOO_DEEP, TIP_TOO_SHALLOW, LumenFixture)
 
 PARAMS = dict(lumen_radius=0.008, shaft_radius=0.002, clearance=0.001, lumen_length=0.12,
               tip_radius=0.007, tip_depth_range=(0.10, 0.142), margin=0.001, period=0.001)
@@ -44,7 +43,7 @@ def shaft_pose(tilt, azimuth=0.0, insertion=0.13, entrance=(0.0, 0.0), roll=0.0)
     return R_LF, np.array([0.0, *entrance]) + insertion * u
 
 
-def tilt_for_lumen_margin(g, insertion=0.13):
+def tilt_for_lumen_margin(g):
     """Tilt of a shaft through the entrance centre whose depth-``LENGTH`` point is ``g``
     from the wall allowance."""
     return math.atan((ALLOWANCE - g) / LENGTH)
@@ -185,7 +184,7 @@ def test_pivot_into_the_wall_is_stopped_at_the_boundary_and_its_tangential_part_
     u = R_LF[:, 0]
     p_LC = nearest_to_rcm(R_LF, p_LF)
     tangent_pivot = np.array([-u[1], u[0], 0.0])
-    outward = np.array([0.0, 0.0, 0.3])          # swings the shaft beyond depth 0 towards +y
+    outward = np.array([0.0, 0.0, 0.3])          # swings the depth-LENGTH point out along +y
     assert margin_rates(R_LF, p_LF, p_LC, np.r_[outward, 0, 0, 0])[0] < -0.03
     passes = np.concatenate([0.2 * tangent_pivot + 0.4 * u, 0.01 * u])
     out, status = fixture(R_LF, p_LF, np.r_[outward, 0, 0, 0] + passes)

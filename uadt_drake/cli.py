@@ -6,6 +6,7 @@
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
+    uadt-drake faults [NAME ...]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
@@ -101,6 +102,18 @@ def _panda_sim_driver(args) -> int:
         out=lambda line: print(line, flush=True))
 
 
+def _faults(args) -> int:
+    from uadt_drake.faults import FAULTS, run_faults
+
+    unknown = [name for name in args.only or [] if name not in FAULTS]
+    if unknown:
+        raise ScenarioError(f"unknown fault {', '.join(unknown)}; allowed: {', '.join(FAULTS)}")
+    results = run_faults(args.only or None, out=lambda line: print(line, flush=True))
+    survived = sum(r.survived for r in results)
+    print(f"{survived} survived, {len(results) - survived} failed")
+    return 0 if survived == len(results) else 1
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -133,6 +146,9 @@ def make_parser() -> argparse.ArgumentParser:
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
                                  "(uadt-drake surgeon-bridge --help)")
     bridge.set_defaults(func=None)  # main() hands its arguments to uadt_drake.surgeon_bridge
+    faults = sub.add_parser("faults", help="run the fault-injection suite and print its table")
+    faults.add_argument("only", nargs="*", help="fault names (default: all)")
+    faults.set_defaults(func=_faults)
     bench = sub.add_parser("bench", help="controller tick time, real-time factors, RCM error")
     bench.add_argument("--scenario", default="default")
     bench.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")

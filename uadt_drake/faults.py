@@ -313,6 +313,150 @@ def epos4_fault() -> FaultResult:
         drive.close()
 
 
+def pedal_malformed() -> FaultResult:
+    """The pedals' Arduino over a real pty: it sends its lines (at 200 Hz here) and on every change;
+    during the fault only garbage arrives (a failing cable or a wrong baud rate)."""
+    from uadt_drake.drivers.pedal_serial import SerialPedals
+
+    master, slave = os.openpty()
+    rig = _Rig(pedals=SerialPedals(port=os.ttyname(slave), reset_grace=0.0), realtime=True)
+    teleop = None
+    try:
+        teleop = _build(rig)
+        last = {"t": -1.0, "pressed": None}
+
+        def nano(context):
+            t = context.get_time()
+            pressed = pedal_script(t)
+            if t - last["t"] >= 0.005 or pressed != last["pressed"]:   # 200 Hz: robust to a lagging run
+                line = b"\x8f?#\n" if FAULT_AT <= t < CLEAR_AT else (b"1\n" if pressed else b"0\n")
+                os.write(master, line)
+                last.update(t=t, pressed=pressed)
+        rig.actions = [(k * 0.001, nano) for k in range(int(END_AT / 0.001) + 1)]
+        simulator = rig.run(teleop)
+        return _evaluate("pedal bytes malformed", "only garbage on the pedals' serial line (pty)", teleop, rig,
+                         simulator, ("watchdog",))
+    finally:
+        _close(teleop)
+        os.close(master)
+        os.close(slave)
+
+
+def _limit_result(name, description, t, v, q, events, q_lower, q_upper, a_max, kind_text, extra=None,
+                  joints=slice(None), until=math.inf, tolerance=1e-6):
+    """A limit row: the limit is reported, the arm (or the ``joints`` that meet the limit)
+    slows within its acceleration limits and comes to rest before ``until``, never past the
+    limit by more than ``tolerance`` (the joint controller's tracking error)."""
+    detected = next((et for et, kind, cause in events if kind == "limit" and kind_text in cause), math.nan)
+    window = t < until
+    t, v, q = t[window], v[window], q[window]
+    speed = np.abs(v[:, joints]).reshape(len(t), -1).max(axis=1)
+    moving_after = np.maximum.accumulate(speed[::-1])[::-1] >= 1e-3    # still moving at or after k
+    stopped = float(t[np.argmin(moving_after)]) if not moving_after[-1] else math.nan
+    accel = np.abs(np.diff(v, axis=0)) / np.diff(t)[:, None]
+    checks = {
+        "limit reported": bool(math.isfinite(detected)),
+        "came to rest": bool(math.isfinite(stopped)),
+        "within the joint limits": bool(np.all(q >= q_lower - tolerance) and np.all(q <= q_upper + tolerance)),
+        "slowed within the acceleration limits": bool(np.all(accel <= a_max[None, :] * 1.001 + 1e-9)),
+    }
+    checks.update(extra or {})
+    return FaultResult(name, description, math.nan, detected, stopped, all(checks.values()), checks)
+
+
+def joint_limit() -> FaultResult:
+    """The surgeon keeps rolling the forceps: joint 7 runs into its limit."""
+    rig = _Rig()
+    rig.scenario.initial_posture.q_seed = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 2.55]
+    teleop = _build(rig)
+    rig.surgeon.haptic_bad = (0.0, math.inf, lambda t: [-1.0, 0, 0, 0, 0, 0])   # roll at 0.5 rad/s, toward +q7
+    simulator = rig.run(teleop)
+    log = collect_log(teleop, simulator.get_context())
+    r = rig.scenario.robot
+    from uadt_drake.station import panda_limits
+
+    limits = panda_limits(teleop.controller_plant)
+    events = list(zip(log["events_t"], log["events_kind"], log["events_cause"]))
+    rcm = float(np.max(log["rcm_error"]))
+    v_max = r.velocity_limit_fraction * limits.v_max
+    # Joint 7 stops at its limit (margin kept, within the joint controller's 5 mrad tracking
+    # error); the roll may go on through the other joints, within their limits.
+    return _limit_result("joint limit", "a roll held until joint 7 reaches its limit", log["t"], log["v_cmd"],
+                         log["q"], events, limits.q_lower + r.position_limit_margin,
+                         limits.q_upper - r.position_limit_margin,
+                         r.acceleration_limit_fraction * limits.a_max, "joint position limit",
+                         {"RCM error within 0.5 mm": rcm <= RCM_BOUND,
+                          "joint speeds within their limits": bool(np.all(np.abs(log["v_cmd"]) <= v_max + 1e-9))},
+                         joints=6, until=RELEASE_AT, tolerance=0.005)
+
+
+def singularity() -> FaultResult:
+    """A small, steady end-effector twist that drives the arm toward the shoulder
+    singularity (wrist centre over the base axis): it must slow and stop, never answer with
+    a large joint velocity."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from uadt_drake.station import (PANDA_CARTESIAN_SPEED_LIMITS, make_controller_plant, make_simulated_station,
+                                    panda_limits)
+    from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
+    from uadt_drake.systems.safety_events import SafetyEventLog
+
+    scenario = load_scenario("default")
+    sf, r = scenario.safety, scenario.robot
+    plant = make_controller_plant()
+    limits = panda_limits(plant)
+    q_start = np.array([0.0, -0.38, 0.0, -1.3, 0.0, 1.96, 0.785])
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q_start)
+    frame_E = plant.GetFrameByName("panda_link8")
+    J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E, np.zeros(3),
+                                          plant.world_frame(), frame_E)
+    V = J @ (0.3 * np.eye(7)[3])          # the twist that straightens the elbow at 0.3 rad/s
+    builder = DiagramBuilder()
+    station = make_simulated_station(scenario, q_start, plant)
+    builder.AddSystem(station.diagram)
+    controller = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
+        plant, frame_E, period=r.control_period, q_lower=limits.q_lower + r.position_limit_margin,
+        q_upper=limits.q_upper - r.position_limit_margin, v_max=r.velocity_limit_fraction * limits.v_max,
+        a_max=r.acceleration_limit_fraction * limits.a_max, j_max=sf.jerk_limit_fraction * limits.j_max,
+        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
+        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop)))
+    twist = builder.AddSystem(ConstantVectorSource(V))
+    builder.Connect(twist.get_output_port(), controller.GetInputPort("V_WE_E"))
+    builder.Connect(station.diagram.GetOutputPort("panda.position_measured"), controller.GetInputPort("q"))
+    builder.Connect(controller.GetOutputPort("v_commanded"), station.diagram.GetInputPort("panda.velocity_commanded"))
+    jaw = builder.AddSystem(ConstantVectorSource(np.zeros(1)))
+    builder.Connect(jaw.get_output_port(), station.diagram.GetInputPort("gripper.position_commanded"))
+    events = builder.AddSystem(SafetyEventLog(period=r.control_period))
+    gate_state = builder.AddSystem(ConstantVectorSource(np.array([1.0, 1.0, 0.0, 0.0])))
+    builder.Connect(gate_state.get_output_port(), events.GetInputPort("safety_state"))
+    builder.Connect(controller.GetOutputPort("limit"), events.GetInputPort("ik_limit"))
+    v_log = LogVectorOutput(controller.GetOutputPort("v_commanded"), builder, scenario.log_period)
+    q_log = LogVectorOutput(station.diagram.GetOutputPort("panda.position_measured"), builder, scenario.log_period)
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    simulator.AdvanceTo(4.0)
+    t = v_log.FindLog(simulator.get_context()).sample_times()
+    v = v_log.FindLog(simulator.get_context()).data().T
+    q = q_log.FindLog(simulator.get_context()).data().T
+    conditions = []
+    for q_i in q:
+        plant.SetPositions(context, q_i)
+        J_i = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E, np.zeros(3),
+                                                plant.world_frame(), frame_E)
+        sigma = np.linalg.svd(J_i, compute_uv=False)
+        conditions.append(sigma[0] / sigma[-1])
+    event_list = [(e.t, e.kind, e.cause) for e in events.events()]
+    return _limit_result(
+        "singularity", "a steady 0.3 rad/s-elbow twist toward the shoulder singularity", t, v, q, event_list,
+        limits.q_lower + r.position_limit_margin - 1e-9, limits.q_upper - r.position_limit_margin + 1e-9,
+        r.acceleration_limit_fraction * limits.a_max, "near a singularity",
+        {"stopped before the stop threshold": bool(max(conditions) <= sf.singularity_stop + 0.5),
+         "no large joint velocity from the small command": bool(np.abs(v).max() <= 0.3 * 1.5)})
+
+
 def _close(teleop):
     if teleop is None:
         return
@@ -339,6 +483,9 @@ FAULTS = {
     "lcm_malformed": lcm_malformed,
     "epos4_heartbeat": epos4_heartbeat,
     "epos4_fault": epos4_fault,
+    "pedal_malformed": pedal_malformed,
+    "joint_limit": joint_limit,
+    "singularity": singularity,
 }
 
 

@@ -138,6 +138,8 @@ class CartesianVelocityController(LeafSystem):
             slow, stop = self._singularity
             if condition > slow:
                 cap, code = max(0.0, (stop - condition) / (stop - slow)), SINGULARITY
+                if cap < 0.02:   # close enough: stop, rather than creep toward it forever
+                    cap = 0.0
         if self._cartesian is not None:
             w, v = V_WE_E[:3], V_WE_E[3:]
             for speed, limit in ((math.sqrt(v.dot(v)), self._cartesian[0]), (math.sqrt(w.dot(w)), self._cartesian[1])):

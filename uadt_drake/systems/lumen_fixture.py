@@ -101,8 +101,10 @@ _MIN_AXIAL_COSINE = 0.1
 """Below this cosine between the shaft and the axis (84 deg) the shaft line's crossing of a
 depth plane is meaningless (and far away); the tip stands in for it."""
 _TOLERANCE = 1e-9
-"""Relative slack on a.x <= target: rounding, and the tail of a converging pass, are not
-violations."""
+"""Slack on a.x <= target, relative to |a| |x| and |target|: rounding is not a violation."""
+_MIN_GRAM_RATIO = 1e-10
+"""Active sets whose normals' Gram determinant is below this fraction of the product of
+their squared lengths (near parallel normals) are not used for the exact projection."""
 _MIN_RADIAL = 1e-12
 """A point this close to the axis (m) has no outward direction; its radial constraint is
 skipped (it is then ~ the allowance from the wall, far outside any sane margin)."""
@@ -293,6 +295,7 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
     v_corr = v - s * x_L                               # lateral: the drift correction
     x0 = np.array([w[0], w[1], w[2], s])
     x = x0.copy()
+    x_norm = math.sqrt(float(x0.dot(x0)))
 
     # Per constraint: a (4,), |a|^2 and the bound on a.x, from this step's command.
     rows = []
@@ -310,15 +313,15 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
             allowed = min(g / margin * speed, g / params.period)
         else:
             allowed = max(g / margin, -1.0) * speed
-        rows.append((code, a, aa, allowed - float(n.dot(v_corr))))
+        rows.append((code, a, aa, allowed - float(n.dot(v_corr)), math.sqrt(aa) * x_norm))
 
     # The constraints in turn, twice (a projection for one can push x back out of another's
     # half space; the second pass repairs the common cases).
     reduction = {}
     for _ in range(2):
-        for code, a, aa, target in rows:
+        for code, a, aa, target, scale in rows:
             ax = float(a.dot(x))
-            if _satisfied(ax, target):
+            if _satisfied(ax, target, scale):
                 continue
             x_new = _project(x, a, aa, ax, target)
             dx = x_new - x
@@ -327,17 +330,18 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
                 reduction[code] = reduction.get(code, 0.0) + step
                 x = x_new
 
-    if len(rows) > 1 and not all(_satisfied(float(a.dot(x)), t) for _, a, _, t in rows):
+    if len(rows) > 1 and not all(_satisfied(float(a.dot(x)), t, scale)
+                                 for _, a, _, t, scale in rows):
         # Two constraints at an obtuse angle (the tip at the wall and at a depth bound):
         # alternating projections only converge geometrically. Take the exact nearest x
         # instead, if it does not grow the command (it cannot when every target >= 0);
         # otherwise slow what the passes left down until every target >= 0 holds.
         exact = _nearest_admissible(x0, rows)
-        if exact is not None and float(exact[0].dot(exact[0])) <= float(x0.dot(x0)):
+        if exact is not None and float(exact[0].dot(exact[0])) <= x_norm * x_norm * (1 + 1e-12):
             x, reduction = exact
         else:
             scale, binding = 1.0, NONE
-            for code, a, _, target in rows:
+            for code, a, _, target, _ in rows:
                 ax = float(a.dot(x))
                 if target >= 0.0 and ax > target and target < scale * ax:
                     scale, binding = target / ax, code
@@ -355,9 +359,9 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
             np.array([float(code), lumen_margin, tip_margin]))
 
 
-def _satisfied(ax, target):
-    """a.x <= target, with a relative slack for rounding."""
-    return ax <= target + _TOLERANCE * (abs(ax) + abs(target))
+def _satisfied(ax, target, scale):
+    """a.x <= target, with a slack for rounding relative to ``scale`` = |a| |x|."""
+    return ax <= target + _TOLERANCE * (abs(target) + scale)
 
 
 def _nearest_admissible(x, rows):
@@ -367,25 +371,41 @@ def _nearest_admissible(x, rows):
     The KKT point of min |x' - x|^2: x' = x - A_S^T lambda with A_S x' = t_S on an active set
     S, lambda >= 0, every other row satisfied; the sets are tried smallest first.
     """
+    k = len(rows)
     A = np.array([row[1] for row in rows])
     t = np.array([row[3] for row in rows])
-    Ax = A @ x
-    for size in range(1, min(len(rows), 4) + 1):
-        for S in itertools.combinations(range(len(rows)), size):
-            A_S = A[list(S)]
-            G = A_S @ A_S.T
-            if np.linalg.cond(G) > 1e10:
-                continue                               # (near) parallel normals
-            lam = np.linalg.solve(G, Ax[list(S)] - t[list(S)])
-            if lam.min() < 0.0:
+    scales = [row[4] for row in rows]
+    G = A @ A.T
+    residual = A @ x - t
+    for size in range(1, min(k, 4) + 1):
+        for S in itertools.combinations(range(k), size):
+            if size == 1:
+                i, = S
+                lam = (residual[i] / G[i, i],)
+            elif size == 2:
+                i, j = S
+                det = G[i, i] * G[j, j] - G[i, j] * G[i, j]
+                if det <= _MIN_GRAM_RATIO * G[i, i] * G[j, j]:
+                    continue                           # (near) parallel normals
+                lam = ((G[j, j] * residual[i] - G[i, j] * residual[j]) / det,
+                       (G[i, i] * residual[j] - G[i, j] * residual[i]) / det)
+            else:
+                index = list(S)
+                G_S = G[np.ix_(index, index)]
+                if np.linalg.det(G_S) <= _MIN_GRAM_RATIO * np.prod(np.diag(G_S)):
+                    continue
+                lam = tuple(np.linalg.solve(G_S, residual[index]))
+            if min(lam) < 0.0:
                 continue
-            y = x - A_S.T @ lam
+            y = x.copy()
+            for i, l in zip(S, lam):
+                y -= l * A[i]
             Ay = A @ y
-            if all(_satisfied(Ay[i], t[i]) for i in range(len(rows))):
+            if all(_satisfied(Ay[i], t[i], scales[i]) for i in range(k)):
                 taken = {}
                 for i, l in zip(S, lam):
                     code = rows[i][0]
-                    taken[code] = taken.get(code, 0.0) + float(l) * math.sqrt(rows[i][2])
+                    taken[code] = taken.get(code, 0.0) + float(l) * math.sqrt(G[i, i])
                 return y, taken
     return None
 
