@@ -167,7 +167,7 @@ def test_silence_releases_at_an_explicit_now(make_reader, nano):
     now = time.monotonic()
     t_line = now - reader.state(now).age
     assert reader.state(now=t_line + 0.05).pressed
-    assert reader.state(now=t_line + 0.1).pressed
+    assert reader.state(now=t_line + 0.1 - 1e-6).pressed          # (exactly 0.1 is at the mercy of rounding)
     late = reader.state(now=t_line + 0.1 + 1e-3)
     assert not late.pressed and late.connected and late.age > 0.1
 

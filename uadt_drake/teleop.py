@@ -1,6 +1,6 @@
 """One builder for the whole teleoperation Diagram (the paper's Fig. 2).
 
-    haptic_source ──V_in──▶ pedal_gate ──▶ rcm_mapper ──V_WC_C──▶ ee_twist_transform
+    haptic_source ──V_in──▶ pedal_gate ──▶ rcm_mapper ──V_WC_C──▶ lumen_fixture ──▶ ee_twist_transform
     pedal_source ──pedal──▶  (enabled)▲ X_WF            X_WC ──▶        │ V_WE_E
                        tool_kinematics ◀── q ──┐                        ▼
                                                └── cartesian_velocity_controller
@@ -33,6 +33,7 @@ from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAM
 from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
 from uadt_drake.systems.ee_twist_transform import EeTwistTransform
 from uadt_drake.systems.gripper_controller import GripperController
+from uadt_drake.systems.lumen_fixture import LumenFixture
 from uadt_drake.systems.haptic_source import ScriptedHapticSource, ZeroHapticSource, load_haptic_csv
 from uadt_drake.systems.pedal_gate import PedalGate
 from uadt_drake.systems.pedal_source import ConstantPedalSource, ScriptedPedalSource
@@ -69,6 +70,7 @@ class TeleopController:
     cartesian_velocity_controller: CartesianVelocityController
     gripper_controller: GripperController
     R_W_in: np.ndarray
+    lumen_fixture: object = None
 
 
 @dataclasses.dataclass
@@ -150,6 +152,11 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(
         alpha_t=m.alpha_t, alpha_r=m.alpha_r, R_C_in=R_C_in, R_WC=R_WC,
         rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever, period=r.control_period))
+    fixture = builder.AddNamedSystem("lumen_fixture", LumenFixture(
+        X_WL=scene_pose(scenario.directives, "entrance"), lumen_radius=sf.lumen_radius,
+        shaft_radius=sf.shaft_radius, clearance=sf.lumen_clearance, lumen_length=sf.lumen_length,
+        tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
+        margin=sf.fixture_margin, period=r.control_period))
     transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
     diff_ik = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
         controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
@@ -171,13 +178,16 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     builder.Connect(gate.GetOutputPort("V_in_gated"), mapper.GetInputPort("V_in"))
     builder.Connect(gate.GetOutputPort("enabled"), mapper.GetInputPort("enabled"))
     builder.Connect(kinematics.GetOutputPort("X_WF"), mapper.GetInputPort("X_WF"))
-    builder.Connect(mapper.GetOutputPort("V_WC_C"), transform.GetInputPort("V_WC_C"))
+    builder.Connect(mapper.GetOutputPort("V_WC_C"), fixture.GetInputPort("V_WC_C"))
+    builder.Connect(mapper.GetOutputPort("X_WC"), fixture.GetInputPort("X_WC"))
+    builder.Connect(kinematics.GetOutputPort("X_WF"), fixture.GetInputPort("X_WF"))
+    builder.Connect(fixture.GetOutputPort("V_WC_C_admissible"), transform.GetInputPort("V_WC_C"))
     builder.Connect(mapper.GetOutputPort("X_WC"), transform.GetInputPort("X_WC"))
     builder.Connect(kinematics.GetOutputPort("X_WE"), transform.GetInputPort("X_WE"))
     builder.Connect(transform.GetOutputPort("V_WE_E"), diff_ik.GetInputPort("V_WE_E"))
     builder.Connect(haptic.GetOutputPort("gripper_opening"), gripper.GetInputPort("gripper_opening"))
     return TeleopController(haptic, pedals, gate, kinematics, mapper, transform, diff_ik, gripper,
-                            R_W_in=(R_WC @ R_C_in).matrix())
+                            R_W_in=(R_WC @ R_C_in).matrix(), lumen_fixture=fixture)
 
 
 class _OneBus:
@@ -265,6 +275,7 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
             builder.Connect(source.GetOutputPort(port), log.GetInputPort(port))
     if station.diagram.HasOutputPort("gripper.status"):
         builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
+    builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))
     return log
 
 
