@@ -51,13 +51,15 @@ def patient_scenario(haptic_channel, pedal_channel):
 
 def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels):
     haptic_channel, pedal_channel = channels
-    # Pedals pressed and the hand moving right for the whole replay (long enough to cover the
-    # patient side's start-up); the patient side records what it received and did.
-    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=0.02, pedal=1), dict(t=60.0, pedal=0)])
+    # The pedals are released while the patient side starts up (a fresh press is needed to
+    # engage), then pressed with the hand moving right; the patient side records what it
+    # received and did.
+    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=0.02, pedal=0), dict(t=4.0, vy=0.02, pedal=1),
+                                                   dict(t=60.0, pedal=0)])
     bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=60)
     try:
         lines = []
-        code = run(patient_scenario(haptic_channel, pedal_channel), duration=2.0,
+        code = run(patient_scenario(haptic_channel, pedal_channel), duration=4.5,
                    log_path=str(tmp_path / "patient.npz"), out=lines.append)
     finally:
         bridge.terminate()
@@ -65,10 +67,11 @@ def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels):
     assert code == 0, lines
     assert lines[0].startswith("haptic: found") and lines[1].startswith("pedals: found")
     log = dict(np.load(tmp_path / "patient.npz"))
-    # A stale link reads as released (safety), so on a loaded machine a few samples may be 0.
-    received = log["pedal"][log["t"] > 0.1] == 1.0
-    assert received.mean() > 0.9
-    assert np.allclose(log["V_in"][log["t"] > 0.1][received, 4], 0.02)   # vy, as sent
+    assert np.allclose(log["V_in"][log["t"] > 0.1, 4], 0.02)           # vy, as sent
+    pressed = log["pedal"] == 1.0
+    assert pressed.any() and not pressed[0]
+    pressed_at = log["t"][np.argmax(pressed)]
+    assert pressed[log["t"] >= pressed_at].mean() > 0.9                  # (a stale link reads as released)
     d_C = log["R_WC"].T @ (log["p_WF"][-1] - log["p_WF"][0])
     assert np.linalg.norm(d_C) > 1.5e-3                                 # ~0.2 * 0.02 m/s * 2 s
     assert angle_between(d_C, [0.0, -1.0, 0.0]) < 0.05                  # hand right -> tip right
@@ -79,15 +82,16 @@ def test_lost_link_stops_the_patient_side(tmp_path, channels):
     """The bridge dies mid-motion: its last message said 'pressed, moving', but a stale
     pedal message reads as released, so the arm stops."""
     haptic_channel, pedal_channel = channels
-    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=0.02, pedal=1), dict(t=60.0, pedal=0)])
+    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=0.02, pedal=0), dict(t=4.0, vy=0.02, pedal=1),
+                                                   dict(t=60.0, pedal=0)])
     bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=60)
     import threading
 
-    killer = threading.Timer(3.0, bridge.kill)   # SIGKILL: no goodbye message from the bridge
+    killer = threading.Timer(5.5, bridge.kill)   # SIGKILL: no goodbye message from the bridge
     killer.start()
     try:
         lines = []
-        code = run(patient_scenario(haptic_channel, pedal_channel), duration=4.0,
+        code = run(patient_scenario(haptic_channel, pedal_channel), duration=6.5,
                    log_path=str(tmp_path / "patient.npz"), out=lines.append)
     finally:
         killer.cancel()

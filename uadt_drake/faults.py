@@ -79,6 +79,7 @@ class SurgeonStandIn(LeafSystem):
         self.pedals_silent = (math.inf, math.inf)
         self.haptic_bad = (math.inf, math.inf, None)
         self.garbage = (math.inf, math.inf)
+        self.pedals = pedal_script
         self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish)
 
     def _publish(self, context):
@@ -98,7 +99,7 @@ class SurgeonStandIn(LeafSystem):
         if not self.pedals_silent[0] <= t < self.pedals_silent[1]:
             message = lcmt_pedal_state()
             message.utime = utime
-            message.pressed = pedal_script(t)
+            message.pressed = self.pedals(t)
             message.connected = True
             self._lcm.Publish(self._pedal_channel, message.encode())
         return EventStatus.Succeeded()
@@ -457,6 +458,61 @@ def singularity() -> FaultResult:
          "no large joint velocity from the small command": bool(np.abs(v).max() <= 0.3 * 1.5)})
 
 
+def _fixture_row(name, description, hand, measure, bound, code_text) -> FaultResult:
+    """The hand keeps pushing toward a boundary of the virtual fixture: the command is reduced
+    to its admissible part, the approach to the boundary stops (below 1 mm/s; a part along
+    the boundary may go on) without passing it by more than 0.05 mm, and the RCM holds."""
+    from uadt_drake.station import scene_pose
+
+    rig = _Rig()
+    teleop = _build(rig)
+    rig.surgeon.haptic_bad = (0.0, math.inf, lambda t: hand)
+    rig.surgeon.pedals = lambda t: t >= 0.05          # held down throughout
+    simulator = rig.run(teleop)
+    t, p, R, log = _tool_track(teleop, rig, simulator)
+    X_WL = scene_pose(rig.scenario.directives, "entrance")
+    values = np.array([measure(X_WL, rig.scenario.safety, p_i, R_i) for p_i, R_i in zip(p, R)])
+    speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
+    events = list(zip(log["events_t"], log["events_kind"], log["events_cause"]))
+    detected = next((et for et, kind, cause in events if kind == "fixture" and code_text in cause), math.nan)
+    approach = np.r_[0.0, np.diff(values) / np.diff(t)]            # toward the boundary (m/s)
+    after = t >= detected if math.isfinite(detected) else np.zeros_like(t, bool)
+    still_approaching = np.maximum.accumulate((approach * after)[::-1])[::-1] >= STOP_SPEED
+    stopped = float(t[after & ~still_approaching][0]) if (after & ~still_approaching).any() else math.nan
+    checks = {
+        "moving toward the boundary first": bool(speed[(t > 0.35) & (t < 0.4)].min() > 2e-3),
+        "fixture engaged (event)": bool(math.isfinite(detected)),
+        "never past the boundary (0.05 mm)": bool(values.max() <= bound(rig.scenario.safety) + 0.05e-3),
+        "approach stopped at the boundary while the hand pushes on": bool(math.isfinite(stopped)),
+        "RCM error within 0.5 mm": float(np.max(log["rcm_error"])) <= RCM_BOUND,
+    }
+    return FaultResult(name, description, math.nan, detected, stopped, all(checks.values()), checks)
+
+
+def _shaft_radius_at_lumen_end(X_WL, safety, p_WF, R_WF):
+    R_LW = X_WL.rotation().matrix().T
+    p = R_LW @ (p_WF - X_WL.translation())
+    x = R_LW @ R_WF[:, 0]
+    s = (safety.lumen_length - p[0]) / x[0]          # along the shaft to depth lumen_length
+    q = p + s * x
+    return float(np.hypot(q[1], q[2]))
+
+
+def _tip_depth(X_WL, safety, p_WF, R_WF):
+    return float((X_WL.rotation().matrix().T @ (p_WF - X_WL.translation()))[0])
+
+
+def lumen_wall() -> FaultResult:
+    return _fixture_row("lumen wall", "the hand pushes the shaft against the laryngoscope wall",
+                        [0, 0, 0, 0, 0.05, 0], _shaft_radius_at_lumen_end,
+                        lambda sf: sf.lumen_radius - sf.shaft_radius - sf.lumen_clearance, "laryngoscope wall")
+
+
+def tip_depth() -> FaultResult:
+    return _fixture_row("tip depth", "the hand keeps inserting past the deepest allowed depth",
+                        [0, 0, 0, -0.08, 0, 0], _tip_depth, lambda sf: sf.tip_depth_range[1], "deepest depth")
+
+
 def _close(teleop):
     if teleop is None:
         return
@@ -484,6 +540,8 @@ FAULTS = {
     "epos4_heartbeat": epos4_heartbeat,
     "epos4_fault": epos4_fault,
     "pedal_malformed": pedal_malformed,
+    "lumen_wall": lumen_wall,
+    "tip_depth": tip_depth,
     "joint_limit": joint_limit,
     "singularity": singularity,
 }
