@@ -320,7 +320,9 @@ def pedal_malformed() -> FaultResult:
     from uadt_drake.drivers.pedal_serial import SerialPedals
 
     master, slave = os.openpty()
-    rig = _Rig(pedals=SerialPedals(port=os.ttyname(slave), reset_grace=0.0), realtime=True)
+    # Not paced to real time: the reader judges staleness on the wall clock, and a run paced
+    # to real time that falls behind on a busy machine would look like a silent Arduino.
+    rig = _Rig(pedals=SerialPedals(port=os.ttyname(slave), reset_grace=0.0), realtime=False)
     teleop = None
     try:
         teleop = _build(rig)
