@@ -50,10 +50,18 @@ def velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=N
 
 def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None,
                     j_max=None) -> tuple[np.ndarray, np.ndarray]:
-    """Box on the next joint velocity: the intersection of velocity_bound_parts."""
-    parts = velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev, j_max)
-    lo = np.maximum.reduce([part[0] for part in parts.values()])
-    hi = np.minimum.reduce([part[1] for part in parts.values()])
+    """Box on the next joint velocity: the intersection of velocity_bound_parts (written out:
+    it runs every tick)."""
+    to_upper = np.maximum(q_upper - q, 0.0)
+    to_lower = np.maximum(q - q_lower, 0.0)
+    a_dt = a_max * dt
+    hi = np.minimum(np.minimum(np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt), v_max), v_prev + a_dt)
+    lo = np.maximum(np.maximum(-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt), -v_max), v_prev - a_dt)
+    if j_max is not None and a_prev is not None:
+        j_dt2 = j_max * (dt * dt)
+        base = v_prev + a_prev * dt
+        lo = np.maximum(lo, base - j_dt2)
+        hi = np.minimum(hi, base + j_dt2)
     return lo, hi
 
 

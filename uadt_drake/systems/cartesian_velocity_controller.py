@@ -153,16 +153,16 @@ class CartesianVelocityController(LeafSystem):
         J_WE_E = self._plant.CalcJacobianSpatialVelocity(
             self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
             self._plant.world_frame(), self._frame_E)
-        parts = velocity_bound_parts(q, v_prev, self._period, self._q_lower, self._q_upper,
-                                     self._v_max, self._a_max, a_prev, self._j_max)
-        lo = np.maximum.reduce([part[0] for part in parts.values()])
-        hi = np.minimum.reduce([part[1] for part in parts.values()])
+        lo, hi = velocity_bounds(q, v_prev, self._period, self._q_lower, self._q_upper,
+                                 self._v_max, self._a_max, a_prev, self._j_max)
         cap, cap_code = self._speed_cap(J_WE_E, V_WE_E)
         v_star = min_norm_velocity(J_WE_E, V_WE_E)
         if v_star is not None:
             v_capped = v_star * cap
             if (v_capped >= lo).all() and (v_capped <= hi).all():
                 return v_capped, SOLVED, cap, cap_code
+        parts = velocity_bound_parts(q, v_prev, self._period, self._q_lower, self._q_upper,
+                                     self._v_max, self._a_max, a_prev, self._j_max)
         decomposition = null_space_decomposition(J_WE_E, V_WE_E)
         if decomposition is None:
             result = DoDifferentialInverseKinematics(q, v_prev, V_WE_E, J_WE_E, self._params)

@@ -4,7 +4,8 @@
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 # Modes of the gate.
 IDLE, ENGAGED, LATCHED = 0.0, 1.0, 2.0
@@ -95,10 +96,18 @@ class PedalGate(LeafSystem):
         # The smoothed twist (first order, time constant filter_time_constant), reset when not engaged.
         self._filtered = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._period, offset_sec=0.0, update=self._update)
+        # Whether the gate is open on the current inputs and state: computed once per step for
+        # both outputs.
+        self._open_cache = self.DeclareCacheEntry(
+            description="gate open", value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(False),
+                calc=lambda context, value: value.set_value(self._compute_open(context))),
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
         self.DeclareVectorOutputPort(name="V_in_gated", size=6, calc=self._calc_gated,
-                                     prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
+                                     prerequisites_of_calc={self._open_cache.ticket(), self.xd_ticket(),
+                                                            self.input_port_ticket(self._V_in_port.get_index())})
         self.DeclareVectorOutputPort(name="enabled", size=1, calc=self._calc_enabled,
-                                     prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
+                                     prerequisites_of_calc={self._open_cache.ticket()})
         self.DeclareVectorOutputPort(
             name="safety_state", size=4,
             calc=lambda context, out: out.SetFromVector(context.get_discrete_state(self._state).value()[:4]),
@@ -176,12 +185,16 @@ class PedalGate(LeafSystem):
             discrete_state.set_value(self._filtered, np.zeros(6))
 
     # Outputs -------------------------------------------------------------------------
-    def _open(self, context) -> bool:
+    def _compute_open(self, context) -> bool:
         mode = context.get_discrete_state(self._state).GetAtIndex(0)
-        return mode == ENGAGED and self._pressed(context) and self._fault(context) == NO_FAULT
+        return (mode == ENGAGED and self._pressed(context) and self._fault(context) == NO_FAULT
+                and self._sample_ok(self._V_in_port.Eval(context)))
+
+    def _open(self, context) -> bool:
+        return self._open_cache.Eval(context)
 
     def _calc_gated(self, context, output: BasicVector):
-        if not self._open(context) or not self._sample_ok(self._V_in_port.Eval(context)):
+        if not self._open(context):
             output.SetZero()
             return
         r = context.get_discrete_state(self._state).GetAtIndex(1)
