@@ -114,3 +114,21 @@ def test_lcm_logger_records_loopback_traffic(tmp_path):
     assert all(ch == channel for _, ch, _ in events)
     utimes = [u for u, _, _ in events]
     assert utimes == sorted(utimes) and abs(utimes[0] / 1e6 - time.time()) < 60
+
+
+def test_off_grid_input_replays_within_one_sample(tmp_path):
+    """Input changing 2.5 ms after a sample: the log sees it at the next sample, so the
+    replay is off by at most one sample's worth of motion (|v| * alpha_t * log_period)."""
+    csv = _write_csv(tmp_path / "off_grid.csv", [
+        dict(t=0.0, pedal=0), dict(t=0.3, pedal=1), dict(t=0.5025, vy=0.02, pedal=1),
+        dict(t=0.8525, vy=-0.015, vz=0.01, pedal=1), dict(t=1.4025, pedal=1)])
+    scenario = load_scenario("default")
+    scenario.haptic = ScriptedHaptic(file=str(csv))
+    log = simulate(build_teleop_diagram(scenario), 2.0).log
+    path = save_log(log, tmp_path / "off_grid.npz")
+    _, report = replay(path)
+    bound = np.max(np.linalg.norm(log["V_in"][:, 3:], axis=1)) * scenario.mapping.alpha_t * scenario.log_period
+    print(report["max_tip_deviation_m"], bound)
+    assert not report["matches"]
+    assert 0 < report["max_tip_deviation_m"] <= bound
+    assert os.path.isfile(tmp_path / "off_grid_replay.npz")

@@ -7,6 +7,7 @@
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
+    uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
@@ -114,6 +115,30 @@ def _faults(args) -> int:
     return 0 if survived == len(results) else 1
 
 
+def _analyze(args) -> int:
+    from uadt_drake.analysis.errors import DataError
+
+    try:
+        if args.what == "emg":
+            from uadt_drake.analysis.emg import analyze_emg
+
+            result = analyze_emg(args.files, args.out, normalisation=args.normalisation)
+        else:
+            if len(args.files) != 1:
+                raise ScenarioError(f"analyze {args.what} takes one CSV file, got {len(args.files)}")
+            from uadt_drake.analysis import questionnaires
+
+            result = getattr(questionnaires, f"analyze_{args.what}")(args.files[0], args.out)
+    except DataError as e:
+        print(f"uadt-drake: error: {e}", file=sys.stderr)
+        return 2
+    written = result.get("written", result.get("outputs", [])) if isinstance(result, dict) else []
+    print(f"analyze {args.what}: wrote {len(written) if written else 'the outputs'} to {args.out}")
+    for path in written or []:
+        print(f"  {path}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -146,6 +171,14 @@ def make_parser() -> argparse.ArgumentParser:
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
                                  "(uadt-drake surgeon-bridge --help)")
     bridge.set_defaults(func=None)  # main() hands its arguments to uadt_drake.surgeon_bridge
+    analyze = sub.add_parser("analyze", help="study analysis of real or example data: emg | sus | ueq")
+    analyze.add_argument("what", choices=["emg", "sus", "ueq"])
+    analyze.add_argument("files", nargs="+", help="emg: <participant>_<freehand|teleoperated>.csv files "
+                                                  "(Myo, 8 channels); sus/ueq: one questionnaire CSV")
+    analyze.add_argument("--out", default="out/analysis", help="output folder for the CSV summary and figures")
+    analyze.add_argument("--normalisation", default="participant_max",
+                         choices=["participant_max", "channel_max", "none"], help="emg: per-channel normalisation")
+    analyze.set_defaults(func=_analyze)
     faults = sub.add_parser("faults", help="run the fault-injection suite and print its table")
     faults.add_argument("only", nargs="*", help="fault names (default: all)")
     faults.set_defaults(func=_faults)

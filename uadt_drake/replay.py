@@ -25,7 +25,7 @@ Two ways to record a run and play it back:
    time stamp). If the recorded input changed only at sample times (a scripted CSV whose
    rows are at multiples of ``log_period``, as the scripted sessions here are), the
    sampled stream *is* the input, and the simulator, being deterministic, reproduces the
-   run to round-off: the measured tip deviation is 0 m (tolerance
+   run to round-off: the measured tip deviation is 0.0 m, bit-identical (tolerance
    :data:`DEFAULT_TOLERANCE_M` = 1e-6 m). If the input changed between samples (a live
    Omega.7, a CSV with off-grid rows), each change is seen by the replay at the next
    sample, up to one ``log_period`` late, so the replay differs by at most one sample's
@@ -34,7 +34,12 @@ Two ways to record a run and play it back:
    case the original log can be in (it is False if the log shows the input changing at a
    time that is not a multiple of ``log_period``; it cannot see changes between samples).
    A replay is only meaningful on the scenario that was recorded (same initial posture,
-   mapping and safety settings): pass the same ``scenario_name_or_file``.
+   mapping and safety settings): pass the same ``scenario_name_or_file``. The replay
+   also keeps the recorded ``log_period``: the logger's sample events bound the
+   integrator's steps, so a different period alone moves the joints by ~1e-4 rad.
+   Measured here: a 2 s default-scenario session with on-grid input replays with 0.0 m
+   tip and 0.0 rad joint deviation; the same input shifted 2.5 ms off the grid replays
+   with 8.4e-6 m tip deviation (bound: 0.025 m/s * 0.2 * 5 ms = 2.5e-5 m).
 
 2. **LCM recording** (hardware or two-machine runs). :class:`LcmLogger` runs the
    ``lcm-logger`` executable that the ``lcm`` wheel ships on an LCM URL for the duration
@@ -206,7 +211,9 @@ def replay(log_path: str | Path, out_path: str | Path | None = None, *,
     scenario.haptic = ScriptedHaptic(file=str(script_path.resolve()))
     scenario.pedals = ScriptedPedals()
     t = recorded["t"]
-    scenario.log_period = float(np.median(np.diff(t)))
+    period = float(np.median(np.diff(t)))
+    if abs(period - scenario.log_period) > 1e-9:
+        scenario.log_period = round(period, 9)
     duration = float(t[-1])
     scenario.duration = duration
     result = simulate(build_teleop_diagram(scenario), duration)

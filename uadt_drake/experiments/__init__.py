@@ -1,0 +1,1 @@
+"""Experiments of the paper's section III, run in simulation."""
