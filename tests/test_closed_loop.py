@@ -147,3 +147,33 @@ def test_drift_correction_pulls_the_shaft_back_to_the_rcm(session_scenario, k, d
         assert error < 0.01e-3
     else:
         assert error > 0.25e-3
+
+
+def test_commands_to_the_arm_respect_the_cartesian_limits_with_margin():
+    """Every 1 kHz command of the demo session (engage, pivots, reversals, wall contact,
+    release), as the end-effector twist it asks for: within half of Franka's Cartesian
+    velocity, acceleration and jerk limits (1.7 m/s, 2.5 rad/s; 13 m/s², 25 rad/s²;
+    6500 m/s³, 12500 rad/s³)."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    scenario = load_scenario("default")
+    scenario.duration = 7.6
+    scenario.log_period = 0.001
+    teleop, log = run(scenario)
+    plant = teleop.controller_plant
+    context = plant.CreateDefaultContext()
+    frame_E = plant.GetFrameByName("panda_link8")
+    V = []
+    for q, v in zip(log["q"], log["v_cmd"]):
+        plant.SetPositions(context, q)
+        J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E, np.zeros(3),
+                                              plant.world_frame(), frame_W := plant.world_frame())
+        V.append(J @ v)
+    V = np.array(V)
+    dt = np.diff(log["t"])[:, None]
+    A = np.diff(V, axis=0) / dt
+    Jk = np.diff(A, axis=0) / dt[1:]
+    norm = lambda X, part: np.linalg.norm(X[:, :3] if part == "w" else X[:, 3:], axis=1).max()
+    assert norm(V, "v") <= 0.5 * 1.7 and norm(V, "w") <= 0.5 * 2.5
+    assert norm(A, "v") <= 0.5 * 13.0 and norm(A, "w") <= 0.5 * 25.0
+    assert norm(Jk, "v") <= 0.5 * 6500.0 and norm(Jk, "w") <= 0.5 * 12500.0

@@ -18,7 +18,7 @@ def test_fault_is_survived(name):
     result = FAULTS[name]()
     failed = [check for check, ok in result.checks.items() if not ok]
     assert result.survived, f"{name}: {failed}"
-    assert len(result.checks) >= 4
+    assert len(result.checks) >= 3
 
 
 def test_faults_command_prints_the_table(capsys):

@@ -132,3 +132,13 @@ def test_off_grid_input_replays_within_one_sample(tmp_path):
     assert not report["matches"]
     assert 0 < report["max_tip_deviation_m"] <= bound
     assert os.path.isfile(tmp_path / "off_grid_replay.npz")
+
+
+def test_replay_command_matches_a_recorded_sim(tmp_path, capsys):
+    from uadt_drake.cli import main
+
+    log = tmp_path / "session.npz"
+    assert main(["sim", "--duration", "1.5", "--log", str(log)]) == 0
+    assert main(["replay", str(log), "--out", str(tmp_path / "again.npz")]) == 0
+    assert "matches the recording" in capsys.readouterr().out
+    assert main(["replay", str(tmp_path / "session.png")]) == 2

@@ -8,6 +8,7 @@
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
+    uadt-drake replay LOG [--out FILE]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
@@ -89,7 +90,15 @@ def _run(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
-    return run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
+    if not args.record_lcm:
+        return run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
+    from uadt_drake.replay import LcmLogger
+
+    url = next(iter(scenario.lcm_bus_params().values())).lcm_url
+    with LcmLogger(url, args.record_lcm):
+        code = run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
+    print(f"LCM traffic recorded in {args.record_lcm} (lcm-logger format; play back with lcm-logplayer)")
+    return code
 
 
 def _panda_sim_driver(args) -> int:
@@ -139,6 +148,18 @@ def _analyze(args) -> int:
     return 0
 
 
+def _replay(args) -> int:
+    from uadt_drake.replay import format_report, replay
+
+    try:
+        _, report = replay(args.log, args.out, scenario_name_or_file=args.scenario)
+    except ValueError as e:
+        print(f"uadt-drake: error: {e}", file=sys.stderr)
+        return 2
+    print(format_report(report))
+    return 0 if report["matches"] else 1
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -156,6 +177,7 @@ def make_parser() -> argparse.ArgumentParser:
     run.add_argument("--scenario", required=True, help="a hardware scenario: NAME, FILE.yaml or FILE.yaml:NAME")
     run.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
     run.add_argument("--log", default="out/run.npz", help="session log (.npz)")
+    run.add_argument("--record-lcm", help="also record the run's LCM traffic with lcm-logger into this file")
     run.set_defaults(func=_run)
     driver = sub.add_parser("panda-sim-driver",
                             help="a simulated Panda answering on LCM as drake-franka-driver does")
@@ -179,6 +201,12 @@ def make_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--normalisation", default="participant_max",
                          choices=["participant_max", "channel_max", "none"], help="emg: per-channel normalisation")
     analyze.set_defaults(func=_analyze)
+    replay = sub.add_parser("replay", help="feed a recorded haptic/pedal stream back through the Diagram "
+                                           "and compare with the recording")
+    replay.add_argument("log", help="a session log (.npz) written by sim or run")
+    replay.add_argument("--out", help="replayed log (.npz; default LOG_replay.npz)")
+    replay.add_argument("--scenario", default="default", help="the scenario the log was recorded with")
+    replay.set_defaults(func=_replay)
     faults = sub.add_parser("faults", help="run the fault-injection suite and print its table")
     faults.add_argument("only", nargs="*", help="fault names (default: all)")
     faults.set_defaults(func=_faults)

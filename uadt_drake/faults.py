@@ -231,14 +231,9 @@ def robot_status_stale() -> FaultResult:
     rig = _Rig(lcm_panda=True)
     teleop = _build(rig)
     publisher = rig.driver.GetSubsystemByName("panda.status_publisher")
-    rig.actions.append((0.0, lambda c: publisher.silence_from(FAULT_AT)))
-    result = _evaluate("robot status stale", "the Panda's status stops (LCM, sim driver)",
-                       teleop, rig, rig.run(teleop), ("watchdog",))
-    # The status does not come back in this rig: recovery is not part of this row.
-    result.checks.pop("held still after the fault cleared, pedals still down")
-    result.checks.pop("resumed only after a fresh press")
-    result.survived = all(result.checks.values())
-    return result
+    rig.actions.append((0.0, lambda c: publisher.silence(FAULT_AT, CLEAR_AT)))
+    return _evaluate("robot status stale", "the Panda's status stops for 0.3 s (LCM, sim driver)",
+                     teleop, rig, rig.run(teleop), ("watchdog",))
 
 
 def haptic_nan() -> FaultResult:
@@ -515,6 +510,43 @@ def tip_depth() -> FaultResult:
                         [0, 0, 0, -0.08, 0, 0], _tip_depth, lambda sf: sf.tip_depth_range[1], "deepest depth")
 
 
+def _refused(name, description, argv, expect) -> FaultResult:
+    """Bad input found before anything runs: the command refuses (exit 2), names the problem,
+    writes no log; nothing was built, so nothing moved."""
+    import contextlib
+    import io
+    import tempfile
+
+    from uadt_drake.cli import main
+
+    with tempfile.TemporaryDirectory() as folder:
+        log = os.path.join(folder, "log.npz")
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main([arg.format(folder=folder) for arg in argv(folder)] + ["--log", log])
+        checks = {"refused before start (exit 2)": code == 2, "the problem is named": expect in err.getvalue(),
+                  "no log written (nothing ran)": not os.path.exists(log)}
+    return FaultResult(name, description, math.nan, 0.0, 0.0, all(checks.values()), checks)
+
+
+def bad_csv() -> FaultResult:
+    def argv(folder):
+        path = os.path.join(folder, "bad.csv")
+        with open(path, "w") as f:
+            f.write("t,vx,vy,vz,wx,wy,wz,gripper,pedal\n0,0,0,0,0,0,0,0,0\n0.5,0,0.02,0,0,0,0,0,1\n0.4,0,0,0,0,0,0,0,1\n")
+        return ["sim", "--haptic", path]
+    return _refused("haptic CSV bad", "time going back in a haptic CSV", argv, "row 4, column 't'")
+
+
+def bad_scenario() -> FaultResult:
+    def argv(folder):
+        path = os.path.join(folder, "bad.yaml")
+        with open(path, "w") as f:
+            f.write("mapping: {alpha_t: 5.0}\n")
+        return ["sim", "--scenario", path]
+    return _refused("scenario invalid", "a scaling of 5 in a scenario", argv, "mapping.alpha_t")
+
+
 def _close(teleop):
     if teleop is None:
         return
@@ -546,6 +578,8 @@ FAULTS = {
     "tip_depth": tip_depth,
     "joint_limit": joint_limit,
     "singularity": singularity,
+    "bad_csv": bad_csv,
+    "bad_scenario": bad_scenario,
 }
 
 

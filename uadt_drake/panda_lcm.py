@@ -194,22 +194,23 @@ def build_panda_sim_driver(scenario, lcm, *, command_channel: str = "PANDA_COMMA
 
 
 class StatusPublisher(LeafSystem):
-    """Publishes the status message every ``period`` s; ``silence_from(t)`` stops it from
-    simulation time t on (fault injection: the driver or its network goes quiet)."""
+    """Publishes the status message every ``period`` s; ``silence(t0, t1)`` keeps it quiet
+    between simulation times t0 and t1 (fault injection: the driver or its network goes
+    quiet, then comes back)."""
 
     def __init__(self, lcm, channel: str, *, period: float):
         super().__init__()
         self._lcm = lcm
         self._channel = channel
-        self._silent_from = np.inf
+        self._silent = (np.inf, np.inf)
         self._in = self.DeclareAbstractInputPort("lcmt_panda_status", AbstractValue.Make(lcmt_panda_status()))
         self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish)
 
-    def silence_from(self, t: float) -> None:
-        self._silent_from = t
+    def silence(self, t0: float, t1: float = np.inf) -> None:
+        self._silent = (t0, t1)
 
     def _publish(self, context):
-        if context.get_time() < self._silent_from:
+        if not self._silent[0] <= context.get_time() < self._silent[1]:
             self._lcm.Publish(self._channel, self._in.Eval(context).encode())
         return EventStatus.Succeeded()
 
