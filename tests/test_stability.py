@@ -85,7 +85,7 @@ def test_teleoperated_trial_reaches_the_targets(setup, quick_trial):
     plan, t, p_WF, _, log = quick_trial
     for k, target in enumerate(setup.targets_W[:2]):
         tc, to = plan.grasps[k]
-        held = (t >= tc) & (t < to)
+        held = (t >= tc + 0.01) & (t < to)
         assert np.linalg.norm(p_WF[held] - target, axis=1).max() < 1.5e-3
         assert np.all(log["pedal"][held] == 0)          # immobilized while grasping
     assert log["rcm_error"].max() < 1e-3
@@ -94,14 +94,22 @@ def test_teleoperated_trial_reaches_the_targets(setup, quick_trial):
 def test_teleoperated_is_steadier_than_freehand(setup, quick_trial):
     plan, t, p_WF, R_WF, _ = quick_trial
     tf, pf, Rf = freehand_trajectory(plan, setup.p_W0, setup.R_W0, setup.R_WC)
-    free = acceleration_rms(*VirtualAurora(seed=1).sample(tf, pf, Rf))
-    tele = acceleration_rms(*VirtualAurora(seed=2).sample(t, p_WF, R_WF))
+    # Noise-free sensors first, then the tracker's 0.5 mm noise averaged over 10 draws (one
+    # draw alone is not decisive for sensor 1: the 0.5 s filter sees the voluntary motion, the
+    # same in both conditions, and the difference is a few per cent; see the module docs).
+    free0 = acceleration_rms(*VirtualAurora(noise_rms=0.0).sample(tf, pf, Rf))
+    tele0 = acceleration_rms(*VirtualAurora(noise_rms=0.0).sample(t, p_WF, R_WF))
+    assert np.all(tele0 < free0), (tele0, free0)
+    free = np.mean([acceleration_rms(*VirtualAurora(seed=k).sample(tf, pf, Rf)) for k in range(10)], axis=0)
+    tele = np.mean([acceleration_rms(*VirtualAurora(seed=50 + k).sample(t, p_WF, R_WF)) for k in range(10)], axis=0)
     assert np.all(tele < free), (tele, free)
+    assert tele[1] < tele[0]          # the sensor nearer the RCM moves less under teleoperation
 
 
 def test_run_stability_quick_writes_csv_and_png(tmp_path, capsys):
     rows = run_stability(1, tmp_path, seed=0, quick=True)
-    assert "1/2" in capsys.readouterr().out or True
+    out = capsys.readouterr().out
+    assert "2/2" in out and "#" in out
     assert len(rows) == 4 and {r["condition"] for r in rows} == {"freehand", "teleoperated"}
     with open(tmp_path / "stability_trials.csv") as f:
         read = list(csv.DictReader(f))

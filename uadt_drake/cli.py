@@ -9,6 +9,7 @@
     uadt-drake faults [NAME ...]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
     uadt-drake replay LOG [--out FILE]
+    uadt-drake experiment stability [--participants N] [--out DIR]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
@@ -160,6 +161,17 @@ def _replay(args) -> int:
     return 0 if report["matches"] else 1
 
 
+def _experiment(args) -> int:
+    from uadt_drake.experiments.stability import run_stability
+
+    if args.participants < 1:
+        raise ScenarioError(f"--participants must be >= 1, got {args.participants}")
+    rows = run_stability(args.participants, args.out, seed=args.seed, quick=args.quick)
+    print(f"stability: {len(rows)} trial rows in {args.out}/stability_trials.csv, "
+          f"boxplot {args.out}/stability_boxplot.png")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -207,6 +219,13 @@ def make_parser() -> argparse.ArgumentParser:
     replay.add_argument("--out", help="replayed log (.npz; default LOG_replay.npz)")
     replay.add_argument("--scenario", default="default", help="the scenario the log was recorded with")
     replay.set_defaults(func=_replay)
+    experiment = sub.add_parser("experiment", help="the paper's experiments in simulation: stability")
+    experiment.add_argument("which", choices=["stability"])
+    experiment.add_argument("--participants", type=int, default=10)
+    experiment.add_argument("--out", default="out/stability")
+    experiment.add_argument("--seed", type=int, default=0)
+    experiment.add_argument("--quick", action="store_true", help="two protrusions, short holds (for a try-out)")
+    experiment.set_defaults(func=_experiment)
     faults = sub.add_parser("faults", help="run the fault-injection suite and print its table")
     faults.add_argument("only", nargs="*", help="fault names (default: all)")
     faults.set_defaults(func=_faults)

@@ -10,11 +10,12 @@ Filtering (``method="savgol"``, the default): positions sampled at 40 Hz are dif
 twice; done raw, 0.1 mm of noise already becomes ~0.4 m/s^2 of acceleration. Instead each
 axis goes through a Savitzky-Golay second derivative (scipy.signal.savgol_filter, deriv=2,
 polyorder 3, window ``window_s`` = 0.5 s, i.e. 21 samples at 40 Hz, mode "interp" at the
-ends, delta = the median of the real sample intervals). That is a local cubic least-squares
+ends, delta = the median of the real sample intervals); half a window at each end of the
+record is left out of the RMS (the one-sided fits there amplify noise). That is a local cubic least-squares
 fit: a low-pass differentiator whose pass band is ~0-2 Hz (98.9 % of voluntary motion power
 lies below 2 Hz, Riviere 1997); 8-12 Hz tremor is attenuated by it, not removed.
 The noise floor for white position noise of RMS ``noise_rms`` (3-D) is
-``noise_rms * ||h||_2 / dt**2`` with h the filter's coefficients (``noise_floor``): about
+``noise_rms * ||h||_2`` with h the filter's coefficients (delta included) (``noise_floor``): about
 1.1e-2 m/s^2 for 0.5 mm at 40 Hz with the default window. ``method="gradient"``
 (numpy.gradient twice on the real timestamps, unfiltered) is there for comparison.
 """
@@ -104,11 +105,18 @@ def acceleration(t_s: np.ndarray, p: np.ndarray, method: str = "savgol", *,
 
 
 def acceleration_rms(t_s: np.ndarray, p: np.ndarray, method: str = "savgol", *,
-                     window_s: float = SAVGOL_WINDOW_S, polyorder: int = SAVGOL_POLYORDER) -> np.ndarray:
+                     window_s: float = SAVGOL_WINDOW_S, polyorder: int = SAVGOL_POLYORDER,
+                     trim: bool = True) -> np.ndarray:
     """RMS of the acceleration norm, per sensor: (S,) (m/s^2) from p (S, M, 3) at times t_s (M,).
 
-    See the module docstring for the filtering."""
+    See the module docstring for the filtering. ``trim``: leave out half a filter window at
+    each end of the record (there the fit is one-sided and amplifies noise several times)."""
     a = acceleration(t_s, p, method, window_s=window_s, polyorder=polyorder)
+    if trim and method == "savgol":
+        dt = float(np.median(np.diff(np.asarray(t_s, float))))
+        half = (_window_length(dt, window_s, polyorder, a.shape[1]) - 1) // 2
+        if a.shape[1] > 2 * half:
+            a = a[:, half:a.shape[1] - half]
     return np.sqrt(np.mean(np.sum(a * a, axis=2), axis=1))
 
 

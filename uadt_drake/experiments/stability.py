@@ -23,6 +23,15 @@ tremor is present throughout.
 The grasp point of a protrusion is its centre, moved toward the laryngoscope axis if needed so
 that it lies within ``max_radial`` of it (inside the protrusion, r = 2 mm), so every target is
 reachable through the lumen.
+
+What the metric sees (measured, 10 participants, seed 0): with the tracker's 0.5 mm noise at
+40 Hz and the 0.5 s Savitzky-Golay filter (see aurora.py), 8-12 Hz tremor is attenuated
+~300x, so RMS ||a|| mostly measures the voluntary motion, the same in both conditions by
+construction. Teleoperation still comes out lower (median 0.026 vs 0.029 m/s^2 at the
+sensor 30 mm behind the tip, 0.023 vs 0.029 at 80 mm; 10/10 participants each), because the
+robot pivots about the RCM (a sensor nearer the RCM moves less) and smooths the command; the
+tremor attenuation itself (alpha_t, the grasp immobilization) is invisible at this noise
+level: any filter that passes 10 Hz at 40 Hz has a noise floor (>= 0.4 m/s^2) above the tremor.
 """
 
 from __future__ import annotations
@@ -278,7 +287,8 @@ def plot_boxplot(path: Path, rows: list[dict]) -> None:
     for k, s in enumerate(sensors):
         for j, condition in enumerate(CONDITIONS):
             data = [r["rms_acc_m_s2"] for r in rows if r["sensor"] == s and r["condition"] == condition]
-            bp = ax.boxplot([data], positions=[3 * k + j], widths=0.7, patch_artist=True)
+            bp = ax.boxplot([data], positions=[3 * k + j], widths=0.7, patch_artist=True,
+                            medianprops=dict(color="black"))
             bp["boxes"][0].set_facecolor(colors[condition])
     ax.set_xticks([3 * k + 0.5 for k in range(len(sensors))], [f"sensor {s}" for s in sensors])
     ax.set_ylabel("RMS ||a|| (m/s$^2$)")
