@@ -25,3 +25,22 @@ def test_analyze_reports_bad_data_and_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "sus.csv" in err and "row 2" in err and "q4" in err
     assert not out.exists() or not any(Path(out).iterdir())
+
+
+SHIPPED = Path(__file__).parent / "data" / "study_examples"
+
+
+def test_shipped_example_files_are_what_the_fixture_generates(tmp_path):
+    write_example_data(tmp_path, seed=0)
+    shipped = sorted(p.relative_to(SHIPPED) for p in SHIPPED.rglob("*.csv"))
+    assert shipped == sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*.csv"))
+    for relative in shipped:
+        assert (SHIPPED / relative).read_bytes() == (tmp_path / relative).read_bytes(), relative
+
+
+def test_shipped_examples_give_the_three_figures(tmp_path):
+    out = tmp_path / "figures"
+    assert main(["analyze", "emg", *map(str, sorted((SHIPPED / "emg").glob("*.csv"))), "--out", str(out)]) == 0
+    assert main(["analyze", "sus", str(SHIPPED / "sus.csv"), "--out", str(out)]) == 0
+    assert main(["analyze", "ueq", str(SHIPPED / "ueq.csv"), "--out", str(out)]) == 0
+    assert {p.name for p in out.glob("*.png")} >= {"emg_rms.png", "emg_mdf.png", "sus.png", "ueq.png"}

@@ -168,8 +168,10 @@ def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, chann
     p_reference = np.array([np.interp(t, reference["t"], reference["p_WF"][:, i]) for i in range(3)]).T
     deviation = np.linalg.norm(hardware["p_WF"] - p_reference, axis=1)
     assert np.linalg.norm(reference["p_WF"][-1] - reference["p_WF"][0]) > 2e-3   # it did move
-    assert deviation.max() < 1.0e-3
-    assert deviation[-1] < 0.5e-3
+    worst = int(np.argmax(deviation))
+    context = f"worst {deviation[worst] * 1e3:.3f} mm at t={t[worst]:.3f} s; end {deviation[-1] * 1e3:.3f} mm; {lines[-1]}"
+    assert deviation.max() < 1.0e-3, context
+    assert deviation[-1] < 0.5e-3, context
     assert hardware["rcm_error"].max() < 0.1e-3
     # Shutdown left a zero-velocity command as the last word on the channel.
     wait_until(lambda: False, 0.2, bus)
