@@ -86,7 +86,7 @@ def test_non_log_npz_gives_clear_error(tmp_path):
 
 
 def test_lcm_logger_records_loopback_traffic(tmp_path):
-    lcm = pytest.importorskip("lcm")
+    import lcm
     find_lcm_tool("lcm-logger")
     channel = f"UADT_TEST_REPLAY_{uuid.uuid4().hex[:12]}"
     path = tmp_path / "traffic.lcmlog"
@@ -112,8 +112,9 @@ def test_lcm_logger_records_loopback_traffic(tmp_path):
     events = read_lcm_log(path)
     assert {data for _, _, data in events} >= set(payloads)
     assert all(ch == channel for _, ch, _ in events)
+    # lcm-logger stamps each event with its receive time (not necessarily in file order).
     utimes = [u for u, _, _ in events]
-    assert utimes == sorted(utimes) and abs(utimes[0] / 1e6 - time.time()) < 60
+    assert all(abs(u / 1e6 - time.time()) < 60 for u in utimes)
 
 
 def test_off_grid_input_replays_within_one_sample(tmp_path):
