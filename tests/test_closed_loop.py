@@ -167,7 +167,7 @@ def test_commands_to_the_arm_respect_the_cartesian_limits_with_margin():
     for q, v in zip(log["q"], log["v_cmd"]):
         plant.SetPositions(context, q)
         J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E, np.zeros(3),
-                                              plant.world_frame(), frame_W := plant.world_frame())
+                                              plant.world_frame(), plant.world_frame())   # V_WE expressed in W
         V.append(J @ v)
     V = np.array(V)
     dt = np.diff(log["t"])[:, None]

@@ -3,7 +3,6 @@
 import math
 
 import numpy as np
-import pytest
 from pydrake.common import RandomGenerator
 from pydrake.math import RigidTransform, RotationMatrix, UniformlyRandomRotationMatrix
 from pydrake.multibody.math import SpatialVelocity

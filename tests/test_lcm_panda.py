@@ -13,7 +13,7 @@ from drake import lcmt_panda_command, lcmt_panda_status
 
 from uadt_drake.hardware_run import run
 from uadt_drake.panda_lcm import LcmPanda, check_panda, zero_velocity_command
-from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL, ScriptedHaptic, load_scenario
+from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL, load_scenario
 from uadt_drake.session import simulate
 from uadt_drake.teleop import build_teleop_diagram
 

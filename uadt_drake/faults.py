@@ -21,12 +21,9 @@ import copy
 import dataclasses
 import math
 import os
-import threading
-import time
 import uuid
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput

@@ -10,7 +10,6 @@ import math
 import signal
 import time
 
-import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
@@ -86,12 +85,6 @@ def _driver_check(config, buses) -> tuple[bool, str]:
         return check(config)
     except Exception as e:  # a check must report, never crash the start-up
         return False, f"{role}: check failed ({type(e).__name__}: {e})"
-
-
-def _epos4_check(config):
-    from uadt_drake.drivers.epos4 import check
-
-    return check(config)
 
 
 def _closeables(diagram):
@@ -265,5 +258,3 @@ def run_panda_sim_driver(scenario: Scenario, *, lcm_url: str, command_channel: s
         signal.signal(signal.SIGTERM, previous)
     return 0
 
-
-__all__ = ["device_checks", "run", "run_panda_sim_driver", "shutdown", "np"]
