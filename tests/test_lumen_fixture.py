@@ -472,3 +472,19 @@ def test_riding_the_wall_at_the_control_period_does_not_creep_out():
     assert turned > 3 * 2 * math.pi                            # it went round the wall
     assert worst >= -1e-5
     assert worst < -1e-7                                       # (and it is the creep we see)
+
+
+def test_fast_margins_equal_the_constraint_geometry():
+    """The per-tick shortcut (scalar margins, no geometry) agrees with the full computation."""
+    from uadt_drake.systems.lumen_fixture import FixtureParams, constraint_geometry, constraint_margins
+
+    params = FixtureParams(lumen_allowance=0.005, lumen_length=0.12, tip_radius=0.007, depth_min=0.1,
+                           depth_max=0.142, margin=0.001, period=0.001)
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        p = np.array([rng.uniform(0.0, 0.2), rng.normal(0, 0.006), rng.normal(0, 0.006)])
+        x = np.array([1.0, rng.normal(0, 0.2), rng.normal(0, 0.2)])
+        x /= np.linalg.norm(x)
+        fast = constraint_margins(p, x, params)
+        full = [c[1] for c in constraint_geometry(p, x, params)]
+        np.testing.assert_allclose(fast, full, atol=1e-15)

@@ -123,11 +123,11 @@ def solve_two_variable(s: np.ndarray, n: np.ndarray, lo: np.ndarray, hi: np.ndar
     return float(alpha), float(beta)
 
 
-def min_norm_velocity(J: np.ndarray, V: np.ndarray):
+def min_norm_velocity(J: np.ndarray, V: np.ndarray, JJt: np.ndarray | None = None):
     """v* = J⁺V = Jᵀ(JJᵀ)⁻¹V for a 6 x 7 J, the velocity the program picks when no limit
     binds; None if JJᵀ is not positive definite. A Cholesky solve through LAPACK costs ~1.5
     µs (np.linalg.solve ~12 µs, an SVD ~20 µs), so this is tried first each tick."""
-    _, y, info = lapack.dposv(J @ J.T, V)
+    _, y, info = lapack.dposv(J @ J.T if JJt is None else JJt, V)
     return J.T @ y if info == 0 else None
 
 

@@ -129,11 +129,12 @@ class CartesianVelocityController(LeafSystem):
         """One differential-IK step: (v_next, status, alpha)."""
         return self.solve_detailed(q, v_prev, V_WE_E, a_prev)[:3]
 
-    def _speed_cap(self, J_WE_E, V_WE_E) -> tuple[float, int]:
-        """The largest alpha the Cartesian speed limits and the distance from singularity allow."""
+    def _speed_cap(self, JJt, V_WE_E) -> tuple[float, int]:
+        """The largest alpha the Cartesian speed limits and the distance from singularity allow
+        (``JJt`` = J Jᵀ of the end-effector Jacobian)."""
         cap, code = 1.0, NO_LIMIT
         if self._singularity is not None:
-            eigenvalues = lapack.dsyevd(J_WE_E @ J_WE_E.T, compute_v=0)[0]
+            eigenvalues = lapack.dsyevd(JJt, compute_v=0)[0]
             condition = math.sqrt(eigenvalues[-1] / eigenvalues[0]) if eigenvalues[0] > 0 else math.inf
             slow, stop = self._singularity
             if condition > slow:
@@ -155,8 +156,9 @@ class CartesianVelocityController(LeafSystem):
             self._plant.world_frame(), self._frame_E)
         lo, hi = velocity_bounds(q, v_prev, self._period, self._q_lower, self._q_upper,
                                  self._v_max, self._a_max, a_prev, self._j_max)
-        cap, cap_code = self._speed_cap(J_WE_E, V_WE_E)
-        v_star = min_norm_velocity(J_WE_E, V_WE_E)
+        JJt = J_WE_E @ J_WE_E.T
+        cap, cap_code = self._speed_cap(JJt, V_WE_E)
+        v_star = min_norm_velocity(J_WE_E, V_WE_E, JJt)
         if v_star is not None:
             v_capped = v_star * cap
             if (v_capped >= lo).all() and (v_capped <= hi).all():

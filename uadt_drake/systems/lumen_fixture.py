@@ -204,13 +204,20 @@ class LumenFixture(LeafSystem):
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc_result(self, context, abstract_value):
-        T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
         T_WF = self._X_WF_port.Eval(context).GetAsMatrix4()
         R_LW = self._R_LW
-        R_LC = R_LW @ T_WC[:3, :3]
-        p_LC = R_LW @ (T_WC[:3, 3] - self._p_WL)
         p_LF = R_LW @ (T_WF[:3, 3] - self._p_WL)
         x_L = R_LW @ T_WF[:3, 0]
+        # The common case, every boundary farther than the margin: the command passes as it
+        # is, and only the margins are needed (scalar arithmetic, no constraint geometry).
+        margins = constraint_margins(p_LF, x_L, self.params)
+        if min(margins) >= self.params.margin:
+            abstract_value.set_value((np.array(self._V_port.Eval(context), dtype=float),
+                                      np.array([NONE, min(margins[0], margins[1]), min(margins[2:])])))
+            return
+        T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+        R_LC = R_LW @ T_WC[:3, :3]
+        p_LC = R_LW @ (T_WC[:3, 3] - self._p_WL)
         abstract_value.set_value(admissible_twist(
             np.asarray(self._V_port.Eval(context)), R_LC, p_LC, p_LF, x_L, self.params))
 
@@ -229,6 +236,21 @@ class FixtureParams:
         self.depth_max = depth_max
         self.margin = margin
         self.period = period
+
+
+def constraint_margins(p_LF, x_L, params: FixtureParams) -> tuple:
+    """The five margins of constraint_geometry (same order), on scalars only."""
+    x0, y0, z0 = p_LF.tolist()
+    cx, cy, cz = x_L.tolist()
+    rhos = []
+    for depth in (params.lumen_length, 0.0):
+        if x0 <= depth or cx < _MIN_AXIAL_COSINE:
+            rhos.append(math.hypot(y0, z0))
+        else:
+            k = (depth - x0) / cx
+            rhos.append(math.hypot(y0 + k * cy, z0 + k * cz))
+    return (params.lumen_allowance - rhos[0], params.lumen_allowance - rhos[1],
+            params.tip_radius - math.hypot(y0, z0), x0 - params.depth_min, params.depth_max - x0)
 
 
 def constraint_geometry(p_LF, x_L, params: FixtureParams):
