@@ -150,7 +150,11 @@ def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, chann
     command, status = channels
     duration = 3.5
     scenario = load_scenario("default")
-    scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0)
+    # Two real-time processes share two cores here: a scheduling hiccup of ~0.1 s must not
+    # end this comparison (the status watchdogs have their own tests, with their real limits).
+    scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0,
+                              status_loss_timeout=1.0)
+    scenario.safety.robot_timeout = 0.5
     bus = lcm.LCM(URL)
     commands = []
     bus.subscribe(command, lambda _, data: commands.append(lcmt_panda_command.decode(data)))
