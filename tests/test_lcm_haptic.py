@@ -372,31 +372,36 @@ def test_bridge_zero_and_constant_pedals():
         run_surgeon_bridge(lc=RecordingLcm(), haptic="zero", pedals="stomp", duration=0.0, log=None)
 
 
-def test_bridge_serial_pedals_use_pedal_serial_reader(monkeypatch):
-    """'serial:<port>' builds PedalSerialReader(SerialPedals(port=...)) lazily and closes it."""
-    import types
-    made = []
+def test_bridge_reads_the_pedals_from_a_real_serial_port():
+    """'serial:<port>': the bridge reads the Arduino's lines through the real serial reader,
+    here on a pty with a writer playing the Nano, and publishes what it reads."""
+    import os
+    import threading
 
-    class FakeReader:
-        def __init__(self, config):
-            self.config, self.closed = config, False
-            made.append(self)
+    master, slave = os.openpty()
+    stop = threading.Event()
 
-        def state(self):
-            return types.SimpleNamespace(pressed=True, connected=True)
+    def nano():
+        while not stop.is_set():
+            os.write(master, b"1\n")
+            stop.wait(0.02)
 
-        def close(self):
-            self.closed = True
-
-    fake = types.ModuleType("uadt_drake.drivers.pedal_serial")
-    fake.PedalSerialReader = FakeReader
-    fake.SerialPedals = lambda port: types.SimpleNamespace(port=port)
-    monkeypatch.setitem(sys.modules, "uadt_drake.drivers.pedal_serial", fake)
+    writer = threading.Thread(target=nano, daemon=True)
+    writer.start()
     lc = RecordingLcm()
-    run_surgeon_bridge(lc=lc, haptic_channel="H", pedal_channel="P", rate_hz=100, haptic="zero",
-                       pedals="serial:loop://", duration=0.03, log=None)
-    assert made and made[0].config.port == "loop://" and made[0].closed
-    assert lcmt_pedal_state.decode([d for _, c, d in lc.sent if c == "P"][0]).pressed
+    try:
+        # The reader ignores the first 1.5 s after opening (the Nano's reset), then sees "1".
+        run_surgeon_bridge(lc=lc, haptic_channel="H", pedal_channel="P", rate_hz=100, haptic="zero",
+                           pedals=f"serial:{os.ttyname(slave)}", duration=2.2, log=None)
+    finally:
+        stop.set()
+        writer.join(2)
+        os.close(master)
+        os.close(slave)
+    pedals = [lcmt_pedal_state.decode(d) for _, c, d in lc.sent if c == "P"]
+    assert not pedals[0].pressed                       # during the reset grace
+    assert any(p.pressed and p.connected for p in pedals)
+    assert not pedals[-1].pressed                      # the bridge's goodbye: released
 
 
 # --------------------------------------------------------------------------- Omega.7
