@@ -109,7 +109,6 @@ class _Rig:
         tag = uuid.uuid4().hex[:8]
         self.scenario = load_scenario("default")
         self.scenario.duration = END_AT
-        self.scenario.lcm_buses = {}
         from pydrake.lcm import DrakeLcmParams
 
         self.scenario.lcm_buses = {"default": DrakeLcmParams(lcm_url="memq://")}

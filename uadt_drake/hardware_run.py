@@ -111,25 +111,18 @@ def shutdown(scenario: Scenario, teleop) -> list[str]:
 
 
 class PandaStatusWatch:
-    """The arm's status must keep coming: no new lcmt_panda_status for ``timeout`` s of wall
-    time is a device error (the driver died, the cable is out, the robot stopped)."""
+    """The arm's status must keep coming: the station's ``panda.status_age`` (the same
+    MessageAge the pedal gate's watchdog reads) above ``timeout`` is a device error (the
+    driver died, the cable is out, the robot stopped)."""
 
-    def __init__(self, subscriber, timeout: float):
-        self._subscriber = subscriber
+    def __init__(self, station_diagram, timeout: float):
+        self._station = station_diagram
+        self._port = station_diagram.GetOutputPort("panda.status_age")
         self._timeout = timeout
-        self._count = -1
-        self._since = time.monotonic()
 
     def fault(self, root_context) -> str | None:
-        # Messages the LCM handler has received (a tiny positive timeout: 0 would block).
-        count = self._subscriber.WaitForMessage(max(self._count, 0), timeout=1e-6)
-        now = time.monotonic()
-        if count != self._count:
-            self._count, self._since = count, now
-            return None
-        if now - self._since > self._timeout:
-            return f"panda: no status for {now - self._since:.3f} s"
-        return None
+        age = self._port.Eval(self._station.GetMyContextFromRoot(root_context))[0]
+        return f"panda: no status for {age:.3f} s" if age > self._timeout else None
 
 
 def fault_watches(teleop) -> list:
@@ -138,8 +131,7 @@ def fault_watches(teleop) -> list:
     watches = []
     scenario = teleop.scenario
     if isinstance(scenario.panda, LcmPanda):
-        subscriber = teleop.station.diagram.GetSubsystemByName("panda.status_subscriber")
-        watches.append(PandaStatusWatch(subscriber, scenario.panda.status_loss_timeout))
+        watches.append(PandaStatusWatch(teleop.station.diagram, scenario.panda.status_loss_timeout))
     for system in _all_systems(teleop.diagram):
         fault = getattr(system, "fault_message", None)
         if callable(fault):

@@ -11,7 +11,7 @@ questionnaires, SUS and UEQ (Fig. 6).
 
 from uadt_drake.analysis.errors import DataError
 
-# Submodule names are resolved lazily (PEP 562) so that ``python -m uadt_drake.analysis.emg``
+# Submodule names are resolved lazily (PEP 562) so that ``python -m uadt_drake.analysis.examples``
 # does not import the module twice.
 _EXPORTS = {
     "emg": ["EmgRecording", "analyze_emg", "compare_conditions", "median_frequency", "plot_emg",

@@ -85,12 +85,10 @@ Outputs: ``emg_summary.csv`` (per feature/channel group statistics and test),
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
 import re
-import sys
 import warnings
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -566,24 +564,3 @@ def analyze_emg(files: Iterable, out_dir, normalisation: str = "participant_max"
     outputs.update(_emg_pngs(results, out_dir))
     results["outputs"] = [str(p) for p in write_outputs(outputs)]
     return results
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m uadt_drake.analysis.emg",
-                                     description="sEMG RMS/MDF analysis, freehand vs teleoperated (Fig. 5)")
-    parser.add_argument("files", nargs="+", help="<participant>_<freehand|teleoperated>.csv Myo files")
-    parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--normalisation", choices=NORMALISATIONS, default="participant_max")
-    args = parser.parse_args(argv)
-    try:
-        results = analyze_emg(args.files, args.out, normalisation=args.normalisation)
-    except DataError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    for path in results["outputs"]:
-        print(path)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

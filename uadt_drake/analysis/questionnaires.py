@@ -55,12 +55,10 @@ participant's best and worst transformed item differ by more than 3.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -559,24 +557,3 @@ def analyze_ueq(file, out_dir) -> dict:
     }
     results["outputs"] = [str(p) for p in write_outputs(outputs)]
     return results
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m uadt_drake.analysis.questionnaires",
-                                     description="SUS / UEQ scoring and plots (Fig. 6)")
-    parser.add_argument("kind", choices=["sus", "ueq"])
-    parser.add_argument("file")
-    parser.add_argument("--out", required=True, help="output folder")
-    args = parser.parse_args(argv)
-    try:
-        results = (analyze_sus if args.kind == "sus" else analyze_ueq)(args.file, args.out)
-    except DataError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    for path in results["outputs"]:
-        print(path)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

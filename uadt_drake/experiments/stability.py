@@ -299,29 +299,3 @@ def plot_boxplot(path: Path, rows: list[dict]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def main(argv=None) -> int:
-    """``python3 -m uadt_drake.experiments.stability [--participants 10] [--out DIR] [--seed 0] [--quick]``"""
-    import argparse
-
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--participants", type=int, default=10)
-    parser.add_argument("--out", default="stability")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--quick", action="store_true", help="2 protrusions, short holds")
-    parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
-    rows = run_stability(args.participants, args.out, seed=args.seed, progress=not args.no_progress,
-                         quick=args.quick)
-    for s in sorted({r["sensor"] for r in rows}):
-        med = {c: float(np.median([r["rms_acc_m_s2"] for r in rows if r["sensor"] == s and r["condition"] == c]))
-               for c in CONDITIONS}
-        print(f"sensor {s}: median RMS||a|| freehand {med['freehand']:.4f} m/s^2, "
-              f"teleoperated {med['teleoperated']:.4f} m/s^2")
-    print(f"wrote {Path(args.out) / 'stability_trials.csv'} and {Path(args.out) / 'stability_boxplot.png'}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
