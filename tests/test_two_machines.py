@@ -67,7 +67,8 @@ def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels):
     assert code == 0, lines
     assert lines[0].startswith("haptic: found") and lines[1].startswith("pedals: found")
     log = dict(np.load(tmp_path / "patient.npz"))
-    assert np.allclose(log["V_in"][log["t"] > 0.1, 4], 0.02)           # vy, as sent
+    vy = log["V_in"][log["t"] > 0.1, 4]                                # vy, as sent ...
+    assert np.all((vy == 0.02) | (vy == 0.0)) and (vy == 0.02).mean() > 0.9   # (... or 0 if stale)
     pressed = log["pedal"] == 1.0
     assert pressed.any() and not pressed[0]
     pressed_at = log["t"][np.argmax(pressed)]
