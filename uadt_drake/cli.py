@@ -2,6 +2,7 @@
 
     uadt-drake sim [--scenario NAME_OR_FILE] [--haptic FILE.csv] [--duration S]
                    [--log FILE.npz] [--meshcat]
+    uadt-drake sim --interactive [--scenario NAME_OR_FILE] [--port N] [--duration S]
     uadt-drake diagram
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
@@ -24,8 +25,11 @@ from uadt_drake.systems.haptic_source import HapticScriptError, load_haptic_csv
 
 
 def _sim(args) -> int:
+    if args.interactive:
+        return _sim_interactive(args)
     from uadt_drake.session import run_session
 
+    args.scenario = args.scenario or "default"
     scenario = load_scenario(args.scenario)
     if args.haptic is not None:
         haptic = Path(args.haptic).resolve()
@@ -62,6 +66,22 @@ def _sim(args) -> int:
             input()
         except EOFError:
             pass
+    return 0
+
+
+def _sim_interactive(args) -> int:
+    from uadt_drake.interactive import run_interactive
+
+    if args.haptic is not None or args.meshcat:
+        raise ScenarioError("--interactive takes its input from the browser: drop --haptic and --meshcat")
+    if args.duration is not None and not args.duration > 0:
+        raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
+    if not 0 <= args.port <= 65535:
+        raise ScenarioError(f"--port must be in [0, 65535], got {args.port}")
+    scenario = load_scenario(args.scenario or "interactive")
+    reached = run_interactive(scenario, port=args.port, duration=args.duration,
+                              announce=lambda text: print(text, flush=True))
+    print(f"stopped at {reached:.2f} s of simulated time", flush=True)
     return 0
 
 
@@ -175,12 +195,16 @@ def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("sim", help="simulate a teleoperation session, write its log and plot")
-    sim.add_argument("--scenario", default="default",
-                     help=f"a name ({', '.join(scenario_names())}), FILE.yaml or FILE.yaml:NAME")
+    sim.add_argument("--scenario", default=None,
+                     help=f"a name ({', '.join(scenario_names())}), FILE.yaml or FILE.yaml:NAME "
+                          "(default: 'default', or 'interactive' with --interactive)")
     sim.add_argument("--haptic", help="haptic CSV (t,vx,vy,vz,wx,wy,wz,gripper,pedal) to replay")
     sim.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
     sim.add_argument("--log", default="out/session.npz", help="session log (.npz); the plot goes beside it")
     sim.add_argument("--meshcat", action="store_true", help="show the run in Meshcat, in real time")
+    sim.add_argument("--interactive", action="store_true",
+                     help="drive the simulation from a web browser, in real time, until Ctrl-C; prints the URL")
+    sim.add_argument("--port", type=int, default=0, help="with --interactive: the console's port (default: any free)")
     sim.set_defaults(func=_sim)
     diagram = sub.add_parser("diagram", help="write diagrams/teleop.dot and diagrams/teleop.svg")
     diagram.set_defaults(func=_diagram)

@@ -60,6 +60,31 @@ class Omega7(OmegaConfig):
 
 
 @dc.dataclass
+class BrowserHaptic:
+    """The keyboard and a gamepad of the browser console (``uadt-drake sim --interactive``).
+    A key or a full stick deflection moves the hand at ``linear_speed`` / ``angular_speed``
+    in the direction it names on the monitor; the mapping then scales it like the Omega.7's."""
+    linear_speed: float = 0.03
+    """Hand speed of one motion key (m/s), before the translational scaling."""
+    angular_speed: float = 1.0
+    """Hand roll rate of one roll key (rad/s), before the rotational scaling."""
+    gripper_speed: float = 1.5
+    """Rate at which a jaw key opens or closes the gripper (full range per s)."""
+    gripper_opening: float = 0.5
+    """Gripper opening at start-up (0 closed, 1 open)."""
+    sample_period: float = 0.01
+    """How often the browser's latest input is sampled into the Diagram (s)."""
+
+
+@dc.dataclass
+class BrowserPedals:
+    """The browser console's pedals: both held (the hold button, keys Z and X together,
+    or a gamepad's two shoulder buttons). A page silent for ``timeout`` reads as released."""
+    timeout: float = 0.4
+    """Wall-clock age after which the console's last input no longer counts as held (s)."""
+
+
+@dc.dataclass
 class ScriptedPedals:
     """The pedals as recorded in the ``pedal`` column of the scripted haptic CSV."""
 
@@ -204,8 +229,9 @@ class Scenario:
     """LCM buses by name. Empty: one bus "default", in-process (memq://) when every device
     is simulated, UDP multicast with ttl=0 (nothing leaves this host) when any device talks
     LCM. Set it to reach another host."""
-    haptic: typing.Union[ScriptedHaptic, ZeroHaptic, LcmHaptic, Omega7] = dc.field(default_factory=ScriptedHaptic)
-    pedals: typing.Union[ScriptedPedals, ConstantPedals, LcmPedals, SerialPedals] = dc.field(
+    haptic: typing.Union[ScriptedHaptic, ZeroHaptic, LcmHaptic, Omega7, BrowserHaptic] = dc.field(
+        default_factory=ScriptedHaptic)
+    pedals: typing.Union[ScriptedPedals, ConstantPedals, LcmPedals, SerialPedals, BrowserPedals] = dc.field(
         default_factory=ScriptedPedals)
     panda: typing.Union[SimPanda, LcmPanda] = dc.field(default_factory=SimPanda)
     gripper_drive: typing.Union[SimGripper, Epos4Gripper] = dc.field(default_factory=SimGripper)
@@ -216,6 +242,10 @@ class Scenario:
     initial_posture: InitialPosture = dc.field(default_factory=InitialPosture)
     base_dir: str = ""
     """Folder that relative file names in this scenario are taken from (set by the loader)."""
+
+    def uses_browser(self) -> bool:
+        """Whether the browser console plays the haptic device or the pedals."""
+        return isinstance(self.haptic, BrowserHaptic) or isinstance(self.pedals, BrowserPedals)
 
     def uses_lcm(self) -> bool:
         return any(type(device).__name__.startswith("Lcm")
@@ -243,6 +273,10 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "duration": (_positive, "a duration > 0 s"),
     "log_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s (100 Hz or faster)"),
     "haptic.gripper_opening": (lambda x: 0 <= x <= 1, "an opening in [0, 1]"),
+    "haptic.linear_speed": (lambda x: 0 < x <= 0.2, "a hand speed in (0, 0.2] m/s"),
+    "haptic.angular_speed": (lambda x: 0 < x <= 3, "a roll rate in (0, 3] rad/s"),
+    "haptic.gripper_speed": (lambda x: 0 < x <= 10, "a rate in (0, 10] openings/s"),
+    "haptic.sample_period": (lambda x: 0 < x <= 0.05, "a period in (0, 0.05] s"),
     "haptic.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "panda.status_timeout": (lambda x: 0 < x <= 60, "a timeout in (0, 60] s"),
     "panda.status_loss_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),

@@ -63,3 +63,17 @@ hardware_local:
   panda: !LcmPanda {}
   gripper_drive: !Epos4Gripper {}
   mapping: *paper_mapping
+
+# The surgeon's side in a web browser: `uadt-drake sim --interactive` serves a console with
+# the keyboard, a gamepad and a hold-to-enable pedal control, in real time until stopped.
+# The browser's input arrives every 50 ms rather than at the Omega.7's 1 kHz, so the
+# watchdogs on it are wider than the hardware's; they still stop the arm when the page
+# goes silent (a closed or hidden tab, a lost connection).
+interactive:
+  duration: 3600.0
+  haptic: !BrowserHaptic {}
+  pedals: !BrowserPedals {}
+  mapping: *paper_mapping
+  safety:
+    haptic_timeout: 0.5
+    pedal_timeout: 0.5

@@ -26,15 +26,18 @@ from pydrake.systems.lcm import ApplyLcmBusConfig
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
 from uadt_drake.drivers.pedal_serial import SerialPedals, SerialPedalSource
-from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimPanda,
-                                 ZeroHaptic)
+from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, Scenario, ScenarioError,
+                                 ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
                                 make_simulated_station, panda_limits, scene_pose, solve_initial_posture)
+from uadt_drake.console.channel import ConsoleChannel
+from uadt_drake.systems.browser_input import BrowserHapticSource, BrowserPedalSource
 from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
 from uadt_drake.systems.ee_twist_transform import EeTwistTransform
 from uadt_drake.systems.gripper_controller import GripperController
 from uadt_drake.systems.lumen_fixture import LumenFixture
 from uadt_drake.systems.haptic_source import ScriptedHapticSource, ZeroHapticSource, load_haptic_csv
+from uadt_drake.systems.console_display import ConsoleDisplay, RcmDistanceSlider
 from uadt_drake.systems.pedal_gate import PedalGate
 from uadt_drake.systems.pedal_source import ConstantPedalSource, ScriptedPedalSource
 from uadt_drake.systems.rcm_mapper import RcmMapper
@@ -95,10 +98,18 @@ def view_rotation(scenario: Scenario) -> RotationMatrix:
     return RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.view_rpy_deg)))
 
 
-def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None):
+def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None,
+                      console: ConsoleChannel | None = None):
     """Adds the scenario's haptic source, named ``haptic_source`` (ports V_in, gripper_opening)."""
     haptic = scenario.haptic
-    if isinstance(haptic, ScriptedHaptic):
+    if isinstance(haptic, BrowserHaptic):
+        source = BrowserHapticSource(
+            _needs_console(console), R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.R_C_in_rpy_deg))),
+            linear_speed=haptic.linear_speed, angular_speed=haptic.angular_speed,
+            gripper_speed=haptic.gripper_speed, gripper_opening=haptic.gripper_opening,
+            period=haptic.sample_period,
+            stale_after=scenario.pedals.timeout if isinstance(scenario.pedals, BrowserPedals) else BrowserPedals.timeout)
+    elif isinstance(haptic, ScriptedHaptic):
         source = ScriptedHapticSource(load_haptic_csv(scenario.resolve(haptic.file)))
     elif isinstance(haptic, ZeroHaptic):
         source = ZeroHapticSource(haptic.gripper_opening)
@@ -113,10 +124,14 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
     return builder.AddNamedSystem("haptic_source", source)
 
 
-def add_pedal_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None):
+def add_pedal_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None,
+                     console: ConsoleChannel | None = None):
     """Adds the scenario's pedal source, named ``pedal_source`` (port pedal)."""
     pedals = scenario.pedals
-    if isinstance(pedals, ScriptedPedals):
+    if isinstance(pedals, BrowserPedals):
+        source = BrowserPedalSource(_needs_console(console), timeout=pedals.timeout,
+                                    period=BROWSER_PEDAL_PERIOD)
+    elif isinstance(pedals, ScriptedPedals):
         source = ScriptedPedalSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
     elif isinstance(pedals, ConstantPedals):
         source = ConstantPedalSource(pedals.pressed)
@@ -129,8 +144,20 @@ def add_pedal_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None
     return builder.AddNamedSystem("pedal_source", source)
 
 
+BROWSER_PEDAL_PERIOD = 0.01
+"""How often the browser console's pedals are sampled (s); the page posts every 50 ms."""
+
+
+def _needs_console(console):
+    if console is None:
+        raise ScenarioError("!BrowserHaptic and !BrowserPedals are played by the browser console: "
+                            "run them with `uadt-drake sim --interactive`")
+    return console
+
+
 def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
-                          controller_plant: MultibodyPlant, lcm_buses=None) -> TeleopController:
+                          controller_plant: MultibodyPlant, lcm_buses=None,
+                          console: ConsoleChannel | None = None) -> TeleopController:
     """Adds and wires the controller chain: haptic and pedal sources, gate, RCM mapper, EE
     twist transform, differential IK and gripper controller. Its open inputs are
     ``tool_kinematics.q`` and ``cartesian_velocity_controller.q`` (measured joints)."""
@@ -139,8 +166,8 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg)))
     limits = panda_limits(controller_plant)
 
-    haptic = add_haptic_source(builder, scenario, lcm_buses)
-    pedals = add_pedal_source(builder, scenario, lcm_buses)
+    haptic = add_haptic_source(builder, scenario, lcm_buses, console)
+    pedals = add_pedal_source(builder, scenario, lcm_buses, console)
     sf = scenario.safety
     gate = builder.AddNamedSystem("pedal_gate", PedalGate(
         period=r.control_period, engage_ramp=sf.engage_ramp,
@@ -201,12 +228,16 @@ class _OneBus:
 
 
 def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
-                         log: bool = True, add_extras=None, lcm=None) -> TeleopDiagram:
+                         log: bool = True, add_extras=None, lcm=None,
+                         console: ConsoleChannel | None = None) -> TeleopDiagram:
     """The whole teleoperation system on the scenario's station, in one Diagram.
 
     ``add_extras(builder, lcm_buses)``, if given, adds more systems before the Diagram is
     built (the fault-injection rigs add device stand-ins there). ``lcm``, if given, is one
-    DrakeLcm that serves every bus of the scenario (instead of its ``lcm_buses``)."""
+    DrakeLcm that serves every bus of the scenario (instead of its ``lcm_buses``).
+    ``console`` plays the ``!BrowserHaptic`` / ``!BrowserPedals`` devices; with ``meshcat``
+    too, the browser console's RCM slider, drawings and read-outs are added (see
+    ``uadt_drake.interactive``)."""
     builder = DiagramBuilder()
     controller_plant = make_controller_plant()
     if lcm is not None:
@@ -225,7 +256,7 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
         q0 = None  # the real robot is where it is; the mapper latches the RCM from its pose
         station = make_hardware_station(scenario, lcm_buses)
     builder.AddSystem(station.diagram)
-    controller = add_teleop_controller(builder, scenario, controller_plant, lcm_buses)
+    controller = add_teleop_controller(builder, scenario, controller_plant, lcm_buses, console)
 
     q_measured = station.diagram.GetOutputPort("panda.position_measured")
     builder.Connect(q_measured, controller.tool_kinematics.GetInputPort("q"))
@@ -255,13 +286,38 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     if meshcat is not None and station.plant is not None:
         MeshcatVisualizer.AddToBuilder(builder, station.diagram.GetOutputPort("query_object"), meshcat,
                                        MeshcatVisualizerParams(role=Role.kIllustration))
-        meshcat.SetObject("rcm/nominal_point", Sphere(0.003), Rgba(1.0, 0.1, 0.1, 1.0))
-        meshcat.SetTransform("rcm/nominal_point", RigidTransform(p_W_rcm))
+        if console is None:
+            meshcat.SetObject("rcm/nominal_point", Sphere(0.003), Rgba(1.0, 0.1, 0.1, 1.0))
+            meshcat.SetTransform("rcm/nominal_point", RigidTransform(p_W_rcm))
+    if meshcat is not None and console is not None:
+        add_console_display(builder, scenario, controller, station, meshcat, console)
 
     diagram = builder.Build()
     diagram.set_name("uadt_teleop")
     return TeleopDiagram(diagram, scenario, controller, station, station.plant, controller_plant,
                          q0, p_W_rcm, loggers, meshcat, safety_events)
+
+
+def add_console_display(builder: DiagramBuilder, scenario: Scenario, controller: TeleopController, station,
+                        meshcat: Meshcat, console: ConsoleChannel) -> ConsoleDisplay:
+    """Adds the browser console's RCM slider (feeding the mapper's ``rcm_distance``) and its
+    drawings and read-outs."""
+    mapper = controller.rcm_mapper
+    slider = builder.AddNamedSystem("rcm_slider", RcmDistanceSlider(
+        meshcat, value=scenario.mapping.rcm_distance, lower=max(0.05, scenario.mapping.min_lever), upper=0.2))
+    display = builder.AddNamedSystem("console_display", ConsoleDisplay(
+        meshcat, console, alpha_t=scenario.mapping.alpha_t, alpha_r=scenario.mapping.alpha_r,
+        jaw_open=scenario.gripper.jaw_open))
+    builder.Connect(slider.GetOutputPort("rcm_distance"), mapper.GetInputPort("rcm_distance"))
+    builder.Connect(slider.GetOutputPort("rcm_distance"), display.GetInputPort("rcm_distance"))
+    builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))
+    for port in ("p_W_rcm", "rcm_latched", "rcm_error"):
+        builder.Connect(mapper.GetOutputPort(port), display.GetInputPort(port))
+    builder.Connect(controller.pedal_gate.GetOutputPort("safety_state"), display.GetInputPort("safety_state"))
+    builder.Connect(controller.pedal_source.GetOutputPort("pedal"), display.GetInputPort("pedal"))
+    builder.Connect(controller.haptic_source.GetOutputPort("gripper_opening"), display.GetInputPort("gripper_opening"))
+    builder.Connect(station.diagram.GetOutputPort("gripper.position_measured"), display.GetInputPort("jaw"))
+    return display
 
 
 def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller: TeleopController,

@@ -53,6 +53,10 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 
+MAX_RCM_DISTANCE = 0.22
+"""The forceps shaft's length (m): the RCM must lie on it."""
+
+
 class RcmMapper(LeafSystem):
     """Maps the (gated) haptic twist to an RCM-constrained tool twist about {C}.
 
@@ -63,20 +67,26 @@ class RcmMapper(LeafSystem):
         - V_in
         - X_WF
         - enabled
+        - rcm_distance (optional)
         output_ports:
         - V_WC_C
         - X_WC
         - p_W_rcm
+        - rcm_latched
         - rcm_error
 
     - ``V_in`` (6): haptic twist of the handle in {in}, [w; v] (rad/s, m/s), after the pedals.
     - ``X_WF`` (RigidTransform): measured pose of the forceps tip frame F in W.
     - ``enabled`` (1): 1 while the pedals are pressed. At 0 the output twist is zero, drift
       correction included: the robot holds still until the surgeon engages.
+    - ``rcm_distance`` (1, optional): the RCM location along the shaft, from the tip (m),
+      read when the RCM latches (the browser console's slider); unconnected, the
+      ``rcm_distance`` parameter. It must lie in [``min_lever``, ``MAX_RCM_DISTANCE``].
     - ``V_WC_C`` (6): commanded spatial velocity of the tool about {C}'s origin, measured in
       W, expressed in C, [w; v] (rad/s, m/s).
     - ``X_WC`` (RigidTransform): pose of {C} in W (origin on the shaft, view orientation).
     - ``p_W_rcm`` (3): the nominal RCM point in W (m).
+    - ``rcm_latched`` (1): 1 once the nominal RCM point is fixed.
     - ``rcm_error`` (1): distance from the nominal RCM point to the shaft line (m).
 
     Parameters:
@@ -112,6 +122,7 @@ class RcmMapper(LeafSystem):
         self._X_WF_port = self.DeclareAbstractInputPort(
             name="X_WF", model_value=AbstractValue.Make(RigidTransform()))
         self._enabled_port = self.DeclareVectorInputPort(name="enabled", size=1)
+        self._rcm_distance_port = self.DeclareVectorInputPort(name="rcm_distance", size=1)
         self._p_W_rcm_index = self.DeclareDiscreteState(3)
         self._latched_index = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._latch_rcm)
@@ -136,20 +147,33 @@ class RcmMapper(LeafSystem):
             calc=lambda context, output: output.SetFromVector(
                 context.get_discrete_state(self._p_W_rcm_index).value()),
             prerequisites_of_calc={self.discrete_state_ticket(self._p_W_rcm_index)})
+        self.DeclareStateOutputPort("rcm_latched", self._latched_index)
         self.DeclareVectorOutputPort(
             name="rcm_error", size=1, calc=self._calc_rcm_error,
             prerequisites_of_calc={self._geometry_cache.ticket()})
 
     # The nominal RCM point -------------------------------------------------------------
-    def nominal_rcm_from_tip(self, X_WF: RigidTransform) -> np.ndarray:
-        """The point ``rcm_distance`` behind the tip along the shaft, in W."""
-        return X_WF.translation() - self.rcm_distance * X_WF.rotation().matrix()[:, 0]
+    def nominal_rcm_from_tip(self, X_WF: RigidTransform, rcm_distance: float | None = None) -> np.ndarray:
+        """The point ``rcm_distance`` (default: the parameter) behind the tip along the shaft, in W."""
+        d = self.rcm_distance if rcm_distance is None else rcm_distance
+        return X_WF.translation() - d * X_WF.rotation().matrix()[:, 0]
+
+    def rcm_distance_in(self, context) -> float:
+        """The RCM location along the shaft that a latch now would use (m)."""
+        if not self._rcm_distance_port.HasValue(context):
+            return self.rcm_distance
+        d = float(self._rcm_distance_port.Eval(context)[0])
+        if not self.min_lever <= d <= MAX_RCM_DISTANCE:
+            raise ValueError(f"RcmMapper: input rcm_distance {d} m is outside "
+                             f"[{self.min_lever}, {MAX_RCM_DISTANCE}] m (on the shaft, past the smallest lever)")
+        return d
 
     def _latch_rcm(self, context, discrete_state):
         """The first time the pedals engage, the nominal RCM is where the shaft is now."""
         if context.get_discrete_state(self._latched_index).GetAtIndex(0) == 0.0 and \
                 self._enabled_port.Eval(context)[0] == 1.0:
-            discrete_state.set_value(self._p_W_rcm_index, self.nominal_rcm_from_tip(self._X_WF_port.Eval(context)))
+            discrete_state.set_value(self._p_W_rcm_index, self.nominal_rcm_from_tip(
+                self._X_WF_port.Eval(context), self.rcm_distance_in(context)))
             discrete_state.set_value(self._latched_index, [1.0])
         return EventStatus.Succeeded()
 

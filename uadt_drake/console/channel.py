@@ -1,0 +1,92 @@
+"""The console's channel between the web server's process and the simulation's.
+
+The simulation's Python systems hold the GIL nearly all the time; a web server in the same
+process answered the page in 150-300 ms (measured; 3 ms on its own), too slow for a
+hold-to-move control. So the server runs in a process of its own, and the two share this
+channel: the page's latest input (written by the server, sampled by the Diagram) and the
+latest read-outs (written by the Diagram, served to the page), each in shared memory under
+a lock. Time stamps are ``time.monotonic()``, which is one clock for every process here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import time
+
+from uadt_drake.console.protocol import KEY_BINDINGS, ConsoleInput, ConsoleInputError, parse_console_input
+
+_CODES = tuple(KEY_BINDINGS)
+_N_AXES, _N_BUTTONS = 16, 32
+# Input layout: stamp, rejected, hold, key bits, n axes, axes..., n buttons, buttons...
+_AXES_AT = 5
+_BUTTONS_AT = _AXES_AT + _N_AXES + 1
+_INPUT_SIZE = _BUTTONS_AT + _N_BUTTONS
+STATUS_BYTES = 16384
+
+
+class ConsoleChannel:
+    """Shared input and read-outs; pass it to the server's process (it pickles with it)."""
+
+    def __init__(self, context=None):
+        ctx = context or multiprocessing.get_context("spawn")
+        self._input = ctx.Array("d", _INPUT_SIZE)
+        self._input[0] = -math.inf
+        self._status = ctx.Array("c", STATUS_BYTES)
+        self._status_length = ctx.Value("i", 0, lock=False)
+        self._local_status: dict = {}
+
+    def __getstate__(self):
+        return {"_input": self._input, "_status": self._status, "_status_length": self._status_length}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._local_status = {}
+
+    # The page's input (the server writes, the Diagram reads). ------------------------
+    def submit(self, payload) -> ConsoleInput:
+        """Takes one post; a malformed one is counted, changes nothing, and raises
+        ConsoleInputError. Keys that are not bound are dropped."""
+        try:
+            value = parse_console_input(payload)
+        except ConsoleInputError:
+            with self._input.get_lock():
+                self._input[1] += 1
+            raise
+        bits = sum(1 << i for i, code in enumerate(_CODES) if code in value.keys)
+        axes, buttons = value.axes[:_N_AXES], value.buttons[:_N_BUTTONS]
+        with self._input.get_lock():
+            self._input[0] = time.monotonic()
+            self._input[2] = 1.0 if value.hold else 0.0
+            self._input[3] = float(bits)
+            self._input[_AXES_AT - 1] = len(axes)
+            self._input[_AXES_AT:_AXES_AT + len(axes)] = list(axes)
+            self._input[_BUTTONS_AT - 1] = len(buttons)
+            self._input[_BUTTONS_AT:_BUTTONS_AT + len(buttons)] = list(buttons)
+        return value
+
+    def latest(self) -> tuple[ConsoleInput, float, int]:
+        """(input, its wall-clock age in s (inf before the first post), rejected posts)."""
+        with self._input.get_lock():
+            raw = self._input[:]
+        bits, n_axes, n_buttons = int(raw[3]), int(raw[_AXES_AT - 1]), int(raw[_BUTTONS_AT - 1])
+        value = ConsoleInput(frozenset(code for i, code in enumerate(_CODES) if bits >> i & 1), raw[2] == 1.0,
+                             tuple(raw[_AXES_AT:_AXES_AT + n_axes]), tuple(raw[_BUTTONS_AT:_BUTTONS_AT + n_buttons]))
+        return value, time.monotonic() - raw[0], int(raw[1])
+
+    # The read-outs (the Diagram writes, the server reads). ---------------------------
+    def update_status(self, **fields) -> None:
+        """Merges ``fields`` (JSON-able) into the read-outs."""
+        self._local_status.update(fields)
+        data = json.dumps(self._local_status).encode()
+        if len(data) > STATUS_BYTES:
+            raise ValueError(f"console read-outs take {len(data)} bytes, more than {STATUS_BYTES}")
+        with self._status.get_lock():
+            self._status[:len(data)] = data
+            self._status_length.value = len(data)
+
+    def status(self) -> dict:
+        with self._status.get_lock():
+            data = self._status[:self._status_length.value]
+        return json.loads(data) if data else {}

@@ -1,0 +1,160 @@
+// The uadt_drake browser console: Drake's Meshcat viewer, plus the surgeon's controls.
+//
+// The page posts what is held (key codes, the hold button, the first gamepad) to /input on
+// every change and at least every config.post_period_ms; the simulation reads a silent page
+// as released. The answer to each post carries the read-outs shown in the panel.
+"use strict";
+
+(async function () {
+  const config = await (await fetch("config")).json();
+  const bound = new Set(config.keys.map((k) => k.code));
+
+  // --- The 3D scene: Drake's viewer on Drake's Meshcat websocket. ---
+  const viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+  window.consoleViewer = viewer;  // for the browser's developer tools
+  viewer.set_property(["Background", "<object>"], "top_color", [0.95, 0.95, 1.0]);
+  viewer.set_property(["Background", "<object>"], "bottom_color", [0.32, 0.32, 0.35]);
+  viewer.set_property(["Lights", "SpotLight", "<object>"], "intensity", 30);
+  viewer.set_property(["Lights", "AmbientLight", "<object>"], "intensity", 0.3);
+  // Render at most `?fps=N` frames per second (default 30): the scene changes at Meshcat's
+  // publish rate, and a software-rendered page must leave time for the controls.
+  const minFrameMs = 1000 / (Number(new URLSearchParams(location.search).get("fps")) || 30);
+  let lastRender = -Infinity;
+  viewer.animate = function () {
+    requestAnimationFrame(() => viewer.animate());
+    viewer.animator.update();
+    const now = performance.now();
+    if (viewer.needs_render && now - lastRender >= minFrameMs) {
+      lastRender = now;
+      viewer.render();
+    }
+  };
+  let everConnected = false;
+  function connect() {
+    const ws = new WebSocket(`ws://${location.hostname}:${config.meshcat_port}/`);
+    ws.binaryType = "arraybuffer";
+    ws.onopen = () => {
+      if (everConnected) location.reload();  // a new simulation: start from a clean scene
+      everConnected = true;
+    };
+    ws.onmessage = (msg) => {
+      const command = viewer.decode(msg);
+      if (command.type !== "realtime_rate" && command.type !== "show_realtime_rate") {
+        viewer.handle_command(command);
+      }
+    };
+    ws.onclose = () => setTimeout(connect, 1000);
+    viewer.connection = ws;  // Meshcat's sliders and buttons answer through it
+  }
+  connect();
+
+  // --- Help, from the server's bindings. ---
+  const label = (code) => ({ ArrowUp: "↑", ArrowDown: "↓", ArrowLeft: "←", ArrowRight: "→", Period: ".",
+                             Comma: "," })[code] || code.replace(/^Key/, "");
+  const keyRows = {};
+  for (const k of config.keys) (keyRows[k.help] = keyRows[k.help] || []).push(label(k.code));
+  const keysTable = document.getElementById("keys");
+  for (const [help, codes] of Object.entries(keyRows)) {
+    keysTable.insertRow().innerHTML = `<td>${codes.map((c) => `<kbd>${c}</kbd>`).join(" ")}</td><td>${help}</td>`;
+  }
+  const padTable = document.getElementById("gamepad");
+  for (const [control, help] of Object.entries(config.gamepad)) {
+    padTable.insertRow().innerHTML = `<td>🎮 ${control}</td><td>${help}</td>`;
+  }
+
+  // --- What is held. ---
+  const held = new Set();
+  let hold = false;
+  const holdButton = document.getElementById("hold");
+  function typing(e) {
+    const t = e.target;
+    return t && (t.tagName === "INPUT" || t.tagName === "TEXTAREA" || t.isContentEditable);
+  }
+  window.addEventListener("keydown", (e) => {
+    if (typing(e) || !bound.has(e.code)) return;
+    e.preventDefault();
+    if (!held.has(e.code)) { held.add(e.code); post(); }
+  }, true);
+  window.addEventListener("keyup", (e) => {
+    if (held.delete(e.code)) { e.preventDefault(); post(); }
+  }, true);
+  function releaseAll() { held.clear(); setHold(false); post(); }
+  window.addEventListener("blur", releaseAll);
+  document.addEventListener("visibilitychange", () => { if (document.hidden) releaseAll(); });
+  function setHold(on) {
+    if (hold === on) return;
+    hold = on;
+    holdButton.classList.toggle("on", on);
+    post();
+  }
+  holdButton.addEventListener("pointerdown", (e) => { holdButton.setPointerCapture(e.pointerId); setHold(true); });
+  for (const type of ["pointerup", "pointercancel", "lostpointercapture"]) {
+    holdButton.addEventListener(type, () => setHold(false));
+  }
+  holdButton.addEventListener("contextmenu", (e) => e.preventDefault());
+
+  function gamepad() {
+    if (!navigator.getGamepads) return null;
+    for (const pad of navigator.getGamepads()) {
+      if (pad && pad.connected) {
+        const clamp = (x, lo) => Math.min(Math.max(Math.round(x * 100) / 100, lo), 1);
+        return { axes: pad.axes.slice(0, 16).map((a) => clamp(a, -1)),
+                 buttons: pad.buttons.slice(0, 32).map((b) => clamp(b.value, 0)) };
+      }
+    }
+    return null;
+  }
+
+  // --- The channel: one post in flight, the newest state next. ---
+  let seq = 0, inFlight = false, again = false, lastPad = "null";
+  async function post() {
+    if (inFlight) { again = true; return; }
+    inFlight = true;
+    const body = JSON.stringify({ seq: ++seq, keys: [...held], hold: hold, gamepad: gamepad() });
+    try {
+      const answer = await fetch("input", { method: "POST", body: body, keepalive: true,
+                                             headers: { "Content-Type": "application/json" } });
+      show(await answer.json(), answer.ok);
+    } catch (err) {
+      showDisconnected();
+    } finally {
+      inFlight = false;
+      if (again) { again = false; post(); }
+    }
+  }
+  setInterval(post, config.post_period_ms);
+  // A gamepad's change is sent at once (polled every frame), like a key's.
+  (function pollPad() {
+    const pad = JSON.stringify(gamepad());
+    if (pad !== lastPad) { lastPad = pad; post(); }
+    requestAnimationFrame(pollPad);
+  })();
+
+  // --- Read-outs. ---
+  const $ = (id) => document.getElementById(id);
+  function showDisconnected() {
+    $("connection").textContent = "no answer from the simulation";
+    $("connection").className = "bad";
+  }
+  function show(s, ok) {
+    if (!ok) { $("connection").textContent = `input refused: ${s.error}`; $("connection").className = "bad"; return; }
+    $("connection").textContent = "connected to the simulation";
+    $("connection").className = "good";
+    $("pedal-left").classList.toggle("on", s.pedal_left);
+    $("pedal-right").classList.toggle("on", s.pedal_right);
+    $("pedal-text").textContent = s.pedal ? "both held" : (s.pedal_left || s.pedal_right) ? "one held (both needed)" : "released";
+    if (s.gate === undefined) return;  // the Diagram has not published yet
+    const gate = $("gate");
+    gate.className = s.gate;
+    gate.textContent = s.gate === "engaged" ? `engaged${s.ramp < 1 ? ` (ramping in ${Math.round(100 * s.ramp)} %)` : ""}`
+      : s.gate === "latched" ? `stopped: ${s.fault}; release the pedals and press again`
+      : "idle: hold both pedals to move";
+    $("scaling").textContent = `translation α_t = ${s.alpha_t.toFixed(2)}, rotation α_r = ${s.alpha_r.toFixed(2)}`;
+    $("rcm").textContent = s.rcm_latched ? `fixed, ${s.rcm_distance_mm.toFixed(0)} mm behind the tip`
+      : `${s.rcm_distance_mm.toFixed(0)} mm behind the tip (slider); fixed at the first engage`;
+    $("rcm-error").textContent = s.rcm_latched ? `${s.rcm_error_mm.toFixed(4)} mm` : "– (RCM not fixed yet)";
+    $("jaw").textContent = `command ${Math.round(100 * s.gripper_opening)} % open, jaw ${Math.round(100 * s.jaw_opening)} %`;
+    $("time").textContent = `${s.t.toFixed(1)} s` + (s.realtime_rate ? `, ${s.realtime_rate.toFixed(2)}× real time` : "");
+  }
+  post();
+})();

@@ -1,0 +1,86 @@
+"""``uadt-drake sim --interactive``: the simulated system, driven from a web browser in real time.
+
+The Diagram is the usual one (``build_teleop_diagram``) with the browser console playing
+the Omega.7 and the pedals (``!BrowserHaptic``, ``!BrowserPedals``), plus the console's RCM
+slider and drawings. Drake's Meshcat serves the scene; ``ConsoleServer`` serves the page
+around it. The simulator runs at real time until ``duration``, Ctrl-C or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+from pydrake.common import FindResourceOrThrow
+from pydrake.geometry import Meshcat, MeshcatParams
+from pydrake.systems.analysis import Simulator
+
+from uadt_drake.console.channel import ConsoleChannel
+from uadt_drake.console.server import ConsoleServer
+from uadt_drake.scenario import Scenario, ScenarioError
+from uadt_drake.station import scene_pose
+from uadt_drake.teleop import build_teleop_diagram
+
+EXOSCOPE_VIEW, ROOM_VIEW = "Exoscope view", "Room view"
+STEP = 0.02  # the loop's chunk of simulated time between checks for a stop or a view button (s)
+
+
+def camera_poses(scenario: Scenario) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Camera position and target in W for each view. The exoscope looks down the
+    laryngoscope from just inside its entrance, beside the shaft, at the phantom."""
+    X_WL = scene_pose(scenario.directives, "entrance")
+    x, z = X_WL.rotation().matrix()[:, 0], X_WL.rotation().matrix()[:, 2]
+    p = X_WL.translation()
+    depth = scenario.safety.lumen_length + 0.02
+    exoscope = (p + 0.005 * x + 0.004 * z, p + depth * x)
+    room = (p + np.array([0.9, -0.9, 0.5]), p + 0.5 * depth * x)
+    return {EXOSCOPE_VIEW: exoscope, ROOM_VIEW: room}
+
+
+def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | None = None,
+                    duration: float | None = None, announce=print) -> float:
+    """Serves the console and simulates at real time; returns the simulated time reached.
+
+    ``announce(text)`` receives the console's URL once it is serving."""
+    if not scenario.uses_browser():
+        raise ScenarioError("--interactive needs a scenario whose haptic device or pedals are the browser "
+                            "console (!BrowserHaptic / !BrowserPedals), e.g. --scenario interactive")
+    duration = scenario.duration if duration is None else duration
+    meshcat = Meshcat(MeshcatParams(port=meshcat_port) if meshcat_port else MeshcatParams())
+    channel = ConsoleChannel()
+    teleop = build_teleop_diagram(scenario, meshcat=meshcat, log=False, console=channel)
+    views = camera_poses(scenario)
+    meshcat.SetCameraPose(*views[EXOSCOPE_VIEW])
+    for name in views:
+        meshcat.AddButton(name)
+    clicks = {name: 0 for name in views}
+
+    simulator = Simulator(teleop.diagram)
+    simulator.set_target_realtime_rate(1.0)
+    simulator.Initialize()
+    context = simulator.get_context()
+    server = ConsoleServer(channel, meshcat_port=meshcat.port(), port=port,
+                           meshcat_js=FindResourceOrThrow("drake/geometry/meshcat.js")).start()
+    stop = []
+    previous = {s: signal.signal(s, lambda *_: stop.append(True)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        announce(f"Console: {server.url}  (open it in a browser; Drake's plain Meshcat page is {meshcat.web_url()})")
+        window = [(time.monotonic(), context.get_time())]
+        while not stop and context.get_time() < duration:
+            simulator.AdvanceTo(min(context.get_time() + STEP, duration))
+            for name in views:
+                n = meshcat.GetButtonClicks(name)
+                if n != clicks[name]:
+                    clicks[name] = n
+                    meshcat.SetCameraPose(*views[name])
+            window.append((time.monotonic(), context.get_time()))
+            while window[-1][0] - window[0][0] > 1.0:
+                window.pop(0)
+            if len(window) > 1 and window[-1][0] > window[0][0]:
+                channel.update_status(realtime_rate=(window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0]))
+        return context.get_time()
+    finally:
+        server.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
