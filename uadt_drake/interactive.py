@@ -28,12 +28,12 @@ STEP = 0.02  # the loop's chunk of simulated time between checks for a stop or a
 
 def camera_poses(scenario: Scenario) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Camera position and target in W for each view. The exoscope looks down the
-    laryngoscope from just inside its entrance, beside the shaft, at the phantom."""
+    laryngoscope from outside its entrance, just above the shaft, at the phantom."""
     X_WL = scene_pose(scenario.directives, "entrance")
     x, z = X_WL.rotation().matrix()[:, 0], X_WL.rotation().matrix()[:, 2]
     p = X_WL.translation()
     depth = scenario.safety.lumen_length + 0.02
-    exoscope = (p + 0.005 * x + 0.004 * z, p + depth * x)
+    exoscope = (p - 0.05 * x + 0.008 * z, p + depth * x)
     room = (p + np.array([0.9, -0.9, 0.5]), p + 0.5 * depth * x)
     return {EXOSCOPE_VIEW: exoscope, ROOM_VIEW: room}
 

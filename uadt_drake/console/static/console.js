@@ -12,6 +12,7 @@
   // --- The 3D scene: Drake's viewer on Drake's Meshcat websocket. ---
   const viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
   window.consoleViewer = viewer;  // for the browser's developer tools
+  viewer.gui.open();  // Meshcat's controls hold the RCM slider and the view buttons
   viewer.set_property(["Background", "<object>"], "top_color", [0.95, 0.95, 1.0]);
   viewer.set_property(["Background", "<object>"], "bottom_color", [0.32, 0.32, 0.35]);
   viewer.set_property(["Lights", "SpotLight", "<object>"], "intensity", 30);

@@ -1,0 +1,207 @@
+"""The browser console end to end: `uadt-drake sim --interactive` in its own process, and
+Debian's Chromium (headless, driven by Playwright) doing what a person at the page does.
+The read-backs come from the running simulation (``GET /state``)."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+from playwright.sync_api import sync_playwright
+
+from uadt_drake.scenario import load_scenario
+from uadt_drake.teleop import view_rotation
+
+CHROMIUM = "/usr/bin/chromium"
+# Software WebGL through ANGLE's SwiftShader: with --disable-gpu every frame is read back
+# to the CPU and the page's main thread stays busy (measured: 2.9 s of tasks per 3 s).
+CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--no-first-run", "--disable-quic"]
+DEADLINE = 60.0  # s of wall clock for anything to happen (the machine may be loaded)
+
+R_WC = view_rotation(load_scenario("interactive")).matrix()
+RIGHT_W, UP_W = R_WC @ [0.0, -1.0, 0.0], R_WC @ [0.0, 0.0, 1.0]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    """The interactive simulation in its own process; yields the console's URL."""
+    process = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from uadt_drake.cli import main; sys.exit(main())",
+         "sim", "--interactive", "--duration", "600"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    url, lines = None, []
+    for line in process.stdout:
+        lines.append(line)
+        match = re.search(r"Console: (http://\S+)", line)
+        if match:
+            url = match.group(1)
+            break
+    assert url, "".join(lines)
+    yield process, url
+    if process.poll() is None:
+        process.kill()
+        process.wait()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install chromium (see README)"
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def state(url):
+    with urllib.request.urlopen(url + "state", timeout=10) as response:
+        return json.load(response)
+
+
+def wait_for(url, predicate, what):
+    """Polls the simulation's read-outs until ``predicate(state)``; returns that state."""
+    end = time.monotonic() + DEADLINE
+    while time.monotonic() < end:
+        s = state(url)
+        if s.get("t") is not None and predicate(s):
+            return s
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}; last read-outs: {s}")
+
+
+def open_console(browser, url, init_script=None):
+    page = browser.new_page(viewport={"width": 900, "height": 650})
+    if init_script:
+        page.add_init_script(init_script)
+    page.goto(url)
+    page.wait_for_selector("#connection.good", timeout=DEADLINE * 1000)
+    return page
+
+
+def press_hold(page):
+    box = page.locator("#hold").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+
+
+def set_rcm_slider(page, millimetres):
+    field = page.locator("li.cr.number", has_text="RCM from tip (mm)").locator("input")
+    field.fill(str(millimetres))
+    field.press("Enter")
+
+
+def test_the_page_shows_the_scene_the_rcm_drawings_and_the_read_outs(sim, browser):
+    _, url = sim
+    page = open_console(browser, url)
+    paths = [["drake", "visualizer", "panda"], ["drake", "visualizer", "laryngoscope"],
+             ["drake", "visualizer", "vocal_fold_phantom"], ["drake", "console", "rcm"],
+             ["drake", "console", "shaft"], ["drake", "console", "rcm_error"]]
+    page.wait_for_function("""paths => paths.every(p => {
+        const node = window.consoleViewer.scene_tree.find(p);
+        return node.object.children.length > 0 || Object.keys(node.children).length > 0; })""",
+                           arg=paths, timeout=DEADLINE * 1000)
+    page.wait_for_selector("text=translation α_t = 0.20", timeout=DEADLINE * 1000)
+    assert "RCM from tip (mm)" in page.locator(".dg.main").inner_text()
+    for view in ("Exoscope view", "Room view"):
+        assert view in page.locator(".dg.main").inner_text()
+    assert "idle" in page.locator("#gate").inner_text()
+    page.close()
+
+
+def test_hold_the_pedals_press_right_the_tip_goes_right_and_stops_on_release(sim, browser):
+    _, url = sim
+    page = open_console(browser, url)
+    # The paper's RViz step: place the RCM along the shaft before the first engage.
+    set_rcm_slider(page, 125)
+    wait_for(url, lambda s: s["rcm_distance_mm"] == pytest.approx(125), "the RCM slider at 125 mm")
+    before = wait_for(url, lambda s: s["gate"] == "idle", "an idle gate")
+
+    press_hold(page)
+    wait_for(url, lambda s: s["gate"] == "engaged" and s["pedal"], "the pedals to engage")
+    page.keyboard.down("ArrowRight")
+    moved = wait_for(url, lambda s: np.dot(np.subtract(s["p_WF"], before["p_WF"]), RIGHT_W) > 0.002,
+                     "the tip to move 2 mm right on the monitor")
+    d = np.subtract(moved["p_WF"], before["p_WF"])
+    assert abs(np.dot(d, UP_W)) < 0.3 * np.dot(d, RIGHT_W), d
+    assert moved["rcm_latched"] and moved["rcm_distance_mm"] == pytest.approx(125, abs=1.0)
+    assert moved["rcm_error_mm"] < 0.5
+    page.wait_for_selector("#gate.engaged", timeout=DEADLINE * 1000)
+
+    # Let go of the pedals with the key still down: the arm stops and stays.
+    page.mouse.up()
+    released = wait_for(url, lambda s: s["gate"] == "idle" and not s["pedal"], "the gate to go idle")
+    settled = wait_for(url, lambda s: s["t"] >= released["t"] + 0.1, "0.1 s after the release")
+    later = wait_for(url, lambda s: s["t"] >= settled["t"] + 0.5, "0.5 s more")
+    assert np.linalg.norm(np.subtract(later["p_WF"], settled["p_WF"])) < 5e-5
+    assert "ArrowRight" in later["keys"]
+    page.keyboard.up("ArrowRight")
+    page.close()
+
+
+def test_jaw_keys_open_and_close_the_forceps(sim, browser):
+    _, url = sim
+    page = open_console(browser, url)
+    page.keyboard.down("Period")
+    wait_for(url, lambda s: s["gripper_opening"] == 1.0 and s["jaw_opening"] > 0.9, "the jaw to open")
+    page.keyboard.up("Period")
+    page.keyboard.down("Comma")
+    wait_for(url, lambda s: s["gripper_opening"] == 0.0 and s["jaw_opening"] < 0.1, "the jaw to close")
+    page.keyboard.up("Comma")
+    page.close()
+
+
+# A gamepad as the browser presents one (the Gamepad API), set from the test.
+FAKE_GAMEPAD = """
+window.testPad = { index: 0, connected: true, id: "test pad", mapping: "standard",
+                   axes: [0, 0, 0, 0], buttons: Array.from({length: 17}, () => ({value: 0, pressed: false})) };
+navigator.getGamepads = () => [window.testPad];
+"""
+
+
+def test_a_gamepad_both_shoulder_buttons_and_the_left_stick_move_the_tip_up(sim, browser):
+    _, url = sim
+    page = open_console(browser, url, FAKE_GAMEPAD)
+    before = wait_for(url, lambda s: s["gate"] == "idle" and s["input_age_s"] is not None, "an idle gate")
+    page.evaluate("for (const i of [4, 5]) window.testPad.buttons[i] = {value: 1, pressed: true}")
+    wait_for(url, lambda s: s["gate"] == "engaged", "LB + RB to engage")
+    page.evaluate("window.testPad.axes[1] = -1")  # left stick pushed up
+    moved = wait_for(url, lambda s: np.dot(np.subtract(s["p_WF"], before["p_WF"]), UP_W) > 0.0015,
+                     "the tip to move up on the monitor")
+    d = np.subtract(moved["p_WF"], before["p_WF"])
+    assert abs(np.dot(d, RIGHT_W)) < 0.3 * np.dot(d, UP_W), d
+    page.evaluate("window.testPad.buttons[5] = {value: 0, pressed: false}")  # one shoulder let go
+    wait_for(url, lambda s: s["gate"] == "idle", "one released pedal to stop the motion")
+    page.evaluate("window.testPad.axes[1] = 0")
+    page.close()
+
+
+def test_a_page_closed_while_holding_stops_the_arm(sim, browser):
+    _, url = sim
+    page = open_console(browser, url)
+    wait_for(url, lambda s: s["gate"] == "idle", "an idle gate")
+    page.keyboard.down("KeyZ")
+    page.keyboard.down("KeyX")
+    wait_for(url, lambda s: s["gate"] == "engaged", "Z + X to engage")
+    page.keyboard.down("KeyU")
+    page.close()  # no release is ever sent: the page goes silent
+    stopped = wait_for(url, lambda s: s["gate"] != "engaged" and not s["pedal"], "the silent page to read as released")
+    later = wait_for(url, lambda s: s["t"] >= stopped["t"] + 0.6, "0.6 s later")
+    after = wait_for(url, lambda s: s["t"] >= later["t"] + 0.3, "0.3 s more")
+    assert np.linalg.norm(np.subtract(after["p_WF"], later["p_WF"])) < 5e-5
+
+
+def test_ctrl_c_stops_the_simulation_and_its_server(sim):
+    process, url = sim
+    process.send_signal(signal.SIGINT)
+    out, _ = process.communicate(timeout=DEADLINE)
+    assert process.returncode == 0, out
+    assert "stopped at" in out
+    with pytest.raises(OSError):
+        state(url)

@@ -1,0 +1,60 @@
+"""The console's channel: the page's input and the read-outs cross between processes."""
+
+import math
+import multiprocessing
+
+import pytest
+
+from uadt_drake.console.channel import STATUS_BYTES, ConsoleChannel
+from uadt_drake.console.protocol import ConsoleInputError
+
+
+def _post_from_another_process(channel, payload):
+    channel.submit(payload)
+
+
+def _status_in_another_process(channel, out):
+    out.put(channel.status())
+
+
+def test_input_posted_in_another_process_is_read_here():
+    channel = ConsoleChannel()
+    value, age, rejected = channel.latest()
+    assert age == math.inf and not value.hold and rejected == 0
+    payload = {"keys": ["ArrowRight", "KeyZ", "KeyQ"], "hold": True,
+               "gamepad": {"axes": [0.5, -0.25], "buttons": [0, 0, 0, 0, 1, 1, 0, 0.3]}}
+    child = multiprocessing.get_context("spawn").Process(target=_post_from_another_process, args=(channel, payload))
+    child.start()
+    child.join(30)
+    assert child.exitcode == 0
+    value, age, rejected = channel.latest()
+    assert value.keys == {"ArrowRight", "KeyZ"}  # KeyQ is not bound: dropped
+    assert value.hold and value.axes == (0.5, -0.25) and value.buttons[7] == 0.3
+    assert 0 <= age < 30 and rejected == 0
+
+
+def test_a_malformed_post_is_counted_and_changes_nothing():
+    channel = ConsoleChannel()
+    channel.submit({"keys": ["ArrowUp"], "hold": True})
+    before, _, _ = channel.latest()
+    with pytest.raises(ConsoleInputError):
+        channel.submit({"keys": ["ArrowUp"], "hold": "yes"})
+    after, _, rejected = channel.latest()
+    assert after == before and rejected == 1
+
+
+def test_read_outs_written_here_are_read_in_another_process():
+    channel = ConsoleChannel()
+    channel.update_status(gate="idle", t=1.5)
+    channel.update_status(t=2.0)
+    out = multiprocessing.get_context("spawn").Queue()
+    child = multiprocessing.get_context("spawn").Process(target=_status_in_another_process, args=(channel, out))
+    child.start()
+    assert out.get(timeout=30) == {"gate": "idle", "t": 2.0}
+    child.join(30)
+
+
+def test_read_outs_that_do_not_fit_are_refused():
+    channel = ConsoleChannel()
+    with pytest.raises(ValueError, match="bytes"):
+        channel.update_status(blob="x" * STATUS_BYTES)
