@@ -127,3 +127,27 @@ def test_the_diagram_follows_the_console_and_stops_when_the_pedals_are_let_go():
     rcm_error = teleop.controller.rcm_mapper.GetOutputPort("rcm_error").Eval(
         teleop.controller.rcm_mapper.GetMyContextFromRoot(context))[0]
     assert rcm_error < 5e-4
+
+
+def test_a_malformed_post_mid_motion_stops_the_arm_until_a_fresh_press():
+    channel = ConsoleChannel()
+    teleop = build_teleop_diagram(load_scenario("interactive"), log=False, console=channel)
+    simulator = Simulator(teleop.diagram)
+    simulator.Initialize()
+    gate = teleop.controller.pedal_gate
+    gate_context = gate.GetMyContextFromRoot(simulator.get_context())
+
+    def mode():
+        return gate.GetOutputPort("safety_state").Eval(gate_context)[0]
+
+    _drive(simulator, channel, {"keys": [], "hold": False}, 0.1)
+    _drive(simulator, channel, {"keys": ["ArrowUp"], "hold": True}, 0.5)
+    assert mode() == 1.0  # engaged
+    with pytest.raises(ValueError):
+        channel.submit({"keys": ["ArrowUp"], "hold": True, "gamepad": {"axes": [9.0]}})
+    _drive(simulator, channel, {"keys": ["ArrowUp"], "hold": True}, 0.6)
+    assert mode() == 2.0  # latched: the pedals still held do not restart it
+    np.testing.assert_allclose(gate.GetOutputPort("V_in_gated").Eval(gate_context), 0)
+    _drive(simulator, channel, {"keys": [], "hold": False}, 0.7)
+    _drive(simulator, channel, {"keys": ["ArrowUp"], "hold": True}, 0.8)
+    assert mode() == 1.0
