@@ -197,6 +197,17 @@ def test_a_page_closed_while_holding_stops_the_arm(sim, browser):
     assert np.linalg.norm(np.subtract(after["p_WF"], later["p_WF"])) < 5e-5
 
 
+def test_a_second_page_waits_until_the_first_is_closed(sim, browser):
+    _, url = sim
+    first = open_console(browser, url)
+    second = browser.new_page(viewport={"width": 900, "height": 650})
+    second.goto(url)
+    second.wait_for_selector("#connection.bad >> text=another console page", timeout=DEADLINE * 1000)
+    first.close()
+    second.wait_for_selector("#connection.good", timeout=DEADLINE * 1000)
+    second.close()
+
+
 def test_ctrl_c_stops_the_simulation_and_its_server(sim):
     process, url = sim
     process.send_signal(signal.SIGINT)

@@ -6,7 +6,7 @@ import multiprocessing
 import pytest
 
 from uadt_drake.console.channel import STATUS_BYTES, ConsoleChannel
-from uadt_drake.console.protocol import ConsoleInputError
+from uadt_drake.console.protocol import ConsoleBusyError, ConsoleInputError
 
 
 def _post_from_another_process(channel, payload):
@@ -58,3 +58,20 @@ def test_read_outs_that_do_not_fit_are_refused():
     channel = ConsoleChannel()
     with pytest.raises(ValueError, match="bytes"):
         channel.update_status(blob="x" * STATUS_BYTES)
+
+
+def test_one_page_is_in_control_at_a_time():
+    channel = ConsoleChannel()
+    channel.submit({"page": "first", "keys": [], "hold": True})
+    with pytest.raises(ConsoleBusyError, match="another console page"):
+        channel.submit({"page": "second", "keys": ["ArrowUp"], "hold": False})
+    value, _, rejected = channel.latest()
+    assert value.hold and not value.keys and rejected == 0  # refused, not malformed
+    channel.submit({"page": "first", "keys": [], "hold": False})
+
+
+def test_a_silent_page_hands_over_control():
+    channel = ConsoleChannel(owner_timeout=0.0)  # silent at once
+    channel.submit({"page": "first", "keys": [], "hold": True})
+    channel.submit({"page": "second", "keys": ["ArrowUp"], "hold": False})
+    assert channel.latest()[0].keys == {"ArrowUp"}

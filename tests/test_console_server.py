@@ -77,6 +77,15 @@ def test_a_bad_post_is_refused_with_its_reason_and_moves_nothing(served, body, m
     assert after == before and not after.hold and rejected_after == rejected + 1
 
 
+def test_a_second_page_is_refused_while_the_first_is_in_control():
+    channel = ConsoleChannel()
+    with ConsoleServer(channel, meshcat_port=7000, meshcat_js=FindResourceOrThrow("drake/geometry/meshcat.js")) as server:
+        request(server, "POST", "/input", json.dumps({"page": "a", "keys": [], "hold": True}))
+        status, _, answer = request(server, "POST", "/input", json.dumps({"page": "b", "keys": [], "hold": False}))
+        assert status == 409 and "another console page" in json.loads(answer)["error"]
+        assert channel.latest()[0].hold
+
+
 def test_an_oversized_post_is_refused_unread(served):
     server, _ = served
     status, _, answer = request(server, "POST", "/input", b"x" * (MAX_POST_BYTES + 1))

@@ -15,22 +15,29 @@ import math
 import multiprocessing
 import time
 
-from uadt_drake.console.protocol import KEY_BINDINGS, ConsoleInput, ConsoleInputError, parse_console_input
+import hashlib
+
+from uadt_drake.console.protocol import (KEY_BINDINGS, ConsoleBusyError, ConsoleInput, ConsoleInputError, page_of,
+                                         parse_console_input)
 
 _CODES = tuple(KEY_BINDINGS)
 _N_AXES, _N_BUTTONS = 16, 32
-# Input layout: stamp, rejected, hold, key bits, n axes, axes..., n buttons, buttons...
-_AXES_AT = 5
+# Input layout: stamp, rejected, hold, key bits, page, n axes, axes..., n buttons, buttons...
+_PAGE_AT = 4
+_AXES_AT = 6
 _BUTTONS_AT = _AXES_AT + _N_AXES + 1
 _INPUT_SIZE = _BUTTONS_AT + _N_BUTTONS
 STATUS_BYTES = 16384
+OWNER_TIMEOUT = 1.0
+"""A page keeps control of the simulation until it has been silent this long (s)."""
 
 
 class ConsoleChannel:
     """Shared input and read-outs; pass it to the server's process (it pickles with it)."""
 
-    def __init__(self, context=None):
+    def __init__(self, context=None, *, owner_timeout: float = OWNER_TIMEOUT):
         ctx = context or multiprocessing.get_context("spawn")
+        self._owner_timeout = float(owner_timeout)
         self._input = ctx.Array("d", _INPUT_SIZE)
         self._input[0] = -math.inf
         self._status = ctx.Array("c", STATUS_BYTES)
@@ -38,7 +45,8 @@ class ConsoleChannel:
         self._local_status: dict = {}
 
     def __getstate__(self):
-        return {"_input": self._input, "_status": self._status, "_status_length": self._status_length}
+        return {"_input": self._input, "_status": self._status, "_status_length": self._status_length,
+                "_owner_timeout": self._owner_timeout}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
@@ -47,17 +55,25 @@ class ConsoleChannel:
     # The page's input (the server writes, the Diagram reads). ------------------------
     def submit(self, payload) -> ConsoleInput:
         """Takes one post; a malformed one is counted, changes nothing, and raises
-        ConsoleInputError. Keys that are not bound are dropped."""
+        ConsoleInputError. Keys that are not bound are dropped. One page is in control at a
+        time: a post from another page, while the one in control has posted within
+        ``owner_timeout`` s, changes nothing and raises ConsoleBusyError."""
         try:
             value = parse_console_input(payload)
         except ConsoleInputError:
             with self._input.get_lock():
                 self._input[1] += 1
             raise
+        page = float(int.from_bytes(hashlib.sha1(page_of(payload).encode()).digest()[:6], "big"))
         bits = sum(1 << i for i, code in enumerate(_CODES) if code in value.keys)
         axes, buttons = value.axes[:_N_AXES], value.buttons[:_N_BUTTONS]
         with self._input.get_lock():
-            self._input[0] = time.monotonic()
+            now = time.monotonic()
+            if self._input[_PAGE_AT] != page and now - self._input[0] < self._owner_timeout:
+                raise ConsoleBusyError("another console page is in control of the simulation; close it, "
+                                       f"or wait until it has been silent for {self._owner_timeout:g} s")
+            self._input[0] = now
+            self._input[_PAGE_AT] = page
             self._input[2] = 1.0 if value.hold else 0.0
             self._input[3] = float(bits)
             self._input[_AXES_AT - 1] = len(axes)

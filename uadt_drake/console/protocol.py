@@ -49,6 +49,10 @@ class ConsoleInputError(ValueError):
     """A post from the console is malformed; the message names the field."""
 
 
+class ConsoleBusyError(RuntimeError):
+    """Another console page is in control."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ConsoleInput:
     """What the console holds: key codes, the on-screen hold control, the gamepad."""
@@ -95,13 +99,15 @@ class ConsoleInput:
 
 
 def parse_console_input(payload) -> ConsoleInput:
-    """Checks a decoded JSON post: ``{"keys": [code, ...], "hold": bool, "gamepad": null |
-    {"axes": [-1..1, ...], "buttons": [0..1, ...]}}``. Raises ConsoleInputError."""
+    """Checks a decoded JSON post: ``{"page": id, "seq": n, "keys": [code, ...], "hold": bool,
+    "gamepad": null | {"axes": [-1..1, ...], "buttons": [0..1, ...]}}``. Raises
+    ConsoleInputError. (``page`` names the page that posts, see ``page_of``.)"""
     if not isinstance(payload, dict):
         raise ConsoleInputError("console input must be a JSON object")
-    unknown = set(payload) - {"keys", "hold", "gamepad", "seq"}
+    unknown = set(payload) - {"keys", "hold", "gamepad", "seq", "page"}
     if unknown:
         raise ConsoleInputError(f"console input has unknown field(s) {sorted(unknown)}")
+    page_of(payload)
     keys = payload.get("keys", [])
     if not isinstance(keys, list) or len(keys) > _MAX_KEYS or not all(
             isinstance(k, str) and 0 < len(k) <= _MAX_KEY_LENGTH for k in keys):
@@ -117,6 +123,14 @@ def parse_console_input(payload) -> ConsoleInput:
         axes = _numbers(gamepad.get("axes", []), "gamepad.axes", -1.0, 1.0, _MAX_AXES)
         buttons = _numbers(gamepad.get("buttons", []), "gamepad.buttons", 0.0, 1.0, _MAX_BUTTONS)
     return ConsoleInput(frozenset(keys), hold, axes, buttons)
+
+
+def page_of(payload: dict) -> str:
+    """The id of the page that posted (empty if it gave none); raises ConsoleInputError."""
+    page = payload.get("page", "")
+    if not isinstance(page, str) or len(page) > 64:
+        raise ConsoleInputError("console input field 'page' must be a string of at most 64 characters")
+    return page
 
 
 def _numbers(values, field, lo, hi, most) -> tuple:

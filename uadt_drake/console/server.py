@@ -23,7 +23,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 
 from uadt_drake.console.channel import ConsoleChannel
-from uadt_drake.console.protocol import ACTION_HELP, GAMEPAD_HELP, KEY_BINDINGS, ConsoleInputError
+from uadt_drake.console.protocol import ACTION_HELP, GAMEPAD_HELP, KEY_BINDINGS, ConsoleBusyError, ConsoleInputError
 
 POST_PERIOD_MS = 50
 MAX_POST_BYTES = 4096
@@ -160,6 +160,9 @@ def _make_handler(channel: ConsoleChannel, files: dict):
             except ConsoleInputError as exc:
                 message = f"console input is not JSON ({payload})" if isinstance(payload, Exception) else str(exc)
                 self._json(HTTPStatus.BAD_REQUEST, {"error": message})
+                return
+            except ConsoleBusyError as exc:
+                self._json(HTTPStatus.CONFLICT, {"error": str(exc)})
                 return
             self._json(HTTPStatus.OK, readouts(channel))
 

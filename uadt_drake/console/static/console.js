@@ -107,11 +107,13 @@
   }
 
   // --- The channel: one post in flight, the newest state next. ---
+  // One page is in control at a time; this page's id tells the server which one posts.
+  const pageId = `${Date.now().toString(36)}-${Math.random().toString(36).slice(2)}`;
   let seq = 0, inFlight = false, again = false, lastPad = "null";
   async function post() {
     if (inFlight) { again = true; return; }
     inFlight = true;
-    const body = JSON.stringify({ seq: ++seq, keys: [...held], hold: hold, gamepad: gamepad() });
+    const body = JSON.stringify({ page: pageId, seq: ++seq, keys: [...held], hold: hold, gamepad: gamepad() });
     try {
       const answer = await fetch("input", { method: "POST", body: body, keepalive: true,
                                              headers: { "Content-Type": "application/json" } });
