@@ -2,28 +2,16 @@
 Debian's Chromium (headless, driven by Playwright) doing what a person at the page does.
 The read-backs come from the running simulation (``GET /state``)."""
 
-import json
-import os
-import re
 import signal
-import subprocess
-import sys
 import time
-import urllib.request
 
 import numpy as np
 import pytest
-from playwright.sync_api import sync_playwright
 
+from uadt_drake.console.browser import headless_chromium, interactive_simulation, read_state
 from uadt_drake.scenario import load_scenario
 from uadt_drake.teleop import view_rotation
 
-CHROMIUM = "/usr/bin/chromium"
-# Software WebGL through ANGLE's SwiftShader: with --disable-gpu every frame is read back
-# to the CPU and the page's main thread stays busy (measured: 2.9 s of tasks per 3 s).
-CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--no-first-run", "--disable-quic"]
 DEADLINE = 60.0  # s of wall clock for anything to happen (the machine may be loaded)
 
 R_WC = view_rotation(load_scenario("interactive")).matrix()
@@ -32,37 +20,19 @@ RIGHT_W, UP_W = R_WC @ [0.0, -1.0, 0.0], R_WC @ [0.0, 0.0, 1.0]
 
 @pytest.fixture(scope="module")
 def sim():
-    """The interactive simulation in its own process; yields the console's URL."""
-    process = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from uadt_drake.cli import main; sys.exit(main())",
-         "sim", "--interactive", "--duration", "600"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    url, lines = None, []
-    for line in process.stdout:
-        lines.append(line)
-        match = re.search(r"Console: (http://\S+)", line)
-        if match:
-            url = match.group(1)
-            break
-    assert url, "".join(lines)
-    yield process, url
-    if process.poll() is None:
-        process.kill()
-        process.wait()
+    """The interactive simulation in its own process: (process, the console's URL)."""
+    with interactive_simulation("--duration", "600") as running:
+        yield running
 
 
 @pytest.fixture(scope="module")
 def browser():
-    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install chromium (see README)"
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    with headless_chromium() as b:
         yield b
-        b.close()
 
 
 def state(url):
-    with urllib.request.urlopen(url + "state", timeout=10) as response:
-        return json.load(response)
+    return read_state(url)
 
 
 def wait_for(url, predicate, what):

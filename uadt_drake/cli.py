@@ -5,6 +5,7 @@
     uadt-drake sim --interactive [--scenario NAME_OR_FILE] [--port N] [--duration S]
     uadt-drake diagram
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
+    uadt-drake bench --console [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
@@ -79,9 +80,10 @@ def _sim_interactive(args) -> int:
     if not 0 <= args.port <= 65535:
         raise ScenarioError(f"--port must be in [0, 65535], got {args.port}")
     scenario = load_scenario(args.scenario or "interactive")
-    reached = run_interactive(scenario, port=args.port, duration=args.duration,
-                              announce=lambda text: print(text, flush=True))
-    print(f"stopped at {reached:.2f} s of simulated time", flush=True)
+    reached, wall = run_interactive(scenario, port=args.port, duration=args.duration,
+                                    announce=lambda text: print(text, flush=True))
+    print(f"stopped at {reached:.2f} s of simulated time after {wall:.2f} s "
+          f"({reached / wall if wall > 0 else float('nan'):.2f}x real time)", flush=True)
     return 0
 
 
@@ -96,7 +98,16 @@ def _diagram(args) -> int:
 def _bench(args) -> int:
     from uadt_drake.bench import run_benchmark, write_json
 
-    results = run_benchmark(args.scenario, args.duration)
+    if args.console:
+        from uadt_drake.console.bench import run_console_benchmark
+
+        try:
+            results = run_console_benchmark(20.0 if args.duration is None else args.duration)
+        except RuntimeError as e:
+            print(f"uadt-drake bench --console: {e}", file=sys.stderr)
+            return 2
+    else:
+        results = run_benchmark(args.scenario, args.duration)
     for key, value in results.items():
         print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
     if args.json:
@@ -256,6 +267,9 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--scenario", default="default")
     bench.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
     bench.add_argument("--json", help="also write the figures to this JSON file")
+    bench.add_argument("--console", action="store_true",
+                       help="instead: the browser console under headless Chromium (post round trip, input age, "
+                            "real-time rate); needs Playwright and Chromium")
     bench.set_defaults(func=_bench)
     return parser
 

@@ -39,8 +39,9 @@ def camera_poses(scenario: Scenario) -> dict[str, tuple[np.ndarray, np.ndarray]]
 
 
 def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | None = None,
-                    duration: float | None = None, announce=print) -> float:
-    """Serves the console and simulates at real time; returns the simulated time reached.
+                    duration: float | None = None, announce=print) -> tuple[float, float]:
+    """Serves the console and simulates at real time; returns (simulated time reached, wall
+    time it took, s).
 
     ``announce(text)`` receives the console's URL once it is serving."""
     if not scenario.uses_browser():
@@ -66,7 +67,8 @@ def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | No
     previous = {s: signal.signal(s, lambda *_: stop.append(True)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         announce(f"Console: {server.url}  (open it in a browser; Drake's plain Meshcat page is {meshcat.web_url()})")
-        window = [(time.monotonic(), context.get_time())]
+        start = time.monotonic()
+        window = [(start, context.get_time())]
         while not stop and context.get_time() < duration:
             simulator.AdvanceTo(min(context.get_time() + STEP, duration))
             for name in views:
@@ -79,7 +81,7 @@ def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | No
                 window.pop(0)
             if len(window) > 1 and window[-1][0] > window[0][0]:
                 channel.update_status(realtime_rate=(window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0]))
-        return context.get_time()
+        return context.get_time(), time.monotonic() - start
     finally:
         server.close()
         for s, handler in previous.items():

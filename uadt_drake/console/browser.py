@@ -1,0 +1,67 @@
+"""Driving the console from a real browser: the interactive simulation in a process of its
+own and Debian's Chromium, headless, through Playwright (``pip install playwright``, with
+``apt-get install chromium``). Used by the console's benchmark and its end-to-end test."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import subprocess
+import sys
+import urllib.request
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--no-first-run", "--disable-quic"]
+"""Software WebGL through ANGLE's SwiftShader. With --disable-gpu instead, every frame is read
+back to the CPU and the page's main thread stays busy (measured: 2.9 s of tasks per 3 s),
+so its posts go out late. The network flags keep Chromium off the closed internet."""
+
+
+@contextlib.contextmanager
+def interactive_simulation(*args: str):
+    """Runs ``uadt-drake sim --interactive ARGS...`` in its own process; yields (process, URL)."""
+    process = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from uadt_drake.cli import main; sys.exit(main())",
+         "sim", "--interactive", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        lines = []
+        for line in process.stdout:
+            lines.append(line)
+            match = re.search(r"Console: (http://\S+)", line)
+            if match:
+                break
+        else:
+            raise RuntimeError("the interactive simulation did not start:\n" + "".join(lines))
+        yield process, match.group(1)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+@contextlib.contextmanager
+def headless_chromium():
+    """A Playwright Browser on Debian's Chromium."""
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as exc:
+        raise RuntimeError("driving the console needs Playwright: python3 -m pip install playwright") from exc
+    if not os.path.exists(CHROMIUM):
+        raise RuntimeError(f"driving the console needs Chromium at {CHROMIUM}: apt-get install chromium")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+def read_state(url: str) -> dict:
+    """The running simulation's read-outs (``GET /state``)."""
+    with urllib.request.urlopen(url + "state", timeout=10) as response:
+        return json.load(response)
