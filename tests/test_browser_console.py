@@ -3,12 +3,11 @@ Debian's Chromium (headless, driven by Playwright) doing what a person at the pa
 The read-backs come from the running simulation (``GET /state``)."""
 
 import signal
-import time
 
 import numpy as np
 import pytest
 
-from uadt_drake.console.browser import headless_chromium, interactive_simulation, read_state
+from uadt_drake.console.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
 from uadt_drake.scenario import load_scenario
 from uadt_drake.teleop import view_rotation
 
@@ -36,14 +35,7 @@ def state(url):
 
 
 def wait_for(url, predicate, what):
-    """Polls the simulation's read-outs until ``predicate(state)``; returns that state."""
-    end = time.monotonic() + DEADLINE
-    while time.monotonic() < end:
-        s = state(url)
-        if s.get("t") is not None and predicate(s):
-            return s
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}; last read-outs: {s}")
+    return wait_for_state(url, predicate, what, DEADLINE)
 
 
 def open_console(browser, url, init_script=None):

@@ -103,7 +103,7 @@ def _bench(args) -> int:
 
         try:
             results = run_console_benchmark(20.0 if args.duration is None else args.duration)
-        except RuntimeError as e:
+        except (RuntimeError, TimeoutError) as e:
             print(f"uadt-drake bench --console: {e}", file=sys.stderr)
             return 2
     else:

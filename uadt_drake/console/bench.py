@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from uadt_drake.console.browser import headless_chromium, interactive_simulation, read_state
+from uadt_drake.console.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
 
 POST_TIMER = """
 window.postTimes = [];
@@ -32,16 +32,6 @@ window.fetch = async (resource, options) => {
 """
 
 
-def _wait(url, predicate, what, deadline=60.0):
-    end = time.monotonic() + deadline
-    while time.monotonic() < end:
-        s = read_state(url)
-        if s.get("t") is not None and predicate(s):
-            return s
-        time.sleep(0.05)
-    raise RuntimeError(f"the console benchmark timed out waiting for {what}")
-
-
 def run_console_benchmark(duration: float = 20.0) -> dict:
     if not duration > 0:
         raise ValueError(f"--duration must be > 0 s, got {duration}")
@@ -51,11 +41,11 @@ def run_console_benchmark(duration: float = 20.0) -> dict:
         page.add_init_script(POST_TIMER)
         page.goto(url)
         page.wait_for_selector("#connection.good", timeout=60_000)
-        _wait(url, lambda s: s["gate"] == "idle", "an idle gate")
+        wait_for_state(url, lambda s: s["gate"] == "idle", "an idle gate")
         box = page.locator("#hold").bounding_box()
         page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
         page.mouse.down()
-        _wait(url, lambda s: s["gate"] == "engaged", "the pedals to engage")
+        wait_for_state(url, lambda s: s["gate"] == "engaged", "the pedals to engage")
         samples, key, switch_at = [], None, 0.0
         start = time.monotonic()
         while (now := time.monotonic()) < start + duration:

@@ -10,6 +10,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 import urllib.request
 
 CHROMIUM = "/usr/bin/chromium"
@@ -65,3 +66,16 @@ def read_state(url: str) -> dict:
     """The running simulation's read-outs (``GET /state``)."""
     with urllib.request.urlopen(url + "state", timeout=10) as response:
         return json.load(response)
+
+
+def wait_for_state(url: str, predicate, what: str, deadline: float = 60.0) -> dict:
+    """Polls the read-outs until ``predicate(read-outs)`` holds; returns them. Raises
+    TimeoutError naming ``what`` after ``deadline`` s of wall clock."""
+    end = time.monotonic() + deadline
+    s = {}
+    while time.monotonic() < end:
+        s = read_state(url)
+        if s.get("t") is not None and predicate(s):
+            return s
+        time.sleep(0.02)
+    raise TimeoutError(f"timed out waiting for {what}; last read-outs: {s}")
