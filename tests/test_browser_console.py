@@ -74,6 +74,12 @@ def test_the_page_shows_the_scene_the_rcm_drawings_and_the_read_outs(sim, browse
     for view in ("Exoscope view", "Room view"):
         assert view in page.locator(".dg.main").inner_text()
     assert "idle" in page.locator("#gate").inner_text()
+    camera = "() => window.consoleViewer.camera.getWorldPosition(new window.consoleViewer.camera.position.constructor())" \
+             ".toArray()"
+    exoscope = page.evaluate(camera)
+    page.locator(".dg.main li.function", has_text="Room view").click()
+    page.wait_for_function(f"e => ({camera})().some((x, i) => Math.abs(x - e[i]) > 0.1)", arg=exoscope,
+                           timeout=DEADLINE * 1000)
     page.close()
 
 

@@ -151,3 +151,16 @@ def test_a_malformed_post_mid_motion_stops_the_arm_until_a_fresh_press():
     _drive(simulator, channel, {"keys": [], "hold": False}, 0.7)
     _drive(simulator, channel, {"keys": ["ArrowUp"], "hold": True}, 0.8)
     assert mode() == 1.0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--scenario", "default"], "!BrowserHaptic"),
+    (["--haptic", "x.csv"], "drop --haptic"),
+    (["--duration", "0"], "--duration"),
+    (["--port", "70000"], "--port"),
+])
+def test_sim_interactive_refuses_what_it_cannot_run(argv, message, capsys):
+    from uadt_drake.cli import main
+
+    assert main(["sim", "--interactive", *argv]) == 2
+    assert message in capsys.readouterr().err

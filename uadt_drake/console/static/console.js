@@ -95,7 +95,7 @@
   holdButton.addEventListener("contextmenu", (e) => e.preventDefault());
 
   function gamepad() {
-    if (!navigator.getGamepads) return null;
+    if (!navigator.getGamepads || document.hidden) return null;  // a hidden page holds nothing
     for (const pad of navigator.getGamepads()) {
       if (pad && pad.connected) {
         const clamp = (x, lo) => Math.min(Math.max(Math.round(x * 100) / 100, lo), 1);
