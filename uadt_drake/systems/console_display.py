@@ -16,7 +16,12 @@ from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, LATCHED
 
 RCM_SLIDER = "RCM from tip (mm)"
 SHAFT_LENGTH = 0.22  # drawn from the tip back along the shaft (m)
-_LATCHED_COLOR, _PROSPECTIVE_COLOR = Rgba(0.9, 0.1, 0.1, 1.0), Rgba(1.0, 0.8, 0.0, 0.8)
+ERROR_MAGNIFICATION = 100.0
+"""The RCM error segment is drawn this many times its length (a tenth of a millimetre is
+invisible at the scene's scale)."""
+# The RCM point's colour: where it would latch, then by its error (the paper's 0.1 / 0.5 mm).
+_PROSPECTIVE_COLOR = Rgba(0.3, 0.7, 1.0, 0.7)
+_ERROR_COLORS = ((1e-4, Rgba(0.1, 0.8, 0.2, 1.0)), (5e-4, Rgba(1.0, 0.7, 0.0, 1.0)), (math.inf, Rgba(0.9, 0.1, 0.1, 1.0)))
 
 
 class RcmDistanceSlider(LeafSystem):
@@ -64,9 +69,10 @@ class ConsoleDisplay(LeafSystem):
         - jaw
 
     Every ``period`` s it draws, under ``/console``: the shaft line from the tip back along
-    the shaft; the RCM point (yellow where it *would* latch, from the tip and the slider;
-    red once latched); and the RCM error, the segment from the nominal RCM to the shaft.
-    When the RCM latches it removes the slider. The read-outs go to the console's ``channel``.
+    the shaft; the RCM point (light blue where it *would* latch, from the tip and the slider;
+    once latched green, amber or red for an error under 0.1 mm, under 0.5 mm, or more); and
+    the RCM error, the segment from the nominal RCM towards the shaft, drawn
+    ``ERROR_MAGNIFICATION`` times its length. When the RCM latches it removes the slider. The read-outs go to the console's ``channel``.
     """
 
     def __init__(self, meshcat: Meshcat, channel: ConsoleChannel, *, alpha_t: float, alpha_r: float,
@@ -83,7 +89,7 @@ class ConsoleDisplay(LeafSystem):
         self._pedal = self.DeclareVectorInputPort("pedal", 1)
         self._gripper = self.DeclareVectorInputPort("gripper_opening", 1)
         self._jaw = self.DeclareVectorInputPort("jaw", 1)
-        self._drawn_latched = None
+        self._drawn_color = None
         meshcat.SetLine("console/shaft", np.array([[0.0, -SHAFT_LENGTH], [0.0, 0.0], [0.0, 0.0]]),
                         line_width=2.0, rgba=Rgba(0.1, 0.6, 1.0, 1.0))
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
@@ -100,15 +106,16 @@ class ConsoleDisplay(LeafSystem):
         mode, ramp, fault, rejected = self._safety.Eval(context)
 
         m = self._meshcat
-        if latched != self._drawn_latched:
-            m.SetObject("console/rcm", Sphere(0.0025), _LATCHED_COLOR if latched else _PROSPECTIVE_COLOR)
-            if latched and RCM_SLIDER in m.GetSliderNames():
-                m.DeleteSlider(RCM_SLIDER)
-            self._drawn_latched = latched
+        color = next(c for bound, c in _ERROR_COLORS if rcm_error < bound) if latched else _PROSPECTIVE_COLOR
+        if color is not self._drawn_color:
+            m.SetObject("console/rcm", Sphere(0.0025), color)
+            self._drawn_color = color
+        if latched and RCM_SLIDER in m.GetSliderNames():
+            m.DeleteSlider(RCM_SLIDER)
         m.SetTransform("console/rcm", RigidTransform(p_W_rcm))
         m.SetTransform("console/shaft", X_WF)
-        m.SetLine("console/rcm_error", np.column_stack([p_W_rcm, on_shaft]), line_width=4.0,
-                  rgba=Rgba(1.0, 0.2, 0.8, 1.0))
+        m.SetLine("console/rcm_error", np.column_stack([p_W_rcm, p_W_rcm + ERROR_MAGNIFICATION * (on_shaft - p_W_rcm)]),
+                  line_width=4.0, rgba=Rgba(1.0, 0.2, 0.8, 1.0))
 
         state = "engaged" if mode == ENGAGED else "latched" if mode == LATCHED else "idle"
         self._channel.update_status(
