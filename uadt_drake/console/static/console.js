@@ -60,7 +60,7 @@
   }
   const padTable = document.getElementById("gamepad");
   for (const [control, help] of Object.entries(config.gamepad)) {
-    padTable.insertRow().innerHTML = `<td>🎮 ${control}</td><td>${help}</td>`;
+    padTable.insertRow().innerHTML = `<td>gamepad ${control}</td><td>${help}</td>`;
   }
 
   // --- What is held. ---
@@ -155,7 +155,7 @@
     $("scaling").textContent = `translation α_t = ${s.alpha_t.toFixed(2)}, rotation α_r = ${s.alpha_r.toFixed(2)}`;
     $("rcm").textContent = s.rcm_latched ? `fixed, ${s.rcm_distance_mm.toFixed(0)} mm behind the tip`
       : `${s.rcm_distance_mm.toFixed(0)} mm behind the tip (slider); fixed at the first engage`;
-    $("rcm-error").textContent = s.rcm_latched ? `${s.rcm_error_mm.toFixed(4)} mm` : "– (RCM not fixed yet)";
+    $("rcm-error").textContent = s.rcm_latched ? `${(1000 * s.rcm_error_mm).toFixed(2)} µm` : "– (RCM not fixed yet)";
     $("jaw").textContent = `command ${Math.round(100 * s.gripper_opening)} % open, jaw ${Math.round(100 * s.jaw_opening)} %`;
     $("time").textContent = `${s.t.toFixed(1)} s` + (s.realtime_rate ? `, ${s.realtime_rate.toFixed(2)}× real time` : "");
   }
