@@ -42,7 +42,7 @@ def open_console(browser, url, init_script=None):
     page = browser.new_page(viewport={"width": 900, "height": 650})
     if init_script:
         page.add_init_script(init_script)
-    page.goto(url)
+    page.goto(url + "?fps=15")  # software rendering: leave the 2-core machine time for the rest
     page.wait_for_selector("#connection.good", timeout=DEADLINE * 1000)
     return page
 
@@ -158,11 +158,30 @@ def test_a_page_closed_while_holding_stops_the_arm(sim, browser):
     page.keyboard.down("KeyX")
     wait_for(url, lambda s: s["gate"] == "engaged", "Z + X to engage")
     page.keyboard.down("KeyU")
-    page.close()  # no release is ever sent: the page goes silent
-    stopped = wait_for(url, lambda s: s["gate"] != "engaged" and not s["pedal"], "the silent page to read as released")
-    later = wait_for(url, lambda s: s["t"] >= stopped["t"] + 0.6, "0.6 s later")
-    after = wait_for(url, lambda s: s["t"] >= later["t"] + 0.3, "0.3 s more")
+    page.close()  # the keys are never let go; the page says "nothing held" as it goes
+    stopped = wait_for(url, lambda s: s["gate"] != "engaged" and not s["pedal"], "the closed page to read as released")
+    assert stopped["input_age_s"] < 0.75  # by the page's last word, not by the silence watchdog
+    later = wait_for(url, lambda s: s["t"] >= stopped["t"] + 0.1, "0.1 s later")
+    after = wait_for(url, lambda s: s["t"] >= later["t"] + 0.5, "0.5 s more")
     assert np.linalg.norm(np.subtract(after["p_WF"], later["p_WF"])) < 5e-5
+
+
+def test_a_page_that_loses_its_connection_while_holding_stops_the_arm(sim, browser):
+    _, url = sim
+    page = open_console(browser, url)
+    wait_for(url, lambda s: s["gate"] == "idle" and s["input_age_s"] < 0.5, "an idle gate")
+    press_hold(page)
+    wait_for(url, lambda s: s["gate"] == "engaged", "the pedals to engage")
+    page.keyboard.down("KeyI")
+    page.context.set_offline(True)  # the page keeps holding, but nothing reaches the simulation
+    stopped = wait_for(url, lambda s: s["gate"] != "engaged" and not s["pedal"], "the silence to read as released")
+    assert stopped["input_age_s"] >= 0.75
+    later = wait_for(url, lambda s: s["t"] >= stopped["t"] + 0.1, "0.1 s later")
+    after = wait_for(url, lambda s: s["t"] >= later["t"] + 0.5, "0.5 s more")
+    assert np.linalg.norm(np.subtract(after["p_WF"], later["p_WF"])) < 5e-5
+    page.context.set_offline(False)
+    page.mouse.up()
+    page.close()
 
 
 def test_a_second_page_waits_until_the_first_is_closed(sim, browser):

@@ -75,3 +75,12 @@ def test_a_silent_page_hands_over_control():
     channel.submit({"page": "first", "keys": [], "hold": True})
     channel.submit({"page": "second", "keys": ["ArrowUp"], "hold": False})
     assert channel.latest()[0].keys == {"ArrowUp"}
+
+
+def test_a_post_overtaken_by_a_later_one_of_the_same_page_is_dropped():
+    channel = ConsoleChannel()
+    channel.submit({"page": "p", "seq": 2, "keys": [], "hold": False})
+    channel.submit({"page": "p", "seq": 1, "keys": [], "hold": True})  # sent earlier, arrived later
+    assert not channel.latest()[0].hold
+    channel.submit({"page": "p", "seq": 3, "keys": [], "hold": True})
+    assert channel.latest()[0].hold

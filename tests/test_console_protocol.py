@@ -77,6 +77,9 @@ def test_unbound_keys_do_nothing():
     ({"gamepad": {"buttons": [True]}}, "'gamepad.buttons'"),
     ({"gamepad": {"axes": [], "rumble": 1}}, "'gamepad'"),
     ({"keys": [], "speed": 5}, "unknown field"),
+    ({"seq": -1}, "'seq'"),
+    ({"seq": 1.5}, "'seq'"),
+    ({"page": 7}, "'page'"),
 ])
 def test_a_malformed_post_names_its_field(payload, field):
     with pytest.raises(ConsoleInputError, match=field):

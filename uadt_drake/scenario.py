@@ -80,7 +80,7 @@ class BrowserHaptic:
 class BrowserPedals:
     """The browser console's pedals: both held (the hold button, keys Z and X together,
     or a gamepad's two shoulder buttons). A page silent for ``timeout`` reads as released."""
-    timeout: float = 0.4
+    timeout: float = 0.75
     """Wall-clock age after which the console's last input no longer counts as held (s)."""
 
 

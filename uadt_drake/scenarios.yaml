@@ -66,14 +66,15 @@ hardware_local:
 
 # The surgeon's side in a web browser: `uadt-drake sim --interactive` serves a console with
 # the keyboard, a gamepad and a hold-to-enable pedal control, in real time until stopped.
-# The browser's input arrives every 50 ms rather than at the Omega.7's 1 kHz, so the
-# watchdogs on it are wider than the hardware's; they still stop the arm when the page
-# goes silent (a closed or hidden tab, a lost connection).
+# The browser posts every 50 ms rather than at the Omega.7's 1 kHz, and a loaded machine
+# delays posts by up to about 0.5 s (measured with `uadt-drake bench --console`), so the
+# watchdogs on it are wider than the hardware's. A page that lets go, hides or closes
+# says so at once; these only catch a page that goes silent (a lost connection, a hang).
 interactive:
   duration: 3600.0
   haptic: !BrowserHaptic {}
   pedals: !BrowserPedals {}
   mapping: *paper_mapping
   safety:
-    haptic_timeout: 0.5
-    pedal_timeout: 0.5
+    haptic_timeout: 1.0
+    pedal_timeout: 1.0

@@ -18,13 +18,13 @@ import time
 import hashlib
 
 from uadt_drake.console.protocol import (KEY_BINDINGS, ConsoleBusyError, ConsoleInput, ConsoleInputError, page_of,
-                                         parse_console_input)
+                                         parse_console_input, seq_of)
 
 _CODES = tuple(KEY_BINDINGS)
 _N_AXES, _N_BUTTONS = 16, 32
-# Input layout: stamp, rejected, hold, key bits, page, n axes, axes..., n buttons, buttons...
-_PAGE_AT = 4
-_AXES_AT = 6
+# Input layout: stamp, rejected, hold, key bits, page, seq, n axes, axes..., n buttons, buttons...
+_PAGE_AT, _SEQ_AT = 4, 5
+_AXES_AT = 7
 _BUTTONS_AT = _AXES_AT + _N_AXES + 1
 _INPUT_SIZE = _BUTTONS_AT + _N_BUTTONS
 STATUS_BYTES = 16384
@@ -57,7 +57,8 @@ class ConsoleChannel:
         """Takes one post; a malformed one is counted, changes nothing, and raises
         ConsoleInputError. Keys that are not bound are dropped. One page is in control at a
         time: a post from another page, while the one in control has posted within
-        ``owner_timeout`` s, changes nothing and raises ConsoleBusyError."""
+        ``owner_timeout`` s, changes nothing and raises ConsoleBusyError. A post that
+        arrives after a later one of the same page (by ``seq``) is dropped."""
         try:
             value = parse_console_input(payload)
         except ConsoleInputError:
@@ -65,6 +66,7 @@ class ConsoleChannel:
                 self._input[1] += 1
             raise
         page = float(int.from_bytes(hashlib.sha1(page_of(payload).encode()).digest()[:6], "big"))
+        seq = seq_of(payload)
         bits = sum(1 << i for i, code in enumerate(_CODES) if code in value.keys)
         axes, buttons = value.axes[:_N_AXES], value.buttons[:_N_BUTTONS]
         with self._input.get_lock():
@@ -72,8 +74,11 @@ class ConsoleChannel:
             if self._input[_PAGE_AT] != page and now - self._input[0] < self._owner_timeout:
                 raise ConsoleBusyError("another console page is in control of the simulation; close it, "
                                        f"or wait until it has been silent for {self._owner_timeout:g} s")
+            if self._input[_PAGE_AT] == page and seq is not None and seq <= self._input[_SEQ_AT]:
+                return value  # overtaken by a later post of this page
             self._input[0] = now
             self._input[_PAGE_AT] = page
+            self._input[_SEQ_AT] = -1.0 if seq is None else float(seq)
             self._input[2] = 1.0 if value.hold else 0.0
             self._input[3] = float(bits)
             self._input[_AXES_AT - 1] = len(axes)

@@ -108,6 +108,7 @@ def parse_console_input(payload) -> ConsoleInput:
     if unknown:
         raise ConsoleInputError(f"console input has unknown field(s) {sorted(unknown)}")
     page_of(payload)
+    seq_of(payload)
     keys = payload.get("keys", [])
     if not isinstance(keys, list) or len(keys) > _MAX_KEYS or not all(
             isinstance(k, str) and 0 < len(k) <= _MAX_KEY_LENGTH for k in keys):
@@ -131,6 +132,14 @@ def page_of(payload: dict) -> str:
     if not isinstance(page, str) or len(page) > 64:
         raise ConsoleInputError("console input field 'page' must be a string of at most 64 characters")
     return page
+
+
+def seq_of(payload: dict) -> int | None:
+    """The post's sequence number (the page counts its posts up from 1), or None."""
+    seq = payload.get("seq")
+    if seq is not None and (not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < 2 ** 53):
+        raise ConsoleInputError("console input field 'seq' must be an integer in [0, 2^53)")
+    return seq
 
 
 def _numbers(values, field, lo, hi, most) -> tuple:

@@ -82,6 +82,12 @@
   function releaseAll() { held.clear(); setHold(false); post(); }
   window.addEventListener("blur", releaseAll);
   document.addEventListener("visibilitychange", () => { if (document.hidden) releaseAll(); });
+  // Leaving the page: a last "nothing held" that the browser sends even as the page goes.
+  window.addEventListener("pagehide", () => {
+    held.clear();
+    hold = false;
+    navigator.sendBeacon("input", JSON.stringify({ page: pageId, seq: ++seq, keys: [], hold: false, gamepad: null }));
+  });
   function setHold(on) {
     if (hold === on) return;
     hold = on;
@@ -106,22 +112,23 @@
     return null;
   }
 
-  // --- The channel: one post in flight, the newest state next. ---
+  // --- The channel: at most two posts in flight (a slow answer does not hold back the
+  // next heartbeat); the server drops a post overtaken by a later one (seq). ---
   // One page is in control at a time; this page's id tells the server which one posts.
   const pageId = `${Date.now().toString(36)}-${Math.random().toString(36).slice(2)}`;
-  let seq = 0, inFlight = false, again = false, lastPad = "null";
+  let seq = 0, inFlight = 0, again = false, lastPad = "null";
   async function post() {
-    if (inFlight) { again = true; return; }
-    inFlight = true;
+    if (inFlight >= 2) { again = true; return; }
+    inFlight += 1;
     const body = JSON.stringify({ page: pageId, seq: ++seq, keys: [...held], hold: hold, gamepad: gamepad() });
     try {
-      const answer = await fetch("input", { method: "POST", body: body, keepalive: true,
+      const answer = await fetch("input", { method: "POST", body: body,
                                              headers: { "Content-Type": "application/json" } });
       show(await answer.json(), answer.ok);
     } catch (err) {
       showDisconnected();
     } finally {
-      inFlight = false;
+      inFlight -= 1;
       if (again) { again = false; post(); }
     }
   }
