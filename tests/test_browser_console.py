@@ -30,10 +30,6 @@ def browser():
         yield b
 
 
-def state(url):
-    return read_state(url)
-
-
 def wait_for(url, predicate, what):
     return wait_for_state(url, predicate, what, DEADLINE)
 
@@ -202,4 +198,4 @@ def test_ctrl_c_stops_the_simulation_and_its_server(sim):
     assert process.returncode == 0, out
     assert "stopped at" in out
     with pytest.raises(OSError):
-        state(url)
+        read_state(url)

@@ -67,8 +67,7 @@ def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | No
     previous = {s: signal.signal(s, lambda *_: stop.append(True)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         announce(f"Console: {server.url}  (open it in a browser; Drake's plain Meshcat page is {meshcat.web_url()})")
-        start = time.monotonic()
-        window = [(start, context.get_time())]
+        start = last_reset = time.monotonic()
         while not stop and context.get_time() < duration:
             simulator.AdvanceTo(min(context.get_time() + STEP, duration))
             for name in views:
@@ -76,11 +75,10 @@ def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | No
                 if n != clicks[name]:
                     clicks[name] = n
                     meshcat.SetCameraPose(*views[name])
-            window.append((time.monotonic(), context.get_time()))
-            while window[-1][0] - window[0][0] > 1.0:
-                window.pop(0)
-            if len(window) > 1 and window[-1][0] > window[0][0]:
-                channel.update_status(realtime_rate=(window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0]))
+            if time.monotonic() - last_reset >= 1.0:  # the rate over about the last second
+                channel.update_status(realtime_rate=simulator.get_actual_realtime_rate())
+                simulator.ResetStatistics()
+                last_reset = time.monotonic()
         return context.get_time(), time.monotonic() - start
     finally:
         server.close()

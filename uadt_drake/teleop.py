@@ -311,7 +311,7 @@ def add_console_display(builder: DiagramBuilder, scenario: Scenario, controller:
     builder.Connect(slider.GetOutputPort("rcm_distance"), mapper.GetInputPort("rcm_distance"))
     builder.Connect(slider.GetOutputPort("rcm_distance"), display.GetInputPort("rcm_distance"))
     builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))
-    for port in ("p_W_rcm", "rcm_latched", "rcm_error"):
+    for port in ("p_W_rcm", "X_WC", "rcm_latched", "rcm_error"):
         builder.Connect(mapper.GetOutputPort(port), display.GetInputPort(port))
     builder.Connect(controller.pedal_gate.GetOutputPort("safety_state"), display.GetInputPort("safety_state"))
     builder.Connect(controller.pedal_source.GetOutputPort("pedal"), display.GetInputPort("pedal"))

@@ -62,8 +62,7 @@ class ConsoleChannel:
         try:
             value = parse_console_input(payload)
         except ConsoleInputError:
-            with self._input.get_lock():
-                self._input[1] += 1
+            self.reject()
             raise
         page = float(int.from_bytes(hashlib.sha1(page_of(payload).encode()).digest()[:6], "big"))
         seq = seq_of(payload)
@@ -86,6 +85,11 @@ class ConsoleChannel:
             self._input[_BUTTONS_AT - 1] = len(buttons)
             self._input[_BUTTONS_AT:_BUTTONS_AT + len(buttons)] = list(buttons)
         return value
+
+    def reject(self) -> None:
+        """Counts a post that could not be read at all (it changes nothing else)."""
+        with self._input.get_lock():
+            self._input[1] += 1
 
     def latest(self) -> tuple[ConsoleInput, float, int]:
         """(input, its wall-clock age in s (inf before the first post), rejected posts)."""

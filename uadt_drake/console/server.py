@@ -152,14 +152,13 @@ def _make_handler(channel: ConsoleChannel, files: dict):
             try:
                 payload = json.loads(body)
             except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                payload = exc
+                channel.reject()
+                self._json(HTTPStatus.BAD_REQUEST, {"error": f"console input is not JSON ({exc})"})
+                return
             try:
-                if isinstance(payload, Exception):
-                    channel.submit(None)  # counted as rejected
                 channel.submit(payload)
             except ConsoleInputError as exc:
-                message = f"console input is not JSON ({payload})" if isinstance(payload, Exception) else str(exc)
-                self._json(HTTPStatus.BAD_REQUEST, {"error": message})
+                self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
                 return
             except ConsoleBusyError as exc:
                 self._json(HTTPStatus.CONFLICT, {"error": str(exc)})

@@ -60,6 +60,7 @@ class ConsoleDisplay(LeafSystem):
         input_ports:
         - X_WF
         - p_W_rcm
+        - X_WC
         - rcm_latched
         - rcm_error
         - rcm_distance
@@ -82,6 +83,7 @@ class ConsoleDisplay(LeafSystem):
         self._alpha_t, self._alpha_r, self._jaw_open = alpha_t, alpha_r, jaw_open
         self._X_WF = self.DeclareAbstractInputPort("X_WF", AbstractValue.Make(RigidTransform()))
         self._p_W_rcm = self.DeclareVectorInputPort("p_W_rcm", 3)
+        self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
         self._latched = self.DeclareVectorInputPort("rcm_latched", 1)
         self._rcm_error = self.DeclareVectorInputPort("rcm_error", 1)
         self._rcm_distance = self.DeclareVectorInputPort("rcm_distance", 1)
@@ -89,7 +91,7 @@ class ConsoleDisplay(LeafSystem):
         self._pedal = self.DeclareVectorInputPort("pedal", 1)
         self._gripper = self.DeclareVectorInputPort("gripper_opening", 1)
         self._jaw = self.DeclareVectorInputPort("jaw", 1)
-        self._drawn_color = None
+        self._drawn_color, self._slider_removed = None, False
         meshcat.SetLine("console/shaft", np.array([[0.0, -SHAFT_LENGTH], [0.0, 0.0], [0.0, 0.0]]),
                         line_width=2.0, rgba=Rgba(0.1, 0.6, 1.0, 1.0))
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
@@ -101,7 +103,7 @@ class ConsoleDisplay(LeafSystem):
         latched = bool(self._latched.Eval(context)[0] == 1.0)
         distance = float(self._rcm_distance.Eval(context)[0])
         p_W_rcm = self._p_W_rcm.Eval(context) if latched else p_WF - distance * x_F
-        on_shaft = p_WF + float(np.dot(p_W_rcm - p_WF, x_F)) * x_F
+        on_shaft = self._X_WC.Eval(context).translation() if latched else p_W_rcm  # {C}: the nearest shaft point
         rcm_error = float(self._rcm_error.Eval(context)[0]) if latched else 0.0
         mode, ramp, fault, rejected = self._safety.Eval(context)
 
@@ -110,8 +112,9 @@ class ConsoleDisplay(LeafSystem):
         if color is not self._drawn_color:
             m.SetObject("console/rcm", Sphere(0.0025), color)
             self._drawn_color = color
-        if latched and RCM_SLIDER in m.GetSliderNames():
+        if latched and not self._slider_removed:
             m.DeleteSlider(RCM_SLIDER)
+            self._slider_removed = True
         m.SetTransform("console/rcm", RigidTransform(p_W_rcm))
         m.SetTransform("console/shaft", X_WF)
         m.SetLine("console/rcm_error", np.column_stack([p_W_rcm, p_W_rcm + ERROR_MAGNIFICATION * (on_shaft - p_W_rcm)]),
