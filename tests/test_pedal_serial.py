@@ -124,6 +124,7 @@ def test_garbage_is_ignored_counted_and_keeps_the_last_valid_state(make_reader, 
     wait_until(lambda: reader.state().malformed >= 6, what="six malformed lines counted")
     assert reader.state().malformed == 6
     assert reader.state().pressed
+    assert reader.state().lines == 7      # every complete line counts, valid or not
 
     # A partial line completed by the next write is one line: "10" is malformed.
     nano.write(b"1")
@@ -137,6 +138,7 @@ def test_garbage_is_ignored_counted_and_keeps_the_last_valid_state(make_reader, 
     wait_until(lambda: reader.state().malformed >= 10, what="three more malformed lines")
     state = reader.state()
     assert state.malformed == 10 and not state.pressed and state.connected
+    assert state.lines == 12              # the over-long line counts once, as it is malformed once
 
 
 def test_bootloader_garbage_right_after_open_does_not_press(make_reader, nano):
@@ -150,6 +152,7 @@ def test_bootloader_garbage_right_after_open_does_not_press(make_reader, nano):
     assert time.monotonic() - before_open < grace, "machine too slow for this test's reset grace"
     state = reader.state()
     assert not state.pressed and state.age == math.inf and state.malformed == 0
+    assert state.lines == 0               # lines in the grace are not taken in
 
     # After the grace the line begun in it ("1" + "\n") is dropped whole, then lines count.
     def press():

@@ -21,6 +21,7 @@ import copy
 import dataclasses
 import math
 import os
+import time
 import uuid
 
 import numpy as np
@@ -35,6 +36,8 @@ from uadt_drake.scenario import SimPanda, load_scenario
 from uadt_drake.session import collect_log, rcm_error, tip_poses
 
 FAULT_AT, CLEAR_AT, RELEASE_AT, PRESS_AT, END_AT = 0.6, 0.9, 1.1, 1.2, 1.6
+HANDOVER_TIMEOUT = 5.0
+"""Wall-clock seconds a stand-in waits for a driver's thread to take in what it sent."""
 STOP_SPEED = 1e-3          # m/s
 STOP_WITHIN = 0.020        # s
 RCM_BOUND = 0.5e-3         # m
@@ -267,7 +270,13 @@ def _epos4_rig():
     channel = f"epos4-fault-{uuid.uuid4().hex[:8]}"
     drive = SimulatedEpos4(can.Bus(interface="virtual", channel=channel, receive_own_messages=False), node_id=1)
     drive.start_thread()
-    rig = _Rig(gripper=Epos4Gripper(interface="virtual", channel=channel, node_id=1, heartbeat_timeout=0.1),
+    # The heartbeat timeout is twice the driver's default: the drive then beats every 50 ms
+    # and a beat may be 150 ms late before it counts as lost. Here the drive, its heartbeat
+    # producer, the driver's CAN listener and the simulation are threads of one Python process
+    # sharing two cores, and on a loaded machine a beat late by 75 ms (the default's margin)
+    # was measured to trip the watchdog before the fault; loss is still detected 0.2 s into
+    # the fault's 0.3 s.
+    rig = _Rig(gripper=Epos4Gripper(interface="virtual", channel=channel, node_id=1, heartbeat_timeout=0.2),
                realtime=True)
     return rig, drive
 
@@ -306,26 +315,38 @@ def epos4_fault() -> FaultResult:
 
 
 def pedal_malformed() -> FaultResult:
-    """The pedals' Arduino over a real pty: it sends its lines (at 200 Hz here) and on every change;
-    during the fault only garbage arrives (a failing cable or a wrong baud rate)."""
+    """The pedals' Arduino over a real pty: during the fault only garbage arrives (a failing
+    cable or a wrong baud rate).
+
+    The stand-in writes a line every simulated millisecond and waits until the reader's
+    thread has taken it in before the simulation goes on, so what the Diagram sees depends on
+    the script only, not on how the reader's thread is scheduled on a busy machine. (The
+    reader judges staleness on the wall clock, and a line late by its 0.1 s would read as a
+    silent Arduino and fail this row for the wrong reason.)"""
     from uadt_drake.drivers.pedal_serial import SerialPedals
 
     master, slave = os.openpty()
-    # Not paced to real time: the reader judges staleness on the wall clock, and a run paced
-    # to real time that falls behind on a busy machine would look like a silent Arduino.
     rig = _Rig(pedals=SerialPedals(port=os.ttyname(slave), reset_grace=0.0), realtime=False)
     teleop = None
     try:
         teleop = _build(rig)
-        last = {"t": -1.0, "pressed": None}
+        reader = teleop.diagram.GetSubsystemByName("pedal_source").reader
+
+        def handed_over(done, what):
+            deadline = time.monotonic() + HANDOVER_TIMEOUT
+            while not done():
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"pedal_malformed: {what} within {HANDOVER_TIMEOUT} s "
+                                       f"(reader: {reader.state()}, {reader.last_error or 'no error'})")
+                time.sleep(0.0002)
 
         def nano(context):
             t = context.get_time()
-            pressed = pedal_script(t)
-            if t - last["t"] >= 0.005 or pressed != last["pressed"]:   # 200 Hz: robust to a lagging run
-                line = b"\x8f?#\n" if FAULT_AT <= t < CLEAR_AT else (b"1\n" if pressed else b"0\n")
-                os.write(master, line)
-                last.update(t=t, pressed=pressed)
+            handed_over(lambda: reader.state().connected, "the reader did not open the pty")
+            line = b"\x8f?#\n" if FAULT_AT <= t < CLEAR_AT else (b"1\n" if pedal_script(t) else b"0\n")
+            taken = reader.state().lines
+            os.write(master, line)
+            handed_over(lambda: reader.state().lines > taken, f"the line {line!r} at t = {t:.3f} s was not read")
         rig.actions = [(k * 0.001, nano) for k in range(int(END_AT / 0.001) + 1)]
         simulator = rig.run(teleop)
         return _evaluate("pedal bytes malformed", "only garbage on the pedals' serial line (pty)", teleop, rig,

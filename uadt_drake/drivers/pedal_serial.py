@@ -74,6 +74,9 @@ class PedalState:
     """Open attempts after the first one (retries after a failed open or a lost port)."""
     discarded: int = 0
     """Bytes dropped during the reset grace (and the rest of a line begun in it)."""
+    lines: int = 0
+    """Lines taken in after the reset grace, valid or malformed (a progress counter: a
+    stand-in for the Nano can wait on it to know its line was read)."""
 
 
 def _open_port(port: str, baudrate: int, timeout: float):
@@ -112,6 +115,7 @@ class PedalSerialReader:
         self._malformed = 0
         self._reconnects = 0
         self._discarded = 0
+        self._lines = 0
         self._last_error = ""
         self._thread = threading.Thread(target=self._run, name=f"pedals {self._config.port}", daemon=True)
         self._thread.start()
@@ -133,10 +137,11 @@ class PedalSerialReader:
         with self._lock:
             value, value_time, connected = self._value, self._value_time, self._connected
             malformed, reconnects, discarded = self._malformed, self._reconnects, self._discarded
+            lines = self._lines
         age = max(0.0, now - value_time) if value_time > -math.inf else math.inf
         pressed = connected and value == 1 and age <= self._config.stale_after
         return PedalState(pressed=pressed, connected=connected, age=age, malformed=malformed,
-                          reconnects=reconnects, discarded=discarded)
+                          reconnects=reconnects, discarded=discarded, lines=lines)
 
     def close(self, timeout: float = 2.0) -> None:
         """Stops the thread and closes the port (idempotent)."""
@@ -209,13 +214,14 @@ class PedalSerialReader:
                 with self._lock:
                     self._discarded += len(chunk)
                 continue
-            accepted, malformed, discarded = None, 0, 0
+            accepted, malformed, discarded, lines = None, 0, 0, 0
             for byte in chunk:
                 if byte != 0x0A:
                     if skip_line:
                         discarded += 1
                     elif len(line) >= _MAX_LINE:
                         malformed += 1
+                        lines += 1
                         discarded += len(line) + 1
                         line.clear()
                         skip_line = True
@@ -226,6 +232,7 @@ class PedalSerialReader:
                     discarded += 1
                     skip_line = False
                 else:
+                    lines += 1
                     text = bytes(line).rstrip(b"\r")
                     if text == b"1" or text == b"0":
                         accepted = 1 if text == b"1" else 0
@@ -238,6 +245,7 @@ class PedalSerialReader:
                     self._value_time = now
                 self._malformed += malformed
                 self._discarded += discarded
+                self._lines += lines
 
 
 class SerialPedalSource(LeafSystem):
