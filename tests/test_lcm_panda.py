@@ -143,15 +143,34 @@ def test_start_up_check_says_wrong_mode(channels):
     assert not ok and line.startswith("panda: wrong mode")
 
 
+def _distance_to_path(points, path):
+    """Distance (m) from each of ``points`` to the polyline ``path`` (N x 3 each)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30)
+    s = np.clip(np.einsum("kij,ij->ki", points[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
+    nearest = a[None] + s[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(axis=1)
+
+
 def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, channels, tmp_path):
     """The whole hardware path on one machine: the Diagram in this process, the arm in the
-    sim driver's; the tool must move as in the pure simulation (stated tolerance: 1 mm at
-    any instant on a 6 mm pivot, 0.5 mm at the end; RCM error within 0.1 mm)."""
+    sim driver's. The tool must trace the pure simulation's path (within 0.3 mm) and get as
+    far along it (up to 0.3 s of progress, within 0.1 mm); RCM error within 0.1 mm.
+
+    The path is compared, not the position at each instant: the arm runs each velocity
+    command on its own clock until the next arrives, so when this process falls behind real
+    time for a moment (two real-time processes share two cores here) the tool runs on along
+    the same path and the whole motion shifts in time. Measured: unloaded, the positions at
+    equal times differed by up to 0.6 mm while the paths agreed within 0.01 mm. With one or
+    two CPU-bound processes beside them (0.8x real time) the paths differ by up to 0.19 mm, at
+    the corner where the fixture lets go of the laryngoscope wall: when the arm reaches the
+    wall depends on the timing."""
     command, status = channels
     duration = 3.5
     scenario = load_scenario("default")
-    # Two real-time processes share two cores here: a scheduling hiccup of ~0.1 s must not
-    # end this comparison (the status watchdogs have their own tests, with their real limits).
+    # A scheduling hiccup of ~0.1 s must not end this comparison (the status watchdogs have
+    # their own tests, with their real limits).
     scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0,
                               status_loss_timeout=1.0)
     scenario.safety.robot_timeout = 0.5
@@ -168,15 +187,17 @@ def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, chann
     reference_scenario = load_scenario("default")
     reference_scenario.duration = duration
     reference = simulate(build_teleop_diagram(reference_scenario)).log
-    t = hardware["t"]
-    p_reference = np.array([np.interp(t, reference["t"], reference["p_WF"][:, i]) for i in range(3)]).T
-    deviation = np.linalg.norm(hardware["p_WF"] - p_reference, axis=1)
-    assert np.linalg.norm(reference["p_WF"][-1] - reference["p_WF"][0]) > 2e-3   # it did move
-    worst = int(np.argmax(deviation))
-    context = f"worst {deviation[worst] * 1e3:.3f} mm at t={t[worst]:.3f} s; end {deviation[-1] * 1e3:.3f} mm; {lines[-1]}"
-    assert deviation.max() < 1.0e-3, context
-    assert deviation[-1] < 0.5e-3, context
-    assert hardware["rcm_error"].max() < 0.1e-3
+    p_reference, p_hardware = reference["p_WF"], hardware["p_WF"]
+    assert np.linalg.norm(p_reference[-1] - p_reference[0]) > 2e-3   # it did move
+    off_path = _distance_to_path(p_hardware, p_reference)
+    worst = int(np.argmax(off_path))
+    progress = reference["t"] <= duration - 0.3
+    not_reached = _distance_to_path(p_reference[progress], p_hardware)
+    context = (f"off the path by up to {off_path[worst] * 1e3:.4f} mm (t={hardware['t'][worst]:.3f} s); "
+               f"path not reached by {not_reached.max() * 1e3:.4f} mm; {lines[-1]}")
+    assert off_path.max() < 0.3e-3, context
+    assert not_reached.max() < 0.1e-3, context
+    assert hardware["rcm_error"].max() < 0.1e-3, context
     # Shutdown left a zero-velocity command as the last word on the channel.
     wait_until(lambda: False, 0.2, bus)
     assert commands and np.all(np.array(commands[-1].joint_velocity) == 0.0)
