@@ -2,7 +2,9 @@
 Debian's Chromium (headless, driven by Playwright) doing what a person at the page does.
 The read-backs come from the running simulation (``GET /state``)."""
 
+import json
 import signal
+import urllib.request
 
 import numpy as np
 import pytest
@@ -189,6 +191,47 @@ def test_a_second_page_waits_until_the_first_is_closed(sim, browser):
     first.close()
     second.wait_for_selector("#connection.good", timeout=DEADLINE * 1000)
     second.close()
+
+
+def _answers(url):
+    try:
+        with urllib.request.urlopen(url, timeout=10) as response:
+            return response.status == 200
+    except OSError:
+        return False
+
+
+def _ports(url):
+    with urllib.request.urlopen(url + "config", timeout=10) as response:
+        return int(url.rstrip("/").rsplit(":", 1)[1]), json.load(response)["meshcat_port"]
+
+
+def test_by_default_only_this_machine_can_open_the_console(sim):
+    """127.0.0.2 is the loopback too, but not the address localhost binds: a server bound to
+    localhost refuses it, one bound to every interface answers it (as another machine's
+    request would be)."""
+    _, url = sim
+    console, meshcat = _ports(url)
+    assert _answers(f"http://127.0.0.1:{console}/") and _answers(f"http://127.0.0.1:{meshcat}/")
+    assert not _answers(f"http://127.0.0.2:{console}/")
+    assert not _answers(f"http://127.0.0.2:{meshcat}/")
+
+
+def test_host_0000_serves_the_console_to_another_address(browser):
+    with interactive_simulation("--host", "0.0.0.0", "--duration", "600") as (process, url):
+        console, meshcat = _ports(url)
+        elsewhere = f"http://127.0.0.2:{console}/"
+        assert _answers(f"http://127.0.0.2:{meshcat}/")
+        page = open_console(browser, elsewhere)   # its Meshcat socket goes to the same address
+        press_hold(page)
+        wait_for(elsewhere, lambda s: s["gate"] == "engaged", "the pedals to engage from 127.0.0.2")
+        page.mouse.up()
+        wait_for(elsewhere, lambda s: s["gate"] == "idle", "the gate to go idle")
+        page.close()
+        process.send_signal(signal.SIGINT)
+        out, _ = process.communicate(timeout=DEADLINE)
+    assert process.returncode == 0, out
+    assert "Listening on every interface" in process.banner, process.banner
 
 
 def test_ctrl_c_stops_the_simulation_and_its_server(sim):

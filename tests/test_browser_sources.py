@@ -158,9 +158,20 @@ def test_a_malformed_post_mid_motion_stops_the_arm_until_a_fresh_press():
     (["--haptic", "x.csv"], "drop --haptic"),
     (["--duration", "0"], "--duration"),
     (["--port", "70000"], "--port"),
+    (["--host", " "], "--host must name an address"),
+    (["--host", "no-such-host.invalid"], "cannot listen on 'no-such-host.invalid'"),
+    (["--host", "203.0.113.7"], "cannot listen on '203.0.113.7'"),   # not this machine's address
 ])
 def test_sim_interactive_refuses_what_it_cannot_run(argv, message, capsys):
     from uadt_drake.cli import main
 
     assert main(["sim", "--interactive", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--host", "0.0.0.0"], ["--port", "8080"]])
+def test_sim_without_interactive_refuses_the_consoles_options(argv, capsys):
+    from uadt_drake.cli import main
+
+    assert main(["sim", *argv]) == 2
+    assert "add --interactive" in capsys.readouterr().err

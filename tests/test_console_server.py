@@ -7,7 +7,7 @@ import pytest
 from pydrake.common import FindResourceOrThrow
 
 from uadt_drake.console.channel import ConsoleChannel
-from uadt_drake.console.server import MAX_POST_BYTES, ConsoleServer
+from uadt_drake.console.server import MAX_POST_BYTES, ConsoleServer, ConsoleStartError
 
 
 @pytest.fixture(scope="module")
@@ -97,5 +97,5 @@ def test_a_taken_port_is_reported():
     js = FindResourceOrThrow("drake/geometry/meshcat.js")
     with ConsoleServer(channel, meshcat_port=7000, meshcat_js=js) as first:
         port = int(first.url.rstrip("/").rsplit(":", 1)[1])
-        with pytest.raises(RuntimeError, match="could not start"):
+        with pytest.raises(ConsoleStartError, match="could not listen on"):
             ConsoleServer(channel, meshcat_port=7000, meshcat_js=js, port=port).start()

@@ -2,7 +2,7 @@
 
     uadt-drake sim [--scenario NAME_OR_FILE] [--haptic FILE.csv] [--duration S]
                    [--log FILE.npz] [--meshcat]
-    uadt-drake sim --interactive [--scenario NAME_OR_FILE] [--port N] [--duration S]
+    uadt-drake sim --interactive [--scenario NAME_OR_FILE] [--host ADDR] [--port N] [--duration S]
     uadt-drake diagram
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
     uadt-drake bench --console [--duration S] [--json FILE]
@@ -28,6 +28,8 @@ from uadt_drake.systems.haptic_source import HapticScriptError, load_haptic_csv
 def _sim(args) -> int:
     if args.interactive:
         return _sim_interactive(args)
+    if args.port or args.host != "localhost":
+        raise ScenarioError("--host and --port are for the browser console: add --interactive")
     from uadt_drake.session import run_session
 
     args.scenario = args.scenario or "default"
@@ -79,9 +81,17 @@ def _sim_interactive(args) -> int:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
     if not 0 <= args.port <= 65535:
         raise ScenarioError(f"--port must be in [0, 65535], got {args.port}")
+    if not args.host.strip():
+        raise ScenarioError("--host must name an address: localhost, 0.0.0.0 (every interface) or an "
+                            "interface's address")
     scenario = load_scenario(args.scenario or "interactive")
-    reached, wall = run_interactive(scenario, port=args.port, duration=args.duration,
-                                    announce=lambda text: print(text, flush=True))
+    from uadt_drake.console.server import ConsoleStartError
+
+    try:
+        reached, wall = run_interactive(scenario, host=args.host, port=args.port, duration=args.duration,
+                                        announce=lambda text: print(text, flush=True))
+    except ConsoleStartError as e:
+        raise ScenarioError(f"{e} (check --host and --port)") from e
     print(f"stopped at {reached:.2f} s of simulated time after {wall:.2f} s "
           f"({reached / wall if wall > 0 else float('nan'):.2f}x real time)", flush=True)
     return 0
@@ -216,6 +226,10 @@ def make_parser() -> argparse.ArgumentParser:
     sim.add_argument("--interactive", action="store_true",
                      help="drive the simulation from a web browser, in real time, until Ctrl-C; prints the URL")
     sim.add_argument("--port", type=int, default=0, help="with --interactive: the console's port (default: any free)")
+    sim.add_argument("--host", default="localhost",
+                     help="with --interactive: where the console and Meshcat listen: localhost (default, this "
+                          "machine only), 0.0.0.0 (every interface: another machine, a container's host) "
+                          "or an interface's address")
     sim.set_defaults(func=_sim)
     diagram = sub.add_parser("diagram", help="write diagrams/teleop.dot and diagrams/teleop.svg")
     diagram.set_defaults(func=_diagram)

@@ -17,7 +17,7 @@ from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
 
 from uadt_drake.console.channel import ConsoleChannel
-from uadt_drake.console.server import ConsoleServer
+from uadt_drake.console.server import ANY_ADDRESS, ConsoleServer, ConsoleStartError, check_host, display_host
 from uadt_drake.scenario import Scenario, ScenarioError
 from uadt_drake.station import scene_pose
 from uadt_drake.teleop import build_teleop_diagram
@@ -38,17 +38,30 @@ def camera_poses(scenario: Scenario) -> dict[str, tuple[np.ndarray, np.ndarray]]
     return {EXOSCOPE_VIEW: exoscope, ROOM_VIEW: room}
 
 
-def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | None = None,
-                    duration: float | None = None, announce=print) -> tuple[float, float]:
+def run_interactive(scenario: Scenario, *, host: str = "localhost", port: int = 0,
+                    meshcat_port: int | None = None, duration: float | None = None,
+                    announce=print) -> tuple[float, float]:
     """Serves the console and simulates at real time; returns (simulated time reached, wall
     time it took, s).
 
-    ``announce(text)`` receives the console's URL once it is serving."""
+    The console and Meshcat listen on ``host``: ``localhost`` (this machine only), an
+    interface's address, or ``0.0.0.0`` (every interface: another machine, or the host of a
+    container). ``announce(text)`` receives the console's URL once it is serving (and, when
+    it can be reached from elsewhere, a line saying so). Raises ConsoleStartError when
+    either cannot listen there."""
     if not scenario.uses_browser():
         raise ScenarioError("--interactive needs a scenario whose haptic device or pedals are the browser "
                             "console (!BrowserHaptic / !BrowserPedals), e.g. --scenario interactive")
     duration = scenario.duration if duration is None else duration
-    meshcat = Meshcat(MeshcatParams(port=meshcat_port) if meshcat_port else MeshcatParams())
+    check_host(host)
+    params = MeshcatParams(host=host)
+    if meshcat_port:
+        params.port = meshcat_port
+    try:
+        meshcat = Meshcat(params)
+    except RuntimeError as exc:  # Drake: "Meshcat failed to open a websocket port."
+        raise ConsoleStartError(f"Meshcat could not listen on {host}"
+                                f"{':' + str(meshcat_port) if meshcat_port else ''}: {exc}") from exc
     channel = ConsoleChannel()
     teleop = build_teleop_diagram(scenario, meshcat=meshcat, log=False, console=channel)
     views = camera_poses(scenario)
@@ -61,12 +74,18 @@ def run_interactive(scenario: Scenario, *, port: int = 0, meshcat_port: int | No
     simulator.set_target_realtime_rate(1.0)
     simulator.Initialize()
     context = simulator.get_context()
-    server = ConsoleServer(channel, meshcat_port=meshcat.port(), port=port,
+    server = ConsoleServer(channel, meshcat_port=meshcat.port(), host=host, port=port,
                            meshcat_js=FindResourceOrThrow("drake/geometry/meshcat.js")).start()
     stop = []
     previous = {s: signal.signal(s, lambda *_: stop.append(True)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        announce(f"Console: {server.url}  (open it in a browser; Drake's plain Meshcat page is {meshcat.web_url()})")
+        if display_host(host) != "localhost":
+            where = "every interface" if host in ANY_ADDRESS else host
+            announce(f"Listening on {where}: whoever reaches this machine on ports {server.port} and "
+                     f"{meshcat.port()} can drive the simulation (one page at a time).")
+        plain = f"http://{display_host(host)}:{meshcat.port()}"
+        announce(f"Console: {server.url}  (open it in a browser; Drake's plain Meshcat page is {plain})")
+        simulator.ResetStatistics()  # pace from now: not a burst to catch up the server's start
         start = last_reset = time.monotonic()
         while not stop and context.get_time() < duration:
             simulator.AdvanceTo(min(context.get_time() + STEP, duration))

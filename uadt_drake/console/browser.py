@@ -24,7 +24,8 @@ so its posts go out late. The network flags keep Chromium off the closed interne
 
 @contextlib.contextmanager
 def interactive_simulation(*args: str):
-    """Runs ``uadt-drake sim --interactive ARGS...`` in its own process; yields (process, URL)."""
+    """Runs ``uadt-drake sim --interactive ARGS...`` in its own process; yields (process, URL).
+    ``process.banner`` is what it printed up to and including the URL."""
     process = subprocess.Popen(
         [sys.executable, "-c", "import sys; from uadt_drake.cli import main; sys.exit(main())",
          "sim", "--interactive", *args],
@@ -38,6 +39,7 @@ def interactive_simulation(*args: str):
                 break
         else:
             raise RuntimeError("the interactive simulation did not start:\n" + "".join(lines))
+        process.banner = "".join(lines)
         yield process, match.group(1)
     finally:
         if process.poll() is None:

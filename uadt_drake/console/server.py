@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import signal
+import socket
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
@@ -31,6 +32,35 @@ START_TIMEOUT = 60.0
 _STATIC = {"/": ("console.html", "text/html; charset=utf-8"),
            "/console.js": ("console.js", "text/javascript; charset=utf-8"),
            "/console.css": ("console.css", "text/css; charset=utf-8")}
+
+
+class ConsoleStartError(RuntimeError):
+    """The console (its web server or Meshcat) could not listen where it was asked to."""
+
+
+ANY_ADDRESS = ("0.0.0.0", "")
+"""Host values that listen on every interface."""
+
+
+def display_host(host: str) -> str:
+    """The host to put in a URL for a server listening on ``host``: ``localhost`` for the
+    loopback, this machine's name for every interface, else ``host`` itself."""
+    if host in ("127.0.0.1", "::1", "localhost"):
+        return "localhost"
+    if host in ANY_ADDRESS:
+        return socket.gethostname()
+    return host
+
+
+def check_host(host: str) -> None:
+    """Raises ConsoleStartError unless a server can listen on ``host`` (resolvable, and one
+    of this machine's addresses), in a fraction of a second; Meshcat itself takes minutes
+    to give up on a name that does not resolve."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+            probe.bind((host, 0))
+    except (OSError, UnicodeError) as exc:
+        raise ConsoleStartError(f"cannot listen on {host!r}: {getattr(exc, 'strerror', None) or exc}") from exc
 
 
 class ConsoleServer:
@@ -51,19 +81,23 @@ class ConsoleServer:
         self._address = None
 
     @property
+    def port(self) -> int:
+        return self._address[1]
+
+    @property
     def url(self) -> str:
         host, port = self._address
-        return f"http://{'localhost' if host in ('127.0.0.1', '::1') else host}:{port}/"
+        return f"http://{display_host(host)}:{port}/"
 
     def start(self) -> "ConsoleServer":
         self._process.start()
         if not self._ready.poll(START_TIMEOUT):
             self.close()
-            raise RuntimeError(f"the console's web server did not start within {START_TIMEOUT:g} s")
+            raise ConsoleStartError(f"the console's web server did not start within {START_TIMEOUT:g} s")
         answer = self._ready.recv()
         if isinstance(answer, str):
             self.close()
-            raise RuntimeError(f"the console's web server could not start: {answer}")
+            raise ConsoleStartError(f"the console's web server could not listen on {answer}")
         self._address = answer
         return self
 
