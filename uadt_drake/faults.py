@@ -315,22 +315,25 @@ def epos4_fault() -> FaultResult:
 
 
 def pedal_malformed() -> FaultResult:
-    """The pedals' Arduino over a real pty: during the fault only garbage arrives (a failing
-    cable or a wrong baud rate).
+    """The pedals' Arduino over a real pty: it sends its lines (at 200 Hz here) and on every
+    change; during the fault only garbage arrives (a failing cable or a wrong baud rate).
 
-    The stand-in writes a line every simulated millisecond and waits until the reader's
-    thread has taken it in before the simulation goes on, so what the Diagram sees depends on
-    the script only, not on how the reader's thread is scheduled on a busy machine. (The
-    reader judges staleness on the wall clock, and a line late by its 0.1 s would read as a
-    silent Arduino and fail this row for the wrong reason.)"""
-    from uadt_drake.drivers.pedal_serial import SerialPedals
+    The stand-in waits until the reader's thread has taken in each line before the
+    simulation goes on, and the reader keeps the simulation's time: what the Diagram sees
+    then follows the script only. On the wall clock, a pause of the machine (this kind of
+    virtual machine was measured to stall a busy loop for up to 66 ms) or of the reader's
+    thread would read as a silent Arduino and fail this row for the wrong reason; the reader's
+    wall-clock staleness has its own tests (test_pedal_serial.py)."""
+    from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals
 
     master, slave = os.openpty()
-    rig = _Rig(pedals=SerialPedals(port=os.ttyname(slave), reset_grace=0.0), realtime=False)
+    now = [0.0]
+    reader = PedalSerialReader(SerialPedals(port=os.ttyname(slave), reset_grace=0.0), clock=lambda: now[0])
+    rig = _Rig(pedals=reader, realtime=False)
     teleop = None
     try:
         teleop = _build(rig)
-        reader = teleop.diagram.GetSubsystemByName("pedal_source").reader
+        last = {"t": -1.0, "pressed": None}
 
         def handed_over(done, what):
             deadline = time.monotonic() + HANDOVER_TIMEOUT
@@ -341,18 +344,22 @@ def pedal_malformed() -> FaultResult:
                 time.sleep(0.0002)
 
         def nano(context):
-            t = context.get_time()
+            t = now[0] = context.get_time()
             handed_over(lambda: reader.state().connected, "the reader did not open the pty")
-            line = b"\x8f?#\n" if FAULT_AT <= t < CLEAR_AT else (b"1\n" if pedal_script(t) else b"0\n")
-            taken = reader.state().lines
-            os.write(master, line)
-            handed_over(lambda: reader.state().lines > taken, f"the line {line!r} at t = {t:.3f} s was not read")
+            pressed = pedal_script(t)
+            if t - last["t"] >= 0.005 - 1e-9 or pressed != last["pressed"]:
+                line = b"\x8f?#\n" if FAULT_AT <= t < CLEAR_AT else (b"1\n" if pressed else b"0\n")
+                taken = reader.state().lines
+                os.write(master, line)
+                handed_over(lambda: reader.state().lines > taken, f"the line {line!r} at t = {t:.3f} s was not read")
+                last.update(t=t, pressed=pressed)
         rig.actions = [(k * 0.001, nano) for k in range(int(END_AT / 0.001) + 1)]
         simulator = rig.run(teleop)
         return _evaluate("pedal bytes malformed", "only garbage on the pedals' serial line (pty)", teleop, rig,
                          simulator, ("watchdog",))
     finally:
         _close(teleop)
+        reader.close()
         os.close(master)
         os.close(slave)
 

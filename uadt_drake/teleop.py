@@ -25,7 +25,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from pydrake.systems.lcm import ApplyLcmBusConfig
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
-from uadt_drake.drivers.pedal_serial import SerialPedals, SerialPedalSource
+from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
 from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, Scenario, ScenarioError,
                                  ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
@@ -135,7 +135,7 @@ def add_pedal_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None
         source = ScriptedPedalSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
     elif isinstance(pedals, ConstantPedals):
         source = ConstantPedalSource(pedals.pressed)
-    elif isinstance(pedals, SerialPedals):
+    elif isinstance(pedals, (SerialPedals, PedalSerialReader)):  # a config, or a caller's running reader
         source = SerialPedalSource(pedals, period=scenario.robot.control_period)
     else:
         return add_lcm_pedal_source(builder, lcm_buses.Find("pedals", pedals.lcm_bus), pedals.channel,

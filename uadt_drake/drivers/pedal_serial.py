@@ -98,10 +98,16 @@ class PedalSerialReader:
 
     The thread starts in the constructor; ``close()`` (or leaving a ``with`` block) stops it
     and closes the port. ``state(now)`` is safe to call from any thread at any rate.
+
+    ``clock`` stamps each line and judges staleness and the reset grace: the wall clock
+    (``time.monotonic``) on the real device. A rig that hands every line over before its
+    simulation goes on may pass the simulation's time instead, so that staleness follows the
+    script and not the machine's scheduling.
     """
 
-    def __init__(self, config: SerialPedals = None):
+    def __init__(self, config: SerialPedals = None, *, clock: typing.Callable[[], float] = time.monotonic):
         self._config = config if config is not None else SerialPedals()
+        self._clock = clock
         if self._config.stale_after <= 0:
             raise ValueError("stale_after must be > 0")
         if self._config.reconnect_initial <= 0 or self._config.reconnect_max < self._config.reconnect_initial:
@@ -131,9 +137,9 @@ class PedalSerialReader:
             return self._last_error
 
     def state(self, now: typing.Optional[float] = None) -> PedalState:
-        """The pedals as of ``now`` (time.monotonic() seconds; default: the current time)."""
+        """The pedals as of ``now`` (seconds on the reader's clock; default: the current time)."""
         if now is None:
-            now = time.monotonic()
+            now = self._clock()
         with self._lock:
             value, value_time, connected = self._value, self._value_time, self._connected
             malformed, reconnects, discarded = self._malformed, self._reconnects, self._discarded
@@ -197,7 +203,7 @@ class PedalSerialReader:
             port.reset_input_buffer()  # bytes queued before this open are not this session's
         except Exception:
             pass
-        grace_end = time.monotonic() + self._config.reset_grace
+        grace_end = self._clock() + self._config.reset_grace
         with self._lock:
             self._connected = True
             self._value = None
@@ -207,7 +213,7 @@ class PedalSerialReader:
             chunk = port.read(port.in_waiting or 1)
             if not chunk:
                 continue
-            now = time.monotonic()
+            now = self._clock()
             if now < grace_end:
                 # The pending line began in the grace unless the chunk ends with a newline.
                 skip_line = not chunk.endswith(b"\n")
