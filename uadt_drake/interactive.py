@@ -84,7 +84,7 @@ def run_interactive(scenario: Scenario, *, host: str = "localhost", port: int = 
             announce(f"Listening on {where}: whoever reaches this machine on ports {server.port} and "
                      f"{meshcat.port()} can drive the simulation (one page at a time).")
         plain = f"http://{display_host(host)}:{meshcat.port()}"
-        announce(f"Console: {server.url}  (open it in a browser; Drake's plain Meshcat page is {plain})")
+        announce(f"Console: {server.url}  (open it in a browser; Ctrl-C stops; Drake's plain Meshcat page is {plain})")
         simulator.ResetStatistics()  # pace from now: not a burst to catch up the server's start
         start = last_reset = time.monotonic()
         while not stop and context.get_time() < duration:
