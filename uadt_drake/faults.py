@@ -5,8 +5,9 @@ pedal messages over LCM (in-process ``memq://``) from a surgeon stand-in, the ar
 LCM from an in-process sim driver, the jaw drive over python-can's virtual CAN bus against the
 simulated EPOS4, the pedals' serial bytes through a pty. The session follows one script: the
 pedals close at 0.05 s and the hand moves (the tip pivots at ~4 mm/s); the fault starts at
-``FAULT_AT`` and clears at ``CLEAR_AT`` while the pedals are still held; the pedals are
-released at ``RELEASE_AT`` and pressed again at ``PRESS_AT``.
+``FAULT_AT`` and clears at ``CLEAR_AT`` (the EPOS4 heartbeat's at 1.0 s, to fit its longer
+timeout) while the pedals are still held; the pedals are released at ``RELEASE_AT`` and
+pressed again at ``PRESS_AT``.
 
 Checked for each fault (``FaultResult.survived``):
 - the fault is detected (a safety event of the right kind) and, within 20 ms of that, the
@@ -36,6 +37,8 @@ from uadt_drake.scenario import SimPanda, load_scenario
 from uadt_drake.session import collect_log, rcm_error, tip_poses
 
 FAULT_AT, CLEAR_AT, RELEASE_AT, PRESS_AT, END_AT = 0.6, 0.9, 1.1, 1.2, 1.6
+EPOS4_ROW_HEARTBEAT_TIMEOUT = 0.3
+"""The EPOS4 rows' heartbeat timeout (s; the driver's default is 0.1): see _epos4_rig."""
 HANDOVER_TIMEOUT = 5.0
 """Wall-clock seconds a stand-in waits for a driver's thread to take in what it sent."""
 STOP_SPEED = 1e-3          # m/s
@@ -177,13 +180,14 @@ def _tool_track(teleop, rig, simulator):
     return true.sample_times(), p, R, log
 
 
-def _evaluate(name, description, teleop, rig, simulator, kinds) -> FaultResult:
+def _evaluate(name, description, teleop, rig, simulator, kinds, clear_at=CLEAR_AT) -> FaultResult:
+    """The row's checks; ``clear_at`` is when the fault ended (CLEAR_AT unless the row says)."""
     t, p, R, log = _tool_track(teleop, rig, simulator)
     speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
     events = [(et, kind, cause) for et, kind, cause in
               zip(log["events_t"], log["events_kind"], log["events_cause"]) if et >= FAULT_AT - 1e-9]
     detected = next((et for et, kind, _ in events if kind in kinds), math.nan)
-    window = (t >= detected) & (t < CLEAR_AT) if math.isfinite(detected) else np.zeros_like(t, bool)
+    window = (t >= detected) & (t < clear_at) if math.isfinite(detected) else np.zeros_like(t, bool)
     stopped = math.nan
     if window.any():
         idx = np.flatnonzero(window)
@@ -193,7 +197,7 @@ def _evaluate(name, description, teleop, rig, simulator, kinds) -> FaultResult:
                 stopped = float(t[idx[k]])
                 break
     moving_before = speed[(t > 0.4) & (t < FAULT_AT)].min() > 2e-3
-    held = (t > CLEAR_AT + 0.02) & (t < RELEASE_AT)
+    held = (t > clear_at + 0.02) & (t < RELEASE_AT)
     no_motion_after_clear = bool(held.any() and speed[held].max() < STOP_SPEED)
     resumed = speed[t > PRESS_AT + 0.25].max() > 2e-3 if (t > PRESS_AT + 0.25).any() else False
     rcm = float(np.max(rcm_error(log["p_W_rcm"], p, R)))
@@ -270,14 +274,14 @@ def _epos4_rig():
     channel = f"epos4-fault-{uuid.uuid4().hex[:8]}"
     drive = SimulatedEpos4(can.Bus(interface="virtual", channel=channel, receive_own_messages=False), node_id=1)
     drive.start_thread()
-    # The heartbeat timeout is twice the driver's default: the drive then beats every 50 ms
-    # and a beat may be 150 ms late before it counts as lost. Here the drive, its heartbeat
-    # producer, the driver's CAN listener and the simulation are threads of one Python process
-    # sharing two cores, and on a loaded machine a beat late by 75 ms (the default's margin)
-    # was measured to trip the watchdog before the fault; loss is still detected 0.2 s into
-    # the fault's 0.3 s.
-    rig = _Rig(gripper=Epos4Gripper(interface="virtual", channel=channel, node_id=1, heartbeat_timeout=0.2),
-               realtime=True)
+    # The heartbeat timeout is three times the driver's default: the drive then beats every
+    # 75 ms and a beat may be 225 ms late before it counts as lost. The heartbeat is judged on
+    # the wall clock, and here the drive, its heartbeat producer, the driver's CAN listener and
+    # the simulation are threads of one Python process on a virtual machine that pauses (a
+    # busy loop saw pauses up to 142 ms in 3 min); with the default, a beat late by 75 ms
+    # tripped the watchdog before the fault. The heartbeat row's fault lasts 0.4 s to fit it.
+    rig = _Rig(gripper=Epos4Gripper(interface="virtual", channel=channel, node_id=1,
+                                    heartbeat_timeout=EPOS4_ROW_HEARTBEAT_TIMEOUT), realtime=True)
     return rig, drive
 
 
@@ -285,10 +289,11 @@ def epos4_heartbeat() -> FaultResult:
     rig, drive = _epos4_rig()
     try:
         teleop = _build(rig)
-        rig.actions += [(FAULT_AT, lambda c: drive.stop_heartbeat()), (CLEAR_AT, lambda c: drive.resume_heartbeat())]
+        clear_at = FAULT_AT + EPOS4_ROW_HEARTBEAT_TIMEOUT + 0.1
+        rig.actions += [(FAULT_AT, lambda c: drive.stop_heartbeat()), (clear_at, lambda c: drive.resume_heartbeat())]
         simulator = rig.run(teleop)
         return _evaluate("EPOS4 heartbeat", "the jaw drive's heartbeat stops (virtual CAN)", teleop, rig,
-                         simulator, ("watchdog",))
+                         simulator, ("watchdog",), clear_at=clear_at)
     finally:
         _close(teleop if "teleop" in locals() else None)
         drive.close()
