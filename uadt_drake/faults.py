@@ -326,9 +326,9 @@ def pedal_malformed() -> FaultResult:
     The stand-in waits until the reader's thread has taken in each line before the
     simulation goes on, and the reader keeps the simulation's time: what the Diagram sees
     then follows the script only. On the wall clock, a pause of the machine (this kind of
-    virtual machine was measured to stall a busy loop for up to 66 ms) or of the reader's
-    thread would read as a silent Arduino and fail this row for the wrong reason; the reader's
-    wall-clock staleness has its own tests (test_pedal_serial.py)."""
+    virtual machine was measured to stall a busy loop for up to 142 ms in 3 min) or of the
+    reader's thread would read as a silent Arduino and fail this row for the wrong reason; the
+    reader's wall-clock staleness has its own tests (test_pedal_serial.py)."""
     from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals
 
     master, slave = os.openpty()
