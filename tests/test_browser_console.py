@@ -149,6 +149,26 @@ def test_a_gamepad_both_shoulder_buttons_and_the_left_stick_move_the_tip_up(sim,
 
 
 def test_a_page_closed_while_holding_stops_the_arm(sim, browser):
+    """Closed with the keys down, the page says "nothing held" as it goes (a beacon, which the
+    browser may drop); if it does not arrive, the silence watchdog releases within 0.75 s."""
+    _, url = sim
+    page = open_console(browser, url)
+    wait_for(url, lambda s: s["gate"] == "idle", "an idle gate")
+    page.keyboard.down("KeyZ")
+    page.keyboard.down("KeyX")
+    engaged = wait_for(url, lambda s: s["gate"] == "engaged", "Z + X to engage")
+    page.keyboard.down("KeyU")
+    page.close()  # the keys are never let go
+    stopped = wait_for(url, lambda s: s["gate"] != "engaged" and not s["pedal"], "the closed page to read as released")
+    assert stopped["t"] - engaged["t"] < 0.75 + 0.25    # simulated time runs no faster than the wall clock
+    later = wait_for(url, lambda s: s["t"] >= stopped["t"] + 0.1, "0.1 s later")
+    after = wait_for(url, lambda s: s["t"] >= later["t"] + 0.5, "0.5 s more")
+    assert np.linalg.norm(np.subtract(after["p_WF"], later["p_WF"])) < 5e-5
+
+
+def test_leaving_the_page_says_nothing_held_with_the_keys_still_down(sim, browser):
+    """The page's own part of leaving: on pagehide it lets go of everything, whatever the
+    keyboard still holds, so its last word (and every later heartbeat) is "nothing held"."""
     _, url = sim
     page = open_console(browser, url)
     wait_for(url, lambda s: s["gate"] == "idle", "an idle gate")
@@ -156,12 +176,14 @@ def test_a_page_closed_while_holding_stops_the_arm(sim, browser):
     page.keyboard.down("KeyX")
     wait_for(url, lambda s: s["gate"] == "engaged", "Z + X to engage")
     page.keyboard.down("KeyU")
-    page.close()  # the keys are never let go; the page says "nothing held" as it goes
-    stopped = wait_for(url, lambda s: s["gate"] != "engaged" and not s["pedal"], "the closed page to read as released")
-    assert stopped["input_age_s"] < 0.75  # by the page's last word, not by the silence watchdog
-    later = wait_for(url, lambda s: s["t"] >= stopped["t"] + 0.1, "0.1 s later")
-    after = wait_for(url, lambda s: s["t"] >= later["t"] + 0.5, "0.5 s more")
-    assert np.linalg.norm(np.subtract(after["p_WF"], later["p_WF"])) < 5e-5
+    page.evaluate("window.dispatchEvent(new PageTransitionEvent('pagehide', {persisted: false}))")
+    released = wait_for(url, lambda s: s["gate"] == "idle" and not s["pedal"], "the gate to go idle")
+    assert released["keys"] == [] and released["input_age_s"] < 0.75   # by the page's word, not by silence
+    later = wait_for(url, lambda s: s["t"] >= released["t"] + 0.5, "0.5 s later")
+    assert later["gate"] == "idle" and later["keys"] == []
+    for key in ("KeyU", "KeyX", "KeyZ"):
+        page.keyboard.up(key)
+    page.close()
 
 
 def test_a_page_that_loses_its_connection_while_holding_stops_the_arm(sim, browser):
