@@ -339,6 +339,7 @@ def pedal_malformed() -> FaultResult:
     try:
         teleop = _build(rig)
         last = {"t": -1.0, "pressed": None}
+        opened = []
 
         def handed_over(done, what):
             deadline = time.monotonic() + HANDOVER_TIMEOUT
@@ -350,7 +351,9 @@ def pedal_malformed() -> FaultResult:
 
         def nano(context):
             t = now[0] = context.get_time()
-            handed_over(lambda: reader.state().connected, "the reader did not open the pty")
+            if not opened:  # once: the reader's thread opens the pty after the build
+                handed_over(lambda: reader.state().connected, "the reader did not open the pty")
+                opened.append(True)
             pressed = pedal_script(t)
             if t - last["t"] >= 0.005 - 1e-9 or pressed != last["pressed"]:
                 line = b"\x8f?#\n" if FAULT_AT <= t < CLEAR_AT else (b"1\n" if pressed else b"0\n")
