@@ -159,6 +159,9 @@ class Gripper:
     """Largest jaw set-point speed (rad/s)."""
     max_motor_torque: float = 0.5
     """Motor torque limit (N·m); the paper's motor gives at most 0.5."""
+    max_output_torque: float = 0.5
+    """Torque limit at the gearhead output, the forceps (N·m; the paper's 0.5): the EPOS4's
+    current limit is derived from it with the drive's torque constant and gear."""
     update_period: float = 0.01
     """Period of the jaw set-point (s): 100 Hz, the rate the EPOS4 takes set-points at."""
 
@@ -303,6 +306,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "gripper.max_jaw_speed": (_positive, "a speed > 0 rad/s"),
     "gripper.update_period": (lambda x: 0 < x <= 0.1, "a period in (0, 0.1] s"),
     "gripper.max_motor_torque": (lambda x: 0 < x <= 0.5, "a torque in (0, 0.5] N·m (the paper's motor limit)"),
+    "gripper.max_output_torque": (lambda x: 0 < x <= 0.5, "a torque in (0, 0.5] N·m (the paper's output limit)"),
     "initial_posture.q_seed": (lambda v: len(v) == 7, "7 joint angles in rad"),
     "safety.engage_ramp": (lambda x: 0 <= x <= 5, "a ramp time in [0, 5] s"),
     "safety.command_filter_time_constant": (lambda x: 0 <= x <= 0.5, "a time constant in [0, 0.5] s"),

@@ -253,7 +253,8 @@ def add_epos4(builder: DiagramBuilder, scenario: Scenario):
     from uadt_drake.drivers.epos4 import Epos4GripperDrive
 
     drive = builder.AddNamedSystem("gripper.epos4", Epos4GripperDrive(
-        scenario.gripper_drive, period=scenario.gripper.update_period))
+        scenario.gripper_drive, period=scenario.gripper.update_period,
+        max_output_torque=scenario.gripper.max_output_torque))
     builder.ExportOutput(drive.GetOutputPort("gripper_status"), "gripper.status")
     return drive.GetInputPort("jaw_position_desired"), drive.GetOutputPort("jaw_position_measured")
 

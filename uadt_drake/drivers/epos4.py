@@ -1,49 +1,59 @@
-"""The forceps jaw's Maxon motor on a Maxon EPOS4 over CANopen (CiA 402, profile position mode).
+"""The forceps jaw's maxon motor on a maxon EPOS4 over CANopen (CiA 301, CiA 402).
 
-Three layers:
+Layers:
 
 - ``Epos4Gripper``: the configuration (Drake's yaml loader reads it; SI units at the jaw).
-- ``Epos4Driver``: the CANopen master side, on canopen's ``Network`` (python-can) and
-  ``BaseNode402``. It checks the drive is there (SDO 0x1000, heartbeat), sets the heartbeat
-  producer time, reads the drive's PDO configuration (``setup_402_state_machine``), starts the
-  node (NMT OPERATIONAL), configures profile position mode, the profile, the software position
-  limits and the current limit by SDO, and walks the CiA 402 state machine to OPERATION ENABLED
-  with canopen. ``set_jaw`` writes the target position and toggles the new-set-point bit.
-  Set-points and status go by SDO (confirmed transfers: 2 reads per tick, plus 3 writes when
-  the set-point changes; well under 1 ms each at 1 Mbit/s); PDOs for them are a later
-  optimization. The controlword of ``set_jaw`` always goes by SDO; canopen's state changes
-  use an RxPDO instead if the drive has a valid one with the controlword mapped (it then
-  sends that whole PDO, so check what else it maps: the driver logs a warning).
-- ``Epos4GripperSystem``: the Drake system between ``GripperController.jaw_position_desired``
-  and the drive; it talks to the drive only in its periodic discrete update.
+- ``DriveData``: what the drive itself says about its motor, read at start-up: the torque
+  constant (0x3001 sub 5, uN·m/A), the gear reduction (0x3003 sub 1 / sub 2) and the encoder
+  (0x3010 sub 1 lines, x4 increments). All unit conversions and the current limit come from it.
+- ``Epos4Driver``: the CANopen master side on canopen's ``Network`` (python-can), with its own
+  CiA 402 state walk over PDOs.
+- ``Epos4GripperSystem`` / ``Epos4GripperDrive``: the Drake systems.
 
-Fail-safe rules: the driver sends no new set-point while the drive's heartbeat is older than
-``heartbeat_timeout``, its NMT state is not OPERATIONAL, it reports FAULT or an EMCY error is
-active, or it rebooted (boot-up message): the EPOS4 keeps regulating the last target, so the
-jaw holds. Heartbeat loss clears itself when the heartbeat comes back; a fault or a reboot
-needs ``reset_fault()`` (an operator's decision).
+Start-up (``Epos4Driver``), each step refusing with an ``Epos4Error`` that names the object:
 
-Units and assumptions (verify against the actual motor, gearhead and EPOS4 set-up):
+1. SDO 0x1000 (a CiA 402 device); NMT PRE-OPERATIONAL; heartbeat producer 0x1017.
+2. Torque limit from the drive's data: the output current limit 0x3001 sub 2 (mA) is the largest
+   current whose torque at the gearhead output, current x torque constant x gear reduction, is
+   at most ``max_output_torque`` (the paper's 0.5 N·m, at the forceps). The gearhead's
+   efficiency (< 1) only lowers the real output torque, so the bound holds. A torque constant
+   of 0 (maxon's default before commissioning) or outside 1e-3 .. 2 N·m/A, a gear outside
+   1 .. 5000, or an object that cannot be read, refuses the drive. The value is read back.
+3. The drive watches the host: the host produces a heartbeat (COB-ID 0x700 + ``host_node_id``,
+   state OPERATIONAL, every ``host_heartbeat_period``), 0x1016 sub 1 makes the drive consume
+   it with ``host_heartbeat_timeout``, 0x6007 = 3 makes a lost host a quick stop and 0x605A = 6
+   keeps the stopped jaw under position control (QUICK STOP ACTIVE). Both read back.
+4. PDOs (CiA 301 PDO mapping procedure, through canopen): RxPDO1 = controlword 0x6040 + target
+   position 0x607A; TxPDO1 = statusword 0x6041 + position actual 0x6064; TxPDO2 = statusword +
+   current actual 0x30D1 sub 2; all event-driven (255); the other PDOs invalid. The mapping is
+   read back by SDO and compared. NMT OPERATIONAL; the first TxPDOs must arrive.
+5. Homing (mode 6) unless the drive says it is referenced (statusword bit 15): method -4,
+   current threshold against the closed jaw's mechanical stop (0x30B2 = the current of
+   ``homing_torque`` at the output), or 33, the encoder's index in the negative direction;
+   then the home offset move 0x30B1 (``home_offset``) and the position set to 0x30B0 =
+   ``home_offset``, so that 0 is the closed stop and the jaw range is relative to home.
+6. Profile position (mode 1), the profile, following error window 0x6065 and software
+   position limits 0x607D from the jaw range; OPERATION ENABLED.
 
-- Position: EPOS4 increments (quadcounts) of the motor encoder. Default ``counts_per_rad``
-  54,759.6 inc/rad = 1024-line encoder x 4 (quadrature) = 4096 inc per motor revolution,
-  times an assumed 84:1 gearhead whose output turns the jaw 1:1, over 2 pi.
-- Velocity 0x6081 in rpm and acceleration 0x6083/0x6084/0x6085 in rpm/s of the motor shaft:
-  the EPOS4 defaults (SI unit velocity 0x60A9 = rpm, no gear set in the drive); converted from
-  jaw rad/s with counts_per_rad / encoder_counts_per_rev motor revolutions per jaw radian.
-- Current limit 0x3001 sub 2 in mA = floor(max_motor_torque / torque_constant), so that
-  current limit x torque constant <= max_motor_torque <= 0.5 N·m (the paper's motor limit,
-  taken at the motor shaft as the brief states; a limit meant at the gearhead output would
-  be divided by gear ratio x efficiency). ``torque_constant`` default 0.06 N·m/A is an
-  assumed round value for a 24 V Maxon motor of this size class, not a catalog number.
-- Increasing increments open the jaw, and 0 increments is the closed jaw: the drive must be
-  homed (mode 6, or the jaw closed at power-up) before use; this driver does no homing. A
-  drive that reboots loses that reference too (``reset_fault()`` re-configures, not re-homes).
+Set-points (``set_jaw``, once per tick, never blocking): the RxPDO carries the target with
+controlword bit 4 set; the driver waits for statusword bit 12 (set-point acknowledge) in the
+TxPDO, then clears bit 4; a set-point not acknowledged within ``ack_timeout`` is sent again,
+``ack_retries`` times, and then the drive is in fault ("set-point not acknowledged").
+
+Supervision: a thread reads the error register 0x1001 by SDO every ``supervision_period``; an
+SDO time-out or a non-zero register is a fault. A failed CAN send or a dead receive thread is a
+fault (bus-off, interface down). An EMCY with an error is a fault; more than ``emcy_storm``
+EMCY frames in a second are reported as a storm. The drive's heartbeat older than
+``heartbeat_timeout`` holds the set-points until it is back. A fault holds the jaw (no new
+set-points: the EPOS4 keeps regulating its last target, or quick-stops) until
+``reset_fault()``; when the fault cleared the drive's position (bit 15 gone, or a reboot) the
+reset homes again before the jaw may move, and the driver's event log says so (``events()``).
 
 No ``from __future__ import annotations`` here: pydrake.common.yaml reads the real type hints
 of ``Epos4Gripper``.
 """
 
+import collections
 import dataclasses
 import logging
 import math
@@ -56,72 +66,96 @@ import can
 import canopen
 import numpy as np
 from canopen.emcy import EmcyError
-from canopen.profiles.p402 import BaseNode402, State402
+from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from pydrake.systems.framework import LeafSystem
 
 logger = logging.getLogger(__name__)
 
 EPOS4_EDS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "epos4.eds")
-"""The bundled minimal EPOS4 object dictionary (the objects used here)."""
+"""The EPOS4 object dictionary (the objects used, with maxon's indices, types and defaults)."""
 
-ENCODER_LINES = 1024
-QUADRATURE = 4
-ENCODER_COUNTS_PER_REV = ENCODER_LINES * QUADRATURE
-"""4096 increments per motor revolution."""
-GEAR_RATIO = 84.0
-"""Assumed gearhead reduction (motor revolutions per jaw revolution)."""
-DEFAULT_COUNTS_PER_RAD = ENCODER_COUNTS_PER_REV * GEAR_RATIO / (2.0 * math.pi)
-"""54,759.6 increments per radian of jaw angle."""
-DEFAULT_TORQUE_CONSTANT = 0.06
-"""N·m/A, assumed (see the module docstring)."""
-MAX_MOTOR_TORQUE = 0.5
-"""The paper's Maxon motor: 0.5 N·m maximum."""
+MAX_OUTPUT_TORQUE = 0.5
+"""The paper's limit: 0.5 N·m at the gearhead output (the forceps)."""
+TORQUE_CONSTANT_RANGE = (1e-3, 2.0)
+"""N·m/A a motor of an EPOS4 50/5 plausibly has."""
+GEAR_RANGE = (1.0, 5000.0)
 
-PROFILE_POSITION = 1
-CW_ENABLE_OPERATION = State402.CW_OPERATION_ENABLED   # 0x0F
-CW_NEW_SETPOINT = CW_ENABLE_OPERATION | 0x10 | 0x20   # 0x3F: + new set-point + change immediately
-CW_QUICK_STOP = State402.CW_QUICK_STOP                 # 0x02
-CW_DISABLE_VOLTAGE = State402.CW_DISABLE_VOLTAGE       # 0x00
+PROFILE_POSITION, HOMING = 1, 6
+HOMING_METHODS = {"current_threshold": -4, "index": 33}
+"""maxon's current threshold (negative direction) and CiA 402 index pulse (negative)."""
+CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE = 0x06, 0x07, 0x0F
+CW_NEW_SETPOINT = 0x3F   # enable + new set-point + change immediately
+CW_SETPOINT_DONE = 0x2F  # enable + change immediately, bit 4 cleared
+CW_HOMING_START = 0x1F
+CW_QUICK_STOP, CW_DISABLE_VOLTAGE, CW_FAULT_RESET = 0x02, 0x00, 0x80
+SW_SETPOINT_ACK, SW_HOMING_ERROR, SW_REFERENCED, SW_TARGET_REACHED = 1 << 12, 1 << 13, 1 << 15, 1 << 10
 CIA402_DEVICE_PROFILE = 402
 NMT_OPERATIONAL = 5
 _NMT_NAMES = {0: "BOOT-UP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
+RXPDO1 = [(0x6040, 0), (0x607A, 0)]
+TXPDO1 = [(0x6041, 0), (0x6064, 0)]
+TXPDO2 = [(0x6041, 0), (0x30D1, 2)]
 
 
 @dataclasses.dataclass
 class Epos4Gripper:
-    """The forceps jaw on a Maxon EPOS4 (CANopen node ``node_id``) on a python-can interface."""
+    """The forceps jaw on a maxon EPOS4 (CANopen node ``node_id``) on a python-can interface.
+
+    Angles are jaw radians from home (0 = the closed jaw's mechanical stop)."""
     interface: str = "socketcan"
     """python-can interface name (``socketcan``, ``pcan``, ``virtual``, ...)."""
     channel: str = "can0"
     bitrate: int = 1000000
     """bit/s (ignored by socketcan, whose bitrate is set with ``ip link``)."""
     node_id: int = 1
-    counts_per_rad: float = DEFAULT_COUNTS_PER_RAD
-    """Encoder increments per radian of jaw angle (default: 1024 lines x 4 x 84:1 / 2 pi)."""
-    encoder_counts_per_rev: float = float(ENCODER_COUNTS_PER_REV)
-    """Increments per motor revolution; with counts_per_rad it converts rad/s to motor rpm."""
+    host_node_id: int = 127
+    """The host's node id for its heartbeat (COB-ID 0x700 + id), consumed by the drive."""
     jaw_closed: float = 0.0
-    """Jaw angle (rad) at the closed end: the software position limit min (0x607D sub 1,
-    rounded up to an increment)."""
+    """Jaw angle (rad) at the closed end: software position limit min (0x607D sub 1)."""
     jaw_open: float = 0.35
-    """Jaw angle (rad) at the open end: the software position limit max (0x607D sub 2,
-    rounded down to an increment)."""
+    """Jaw angle (rad) at the open end: software position limit max (0x607D sub 2)."""
+    homing: str = "current_threshold"
+    """"current_threshold" (against the closed jaw's stop, maxon method -4) or "index"
+    (the encoder's index pulse in the closing direction, method 33)."""
+    homing_torque: float = 0.15
+    """Output torque (N·m) at which current-threshold homing takes the stop (0x30B2, mA)."""
+    homing_speed: float = 0.3
+    """Jaw rad/s of the homing search (0x6099 sub 1 and 2, motor rpm)."""
+    homing_acceleration: float = 5.0
+    """Jaw rad/s² of homing (0x609A)."""
+    home_offset: float = 0.02
+    """Jaw rad the drive moves away from the stop after homing (0x30B1); that point is then
+    ``home_offset`` (0x30B0), so 0 is the stop."""
+    homing_timeout: float = 10.0
+    """s."""
     profile_velocity: float = 2.0
-    """Jaw rad/s of the position profile (written to 0x6081 as motor rpm)."""
+    """Jaw rad/s of the position profile (0x6081, motor rpm)."""
     profile_acceleration: float = 20.0
-    """Jaw rad/s² of the profile's acceleration and deceleration (0x6083, 0x6084, motor rpm/s)."""
+    """Jaw rad/s² of the profile's acceleration and deceleration (0x6083, 0x6084)."""
     quick_stop_deceleration: float = 50.0
-    """Jaw rad/s² of the quick stop (0x6085, motor rpm/s)."""
-    max_motor_torque: float = MAX_MOTOR_TORQUE
-    """N·m, at most 0.5: with torque_constant gives the current limit (0x3001 sub 2, mA)."""
-    torque_constant: float = DEFAULT_TORQUE_CONSTANT
-    """Motor torque constant (N·m/A) of the data sheet."""
+    """Jaw rad/s² of the quick stop (0x6085)."""
+    following_error_window: float = 0.05
+    """Jaw rad of following error at which the drive faults (0x6065)."""
     heartbeat_timeout: float = 0.1
-    """Seconds without a heartbeat after which set-points stop; the drive is told to beat
-    every heartbeat_timeout / 4."""
+    """Seconds without the drive's heartbeat after which set-points stop; the drive beats
+    every heartbeat_timeout / 4 (0x1017)."""
+    host_heartbeat_period: float = 0.025
+    """s between the host's heartbeats."""
+    host_heartbeat_timeout: float = 0.1
+    """s without the host's heartbeat after which the drive quick-stops (0x1016 sub 1)."""
+    ack_timeout: float = 0.1
+    """s to wait for statusword bit 12 before a set-point is sent again."""
+    ack_retries: int = 3
+    """Re-sends of an unacknowledged set-point before it is a fault."""
+    sdo_timeout: float = 0.3
+    """s for an SDO answer (canopen's RESPONSE_TIMEOUT)."""
+    supervision_period: float = 0.2
+    """s between the supervision reads of 0x1001 (SDO)."""
+    emcy_storm: int = 10
+    """More EMCY frames than this in one second are a storm."""
     connect_timeout: float = 0.5
-    """How long start-up waits for the drive (heartbeat, NMT state) (s)."""
+    """How long start-up waits for the drive (heartbeat, first PDOs) (s)."""
     eds: str = ""
     """Object dictionary file; empty: the bundled epos4.eds."""
 
@@ -130,58 +164,37 @@ class Epos4Gripper:
         problems = []
         if not 1 <= self.node_id <= 127:
             problems.append(f"node_id must be 1..127, got {self.node_id}")
-        if not self.counts_per_rad > 0:
-            problems.append(f"counts_per_rad must be > 0, got {self.counts_per_rad}")
-        if not self.encoder_counts_per_rev > 0:
-            problems.append(f"encoder_counts_per_rev must be > 0, got {self.encoder_counts_per_rev}")
-        if not self.jaw_open > self.jaw_closed:
-            problems.append(f"jaw_open ({self.jaw_open}) must exceed jaw_closed ({self.jaw_closed})")
-        for name in ("profile_velocity", "profile_acceleration", "quick_stop_deceleration",
-                     "torque_constant", "heartbeat_timeout", "connect_timeout"):
+        if not 1 <= self.host_node_id <= 127 or self.host_node_id == self.node_id:
+            problems.append(f"host_node_id must be 1..127 and not node_id, got {self.host_node_id}")
+        if not self.jaw_open > self.jaw_closed >= 0:
+            problems.append(f"need jaw_open ({self.jaw_open}) > jaw_closed ({self.jaw_closed}) >= 0")
+        if self.homing not in HOMING_METHODS:
+            problems.append(f"homing must be one of {sorted(HOMING_METHODS)}, got {self.homing!r}")
+        for name in ("homing_torque", "homing_speed", "homing_acceleration", "homing_timeout",
+                     "profile_velocity", "profile_acceleration", "quick_stop_deceleration",
+                     "following_error_window", "heartbeat_timeout", "host_heartbeat_period",
+                     "host_heartbeat_timeout", "ack_timeout", "sdo_timeout", "supervision_period",
+                     "connect_timeout"):
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be > 0, got {getattr(self, name)}")
-        if not 0 < self.max_motor_torque <= MAX_MOTOR_TORQUE:
-            problems.append(f"max_motor_torque must be in (0, {MAX_MOTOR_TORQUE}] N·m, "
-                            f"got {self.max_motor_torque}")
+        if not 0 <= self.home_offset <= self.jaw_open:
+            problems.append(f"home_offset must be in [0, jaw_open], got {self.home_offset}")
+        if not self.host_heartbeat_timeout >= 2 * self.host_heartbeat_period:
+            problems.append("host_heartbeat_timeout must be at least twice host_heartbeat_period")
+        if self.ack_retries < 0 or self.emcy_storm < 1:
+            problems.append("ack_retries must be >= 0 and emcy_storm >= 1")
         if problems:
             raise ValueError("Epos4Gripper: " + "; ".join(problems))
 
-    # Unit conversions (drive units are integers: increments, rpm, rpm/s, mA).
-
-    def to_counts(self, angle: float) -> int:
-        """Jaw angle (rad) -> increments."""
-        return int(round(angle * self.counts_per_rad))
-
-    def to_angle(self, counts: float) -> float:
-        """Increments -> jaw angle (rad)."""
-        return float(counts) / self.counts_per_rad
-
-    def to_rpm(self, rate: float) -> int:
-        """Jaw rad/s (or rad/s²) -> motor rpm (or rpm/s), at least 1."""
-        motor_revolutions_per_rad = self.counts_per_rad / self.encoder_counts_per_rev
-        return max(1, int(round(rate * motor_revolutions_per_rad * 60.0)))
-
-    @property
-    def position_limits(self) -> typing.Tuple[int, int]:
-        """(min, max) software position limits, increments: the jaw range rounded inward."""
-        return (int(math.ceil(self.jaw_closed * self.counts_per_rad - 1e-9)),
-                int(math.floor(self.jaw_open * self.counts_per_rad + 1e-9)))
-
-    @property
-    def current_limit_ma(self) -> int:
-        """Output current limit (mA): current x torque_constant <= max_motor_torque."""
-        return int(math.floor(self.max_motor_torque / self.torque_constant * 1000.0))
-
     @property
     def heartbeat_period_ms(self) -> int:
-        """Producer heartbeat time written to the drive's 0x1017."""
         return max(1, int(self.heartbeat_timeout * 1000.0 / 4.0))
 
 
 class Epos4Error(RuntimeError):
     """The drive is missing, refused the configuration or could not be enabled.
 
-    ``reason`` is the short phrase of the start-up line ("missing (no heartbeat in 0.5 s)")."""
+    ``reason`` is the short phrase of the start-up line."""
 
     def __init__(self, config: Epos4Gripper, reason: str):
         super().__init__(f"EPOS4 node {config.node_id} on {config.channel}: {reason}")
@@ -189,31 +202,80 @@ class Epos4Error(RuntimeError):
 
 
 @dataclasses.dataclass(frozen=True)
+class DriveData:
+    """The motor as the drive describes it, and the unit conversions and limit it implies."""
+    torque_constant: float
+    """N·m/A (0x3001 sub 5 / 1e6)."""
+    gear_reduction: float
+    """Motor revolutions per output revolution (0x3003 sub 1 / sub 2)."""
+    counts_per_rev: int
+    """Encoder increments per motor revolution (4 x 0x3010 sub 1)."""
+
+    @classmethod
+    def check(cls, config, torque_constant_raw, numerator, denominator, pulses) -> "DriveData":
+        """From the raw objects; raises Epos4Error naming an implausible one."""
+        kt = torque_constant_raw * 1e-6
+        if torque_constant_raw == 0:
+            raise Epos4Error(config, "refused: 0x3001 sub 5 torque constant is 0 (motor not "
+                                     "commissioned): no current limit can be derived")
+        if not TORQUE_CONSTANT_RANGE[0] <= kt <= TORQUE_CONSTANT_RANGE[1]:
+            raise Epos4Error(config, f"refused: 0x3001 sub 5 torque constant {torque_constant_raw} "
+                                     f"uN·m/A is implausible (expected {TORQUE_CONSTANT_RANGE[0]:g}"
+                                     f"..{TORQUE_CONSTANT_RANGE[1]:g} N·m/A)")
+        if denominator == 0 or not GEAR_RANGE[0] <= numerator / denominator <= GEAR_RANGE[1]:
+            raise Epos4Error(config, f"refused: 0x3003 gear reduction {numerator}/{denominator} "
+                                     f"is implausible (expected {GEAR_RANGE[0]:g}..{GEAR_RANGE[1]:g})")
+        if pulses < 16:
+            raise Epos4Error(config, f"refused: 0x3010 sub 1 encoder pulses {pulses} is implausible")
+        return cls(kt, numerator / denominator, 4 * int(pulses))
+
+    @property
+    def counts_per_rad(self) -> float:
+        """Increments per jaw radian."""
+        return self.counts_per_rev * self.gear_reduction / (2.0 * math.pi)
+
+    def to_counts(self, angle: float) -> int:
+        return int(round(angle * self.counts_per_rad))
+
+    def to_angle(self, counts: float) -> float:
+        return float(counts) / self.counts_per_rad
+
+    def to_rpm(self, rate: float) -> int:
+        """Jaw rad/s (or rad/s²) -> motor rpm (or rpm/s), at least 1."""
+        return max(1, int(round(rate * self.gear_reduction / (2.0 * math.pi) * 60.0)))
+
+    def current_limit_ma(self, max_output_torque: float) -> int:
+        """The largest whole mA whose output torque is at most ``max_output_torque``."""
+        return int(math.floor(max_output_torque / (self.torque_constant * self.gear_reduction) * 1000.0))
+
+    def output_torque(self, current_ma: float) -> float:
+        """N·m at the gearhead output for a motor current (mA), efficiency 1 (an upper bound)."""
+        return abs(current_ma) * 1e-3 * self.torque_constant * self.gear_reduction
+
+
+@dataclasses.dataclass(frozen=True)
 class Epos4Status:
     """A snapshot of the driver's view of the drive."""
     state: str
-    """CiA 402 state name from the last statusword ("OPERATION ENABLED", "FAULT", ...,
-    "UNKNOWN" before the first)."""
+    """CiA 402 state from the last statusword ("UNKNOWN" before the first)."""
     enabled: bool
-    """OPERATION ENABLED, no fault, heartbeat fresh, NMT OPERATIONAL: set-points go out."""
+    """OPERATION ENABLED, homed, no fault, heartbeat fresh, NMT OPERATIONAL."""
     fault: bool
-    """FAULT / FAULT REACTION ACTIVE, an active EMCY error, or a reboot of the drive."""
+    """A latched fault (drive fault, EMCY, CAN, SDO, no acknowledge, reboot, self stop)."""
     fault_code: int
     """Last EMCY error code (or 0x603F), 0 when none."""
     message: str
-    """Why set-points are held now (fault, reboot, lost heartbeat, state) or the last SDO
-    failure; "" when all is well."""
+    """Why set-points are held now; "" when all is well."""
     last_error: str
-    """The last fault message seen (kept after a reset), "" if none yet."""
     heartbeat_ok: bool
     heartbeat_age: float
-    """Seconds since the last heartbeat (inf if none)."""
     nmt_state: str
-    """From the last heartbeat ("OPERATIONAL", "PRE-OPERATIONAL", "STOPPED", "BOOT-UP")."""
     position: float
-    """Jaw angle (rad) from the last 0x6064 read (nan before the first)."""
+    """Jaw angle (rad) from the last TxPDO (nan before the first)."""
+    output_torque: float
+    """N·m at the gearhead output from the last current actual (nan before the first)."""
     statusword: int
-    """Last statusword read (-1 before the first)."""
+    homed: bool
 
 
 def _state_name(statusword: typing.Optional[int]) -> str:
@@ -229,38 +291,59 @@ _SDO_ERRORS = (SdoCommunicationError, SdoAbortedError, can.CanError)
 
 
 class Epos4Driver:
-    """The EPOS4 of the forceps jaw, brought up to OPERATION ENABLED in profile position mode.
+    """The EPOS4 of the forceps jaw, homed and brought to OPERATION ENABLED in profile position.
 
     ``bus``: an open python-can bus to use instead of opening ``config.interface/channel``
-    (the driver shuts it down in ``close()``). The constructor raises ``Epos4Error`` if the
-    drive is missing, is not a CiA 402 drive, refuses the configuration or the mode, or cannot
-    be enabled; a drive found in FAULT is configured but left disabled (``status().fault``,
-    ``reset_fault()``). Thread-safe: one lock serializes the SDO transfers.
+    (shut down in ``close()``). ``max_output_torque``: N·m at the gearhead output, at most 0.5
+    (the scenario's ``gripper.max_output_torque``). Raises ``Epos4Error`` when the drive is
+    missing, refuses or is implausible; a drive found in FAULT is configured but left disabled.
     """
 
-    def __init__(self, config: Epos4Gripper, *, bus: typing.Optional[can.BusABC] = None):
+    def __init__(self, config: Epos4Gripper, *, bus: typing.Optional[can.BusABC] = None,
+                 max_output_torque: float = MAX_OUTPUT_TORQUE):
         config.validate()
+        if not 0 < max_output_torque <= MAX_OUTPUT_TORQUE:
+            raise ValueError(f"max_output_torque must be in (0, {MAX_OUTPUT_TORQUE}] N·m, got {max_output_torque}")
+        if not config.homing_torque < max_output_torque:
+            raise ValueError(f"homing_torque ({config.homing_torque}) must be below max_output_torque "
+                             f"({max_output_torque}): the threshold could never be reached")
         self.config = config
+        self.max_output_torque = float(max_output_torque)
+        self.data: typing.Optional[DriveData] = None
+        self.current_limit_ma = 0
+        self._sdo_lock = threading.RLock()
         self._lock = threading.RLock()
-        self._events = threading.Condition()
+        self._events = threading.Condition(self._lock)
+        self._event_log: typing.List[typing.Tuple[float, str]] = []
         self._last_heartbeat: typing.Optional[float] = None
         self._nmt_state: typing.Optional[int] = None
-        self._configured = False
         self._rebooted = False
-        self._emcy_active = False
         self._fault_code = 0
-        self._message = ""        # the active fault / reboot (cleared by reset_fault)
-        self._last_error = ""     # the last fault message (kept)
-        self._comm_message = ""   # the last SDO failure (cleared by the next good transfer)
+        self._message = ""
+        self._last_error = ""
+        self._emcy_times: typing.Deque[float] = collections.deque()
         self._statusword: typing.Optional[int] = None
         self._position: typing.Optional[int] = None
-        self._last_target: typing.Optional[int] = None
-        self._commanded: float = math.nan
+        self._current: typing.Optional[int] = None
+        self._tpdo_count = 0
+        self._homed = False
+        self._ready = False          # brought up: set-points may go once enabled
+        self._handshake = "idle"    # idle / sent / release
+        self._pending: typing.Optional[int] = None
+        self._acked: typing.Optional[int] = None
+        self._sent_at = 0.0
+        self._sent_count = 0
+        self._sent_seq = 0
+        self._commanded = math.nan
+        self._host_task = None
+        self._supervisor: typing.Optional[threading.Thread] = None
+        self._stop = threading.Event()
         self._connected = False
 
         self.network = canopen.Network(bus)
-        self.network.NOTIFIER_CYCLE = 0.1  # bounds how long close() waits for the receive thread
-        self.node = BaseNode402(config.node_id, config.eds or EPOS4_EDS)
+        self.network.NOTIFIER_CYCLE = 0.1
+        self.node = canopen.RemoteNode(config.node_id, config.eds or EPOS4_EDS)
+        self.node.sdo.RESPONSE_TIMEOUT = config.sdo_timeout
         self.network.add_node(self.node)
         self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
         self.node.emcy.add_callback(self._on_emcy)
@@ -279,144 +362,312 @@ class Epos4Driver:
         except BaseException:
             self._disconnect()
             raise
+        self._supervisor = threading.Thread(target=self._supervise, name="Epos4Supervisor", daemon=True)
+        self._supervisor.start()
 
     # ------------------------------------------------------------------ bring-up
 
     def _bring_up(self):
-        """Brings the drive up; every failure is an Epos4Error."""
         try:
-            self._bring_up_steps()
+            with self._sdo_lock:
+                self._bring_up_steps()
         except Epos4Error:
             raise
-        except (SdoCommunicationError, SdoAbortedError, can.CanError, AssertionError,
-                RuntimeError) as exc:
+        except (SdoCommunicationError, SdoAbortedError, can.CanError, RuntimeError) as exc:
             raise Epos4Error(self.config, f"bring-up failed ({type(exc).__name__}: {exc})") from exc
+
+    def _read(self, index, subindex=None, what=""):
+        """An SDO read; an Epos4Error naming the object when it fails."""
+        try:
+            entry = self.node.sdo[index]
+            return (entry if subindex is None else entry[subindex]).raw
+        except _SDO_ERRORS as exc:
+            where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
+            raise Epos4Error(self.config, f"refused: cannot read {where} {what}({exc})".replace("  ", " ")) from None
+
+    def _write(self, index, subindex, value, *, verify=True):
+        where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
+        entry = self.node.sdo[index]
+        entry = entry if subindex is None else entry[subindex]
+        try:
+            entry.raw = value
+            back = entry.raw if verify else value
+        except _SDO_ERRORS as exc:
+            raise Epos4Error(self.config, f"refused {where} = {value} ({exc})") from None
+        if back != value:
+            raise Epos4Error(self.config, f"refused {where} = {value} (read back {back})")
 
     def _bring_up_steps(self):
         config = self.config
-        with self._lock:
-            started = time.monotonic()
+        try:
+            device_type = self.node.sdo[0x1000].raw
+        except SdoCommunicationError:
+            self.node.nmt.send_command(0x80)  # a STOPPED node answers no SDO: pre-operational
             try:
                 device_type = self.node.sdo[0x1000].raw
             except SdoCommunicationError:
-                remaining = config.connect_timeout - (time.monotonic() - started)
-                if not self._wait(lambda: self._last_heartbeat is not None, remaining):
-                    raise Epos4Error(config, f"missing (no heartbeat in {config.connect_timeout:g} s)")
-                if self._nmt_state == 4:  # STOPPED: no SDO until pre-operational
-                    self.node.nmt.state = "PRE-OPERATIONAL"
-                try:
-                    device_type = self.node.sdo[0x1000].raw
-                except SdoCommunicationError:
-                    raise Epos4Error(config, "missing (heartbeat but no SDO answer)") from None
-            if device_type & 0xFFFF != CIA402_DEVICE_PROFILE:
-                raise Epos4Error(config, f"not a CiA 402 drive (device type 0x{device_type:08X})")
+                raise Epos4Error(config, f"missing (no SDO answer from node {config.node_id} "
+                                         f"in {config.sdo_timeout:g} s, also after NMT pre-operational)") from None
+        if device_type & 0xFFFF != CIA402_DEVICE_PROFILE:
+            raise Epos4Error(config, f"not a CiA 402 drive (0x1000 = 0x{device_type:08X})")
+        self.node.nmt.send_command(0x80)  # PRE-OPERATIONAL: PDOs are configured there
+        self._write(0x1017, None, config.heartbeat_period_ms)
+        if not self._wait(lambda: self._last_heartbeat is not None, config.connect_timeout):
+            raise Epos4Error(config, f"missing (no heartbeat in {config.connect_timeout:g} s)")
 
-            # Heartbeat producer: beat at a quarter of our timeout (the write restarts it).
-            written = time.monotonic()
-            self._sdo_write(0x1017, None, config.heartbeat_period_ms)
-            beat_wait = max(config.connect_timeout, 4 * config.heartbeat_period_ms / 1000.0)
-            if not self._wait(lambda: (self._last_heartbeat or -math.inf) >= written, beat_wait):
-                raise Epos4Error(config, f"missing (no heartbeat in {beat_wait:g} s)")
+        # 2. The torque limit from the drive's own data.
+        self.data = data = DriveData.check(
+            config, self._read(0x3001, 5, "(torque constant) "), self._read(0x3003, 1, "(gear) "),
+            self._read(0x3003, 2, "(gear) "), self._read(0x3010, 1, "(encoder) "))
+        limit = data.current_limit_ma(self.max_output_torque)
+        if limit < 1:
+            raise Epos4Error(config, f"refused: the current limit for {self.max_output_torque} N·m is "
+                                     f"below 1 mA (torque constant {data.torque_constant} N·m/A, gear {data.gear_reduction:g})")
+        self._write(0x3001, 2, limit)
+        self.current_limit_ma = limit
+        logger.info("EPOS4 node %d: %s", config.node_id, self.torque_limit_line())
+        threshold = int(math.floor(config.homing_torque / (data.torque_constant * data.gear_reduction) * 1000.0))
+        if not 0 < threshold < limit:
+            raise Epos4Error(config, f"refused: homing threshold {threshold} mA must be in (0, {limit}) mA")
 
-            # Read the drive's PDO configuration: canopen then uses the TxPDO that carries the
-            # statusword (and an RxPDO with the controlword, if the drive has one valid).
-            self.node.setup_402_state_machine(read_pdos=True)
-            self._warn_about_rpdo()
+        # 3. The drive watches the host.
+        self._start_host_heartbeat()
+        self._write(0x6007, None, 3)
+        self._write(0x605A, None, 6)
+        self._write(0x1016, 1, (config.host_node_id << 16) | max(1, int(round(config.host_heartbeat_timeout * 1000))))
 
-            self.node.nmt.state = "OPERATIONAL"
-            if not self._wait(lambda: self._nmt_state == NMT_OPERATIONAL, beat_wait):
-                raise Epos4Error(config, "did not enter NMT OPERATIONAL (heartbeat state "
-                                         f"{_NMT_NAMES.get(self._nmt_state, self._nmt_state)})")
+        # 4. PDOs.
+        self._map_pdos()
+        self.node.nmt.send_command(0x01)  # OPERATIONAL
+        if not self._wait(lambda: self._nmt_state == NMT_OPERATIONAL and self._statusword is not None
+                          and self._position is not None and self._current is not None,
+                          config.connect_timeout):
+            raise Epos4Error(config, f"no TxPDO1/TxPDO2 within {config.connect_timeout:g} s of NMT start")
 
-            self._refresh()
-            faulted = _state_name(self._statusword) in ("FAULT", "FAULT REACTION ACTIVE")
-            if not faulted and _state_name(self._statusword) != "SWITCH ON DISABLED":
-                self._change_state("SWITCH ON DISABLED")  # configure with the power stage off
-            self._configure()
-            self._configured = True
-            if faulted:
-                self._read_fault_code()
-                self._set_fault_message(
-                    f"drive in FAULT at start-up (error code 0x{self._fault_code:04X})")
-                logger.warning("EPOS4 node %d: %s", config.node_id, self._message)
+        # Profile and limits (jaw units), written before homing: 0x607D is not applied in mode 6.
+        self._write(0x6081, None, data.to_rpm(config.profile_velocity))
+        self._write(0x6083, None, data.to_rpm(config.profile_acceleration))
+        self._write(0x6084, None, data.to_rpm(config.profile_acceleration))
+        self._write(0x6085, None, data.to_rpm(config.quick_stop_deceleration))
+        self._write(0x6065, None, max(1, data.to_counts(config.following_error_window)))
+        low, high = self.position_limits
+        self._write(0x607D, 1, low)
+        self._write(0x607D, 2, high)
+        self._write(0x30B2, None, threshold)
+        if _state_name(self._statusword) in ("FAULT", "FAULT REACTION ACTIVE"):
+            self._read_fault_code()
+            self._set_fault(f"drive in FAULT at start-up (error code 0x{self._fault_code:04X})")
+            return
+        if self._statusword & SW_REFERENCED:
+            self._homed = True
+            self._log("homing skipped: the drive is referenced (statusword bit 15)")
+        else:
+            self._home()
+        self._enter_profile_position()
+
+    def torque_limit_line(self) -> str:
+        d = self.data
+        return (f"current limit {self.current_limit_ma} mA = {d.output_torque(self.current_limit_ma):.3f} N·m "
+                f"at the output (limit {self.max_output_torque:g} N·m; torque constant "
+                f"{1e3 * d.torque_constant:.2f} mN·m/A, gear {d.gear_reduction:g}:1, from 0x3001 sub 5 and 0x3003)")
+
+    def _start_host_heartbeat(self):
+        if self._host_task is None:
+            self._host_task = self.network.send_periodic(
+                0x700 + self.config.host_node_id, bytes([NMT_OPERATIONAL]), self.config.host_heartbeat_period)
+
+    def stop_host_heartbeat(self):
+        """The host's heartbeat stops (what a hung host looks like to the drive)."""
+        task, self._host_task = self._host_task, None
+        if task is not None:
+            task.stop()
+
+    def _map_pdos(self):
+        for pdo_maps in (self.node.rpdo.map, self.node.tpdo.map):
+            for number, pdo_map in pdo_maps.items():
+                pdo_map.read(from_od=True)
+        layout = {("rpdo", 1): RXPDO1, ("tpdo", 1): TXPDO1, ("tpdo", 2): TXPDO2}
+        for (kind, number), entries in layout.items():
+            pdo_map = getattr(self.node, kind)[number]
+            pdo_map.clear()
+            for index, subindex in entries:
+                pdo_map.add_variable(index, subindex)
+            pdo_map.trans_type = 255
+            pdo_map.enabled = True
+        for kind, maps in (("rpdo", self.node.rpdo.map), ("tpdo", self.node.tpdo.map)):
+            for number, pdo_map in maps.items():
+                if (kind, number) not in layout:
+                    pdo_map.enabled = False
+        try:
+            for pdo_map in list(self.node.rpdo.map.values()) + list(self.node.tpdo.map.values()):
+                pdo_map.save()
+        except SdoAbortedError as exc:
+            raise Epos4Error(self.config, f"refused the PDO mapping ({exc})") from None
+        # Read back what the drive now has.
+        for (kind, number), entries in layout.items():
+            pdo_map = getattr(self.node, kind)[number]
+            pdo_map.read()
+            got = [(v.index, v.subindex) for v in pdo_map.map]
+            if got != entries or not pdo_map.enabled or pdo_map.trans_type != 255:
+                raise Epos4Error(self.config, f"{kind.upper()}{number} read back as {got} "
+                                              f"(enabled {pdo_map.enabled}), expected {entries}")
+        for kind, maps in (("rpdo", self.node.rpdo.map), ("tpdo", self.node.tpdo.map)):
+            for number, pdo_map in maps.items():
+                if (kind, number) not in layout and self._read(pdo_map.com_record.od.index, 1) & 0x80000000 == 0:
+                    raise Epos4Error(self.config, f"{kind.upper()}{number} still valid after disabling it")
+        self._rpdo = self.node.rpdo[1]
+        for number in (1, 2):
+            self.node.tpdo[number].add_callback(self._on_tpdo)
+
+    # ------------------------------------------------------------------ the state walk
+
+    def _send(self, controlword: int, target: typing.Optional[int] = None):
+        """RxPDO1: controlword and target (the last target when None)."""
+        if target is not None:
+            self._rpdo[0x607A].raw = int(target)
+        self._rpdo[0x6040].raw = controlword
+        try:
+            self._rpdo.transmit()
+        except (can.CanError, OSError, ValueError) as exc:
+            self._set_fault(f"CAN interface down or bus-off (RxPDO not sent: {exc})")
+            raise
+
+    def _wait_status(self, predicate, timeout) -> bool:
+        return self._wait(lambda: self._statusword is not None and predicate(self._statusword), timeout)
+
+    def _walk_to(self, target_state: str, timeout: float = 1.0):
+        """CiA 402 device control by RxPDO until ``target_state`` (OPERATION ENABLED or SWITCH
+        ON DISABLED) is in the statusword."""
+        deadline = time.monotonic() + timeout
+        steps = {"SWITCH ON DISABLED": CW_SHUTDOWN, "READY TO SWITCH ON": CW_SWITCH_ON,
+                 "SWITCHED ON": CW_ENABLE, "QUICK STOP ACTIVE": CW_ENABLE}
+        while True:
+            state = _state_name(self._statusword)
+            if state == target_state:
+                return
+            if time.monotonic() > deadline:
+                raise Epos4Error(self.config, f"state {state}, not {target_state} after {timeout:g} s")
+            if target_state == "SWITCH ON DISABLED":
+                controlword = CW_DISABLE_VOLTAGE
+            elif state == "FAULT":
+                raise Epos4Error(self.config, "drive in FAULT")
             else:
-                self._enable()
+                controlword = steps.get(state, CW_SHUTDOWN)
+            self._send(controlword, self._position)
+            self._wait_status(lambda sw: _state_name(sw) != state, max(deadline - time.monotonic(), 0.0))
 
-    def _configure(self):
-        config = self.config
+    def _set_mode(self, mode: int):
         try:
-            self.node.op_mode = "PROFILED POSITION"  # canopen checks 0x6502, writes 0x6060
-        except TypeError as exc:  # not in the drive's supported modes
-            raise Epos4Error(config, f"wrong mode ({exc})") from None
-        mode = self._sdo_read(0x6061)
-        if mode != PROFILE_POSITION:
-            raise Epos4Error(config, f"wrong mode (0x6061 = {mode}, expected {PROFILE_POSITION} "
-                                     "profile position)")
-        low, high = config.position_limits
-        self._sdo_write(0x6081, None, config.to_rpm(config.profile_velocity))
-        self._sdo_write(0x6083, None, config.to_rpm(config.profile_acceleration))
-        self._sdo_write(0x6084, None, config.to_rpm(config.profile_acceleration))
-        self._sdo_write(0x6085, None, config.to_rpm(config.quick_stop_deceleration))
-        self._sdo_write(0x607D, 1, low)
-        self._sdo_write(0x607D, 2, high)
-        self._sdo_write(0x3001, 2, config.current_limit_ma)
-        current_limit = self._sdo_read(0x3001, 2)
-        if current_limit > config.current_limit_ma:
-            raise Epos4Error(config, f"current limit not accepted (0x3001 sub 2 reads "
-                                     f"{current_limit} mA, wrote {config.current_limit_ma} mA)")
-        if (self._sdo_read(0x607D, 1), self._sdo_read(0x607D, 2)) != (low, high):
-            raise Epos4Error(config, "software position limits not accepted")
+            self.node.sdo[0x6060].raw = mode
+        except SdoAbortedError as exc:
+            raise Epos4Error(self.config, f"wrong mode (0x6060 = {mode} refused: {exc})") from None
+        shown = self._read(0x6061)
+        if shown != mode:
+            raise Epos4Error(self.config, f"wrong mode (0x6061 shows {shown}, not {mode})")
 
-    def _enable(self):
-        self._change_state("OPERATION ENABLED")
-        self._refresh()
-        state = _state_name(self._statusword)
-        if state != "OPERATION ENABLED":
-            raise Epos4Error(self.config, f"could not enable (state {state})")
-        self._last_target = None
-        self._message = ""
+    def _home(self):
+        """Homing, mode 6: the drive finds the closed stop (or the index) and sets home."""
+        config, data = self.config, self.data
+        self._homed = False
+        self._write(0x6098, None, HOMING_METHODS[config.homing])
+        speed = data.to_rpm(config.homing_speed)
+        self._write(0x6099, 1, speed)
+        self._write(0x6099, 2, speed)
+        self._write(0x609A, None, data.to_rpm(config.homing_acceleration))
+        offset = data.to_counts(config.home_offset)
+        self._write(0x30B1, None, offset)
+        self._write(0x30B0, None, offset)
+        self._set_mode(HOMING)
+        self._walk_to("OPERATION ENABLED")
+        self._send(CW_HOMING_START)
+        done = self._wait_status(lambda sw: (sw & SW_SETPOINT_ACK and sw & SW_TARGET_REACHED and sw & SW_REFERENCED)
+                                 or sw & SW_HOMING_ERROR or _state_name(sw) == "FAULT", config.homing_timeout)
+        statusword = self._statusword
+        self._send(CW_ENABLE)
+        if not done or statusword & SW_HOMING_ERROR or _state_name(statusword) == "FAULT":
+            self._read_fault_code()
+            why = ("timed out" if not done else f"homing error, statusword 0x{statusword:04X}"
+                   + (f", error code 0x{self._fault_code:04X}" if self._fault_code else ""))
+            raise Epos4Error(self.config, f"homing ({config.homing}) failed: {why}")
+        self._homed = True
+        self._log(f"homed ({config.homing}, method {HOMING_METHODS[config.homing]}): "
+                  f"jaw at {self.data.to_angle(self._position):.4f} rad from the stop")
 
-    def _change_state(self, target: str):
-        try:
-            self.node.state = target  # canopen's CiA 402 transition table
-        except (RuntimeError, ValueError) as exc:
-            raise Epos4Error(self.config, f"could not reach {target} ({exc}; state "
-                                          f"{_state_name(self._try_read_statusword())})") from None
+    def _enter_profile_position(self):
+        self._set_mode(PROFILE_POSITION)
+        self._walk_to("OPERATION ENABLED")
+        with self._lock:
+            self._handshake, self._pending, self._acked = "idle", None, None
+            self._ready = True
 
-    def _warn_about_rpdo(self):
-        pointer = self.node.rpdo_pointers.get(0x6040)
-        if pointer is not None:
-            others = [f"0x{v.index:04X}" for v in pointer.pdo_parent if v.index != 0x6040]
-            if others:
-                logger.warning(
-                    "EPOS4 node %d: the RxPDO with the controlword also maps %s; canopen's state "
-                    "changes send that whole PDO", self.config.node_id, ", ".join(others))
+    @property
+    def position_limits(self) -> typing.Tuple[int, int]:
+        """(min, max) software position limits, increments: the jaw range rounded inward."""
+        c, d = self.config, self.data
+        return (int(math.ceil(c.jaw_closed * d.counts_per_rad - 1e-9)),
+                int(math.floor(c.jaw_open * d.counts_per_rad + 1e-9)))
 
-    # ------------------------------------------------------------------ callbacks (CAN thread)
+    # ------------------------------------------------------------------ receive callbacks
 
     def _on_heartbeat(self, state: int):
         with self._events:
-            self._last_heartbeat = time.monotonic()
-            self._nmt_state = state
-            if state == 0 and self._configured:
+            if state == 0 and self._nmt_state is not None:
                 self._rebooted = True
-                self._set_fault_message("drive rebooted (boot-up message): reset_fault() to re-configure")
+                self._homed = False
+                self._set_fault("drive rebooted (boot-up message): position reference lost")
+            self._nmt_state = state
+            self._last_heartbeat = time.monotonic()
             self._events.notify_all()
 
-    def _on_emcy(self, error: EmcyError):
+    def _on_emcy(self, emcy: EmcyError):
         with self._events:
-            if error.code & 0xFF00 == 0:
-                self._emcy_active = False
-            else:
-                self._emcy_active = True
-                self._fault_code = error.code
-                self._set_fault_message(f"EMCY 0x{error.code:04X} ({error.get_desc() or 'unknown'}), "
-                                        f"error register 0x{error.register:02X}")
+            now = time.monotonic()
+            self._emcy_times.append(now)
+            while self._emcy_times and now - self._emcy_times[0] > 1.0:
+                self._emcy_times.popleft()
+            if emcy.code:
+                self._fault_code = emcy.code
+                if len(self._emcy_times) > self.config.emcy_storm:
+                    self._set_fault(f"EMCY storm ({len(self._emcy_times)} in 1 s, last 0x{emcy.code:04X})")
+                elif not self._message:
+                    self._set_fault(f"EMCY 0x{emcy.code:04X} ({emcy.get_desc() or 'error'}), "
+                                    f"error register 0x{emcy.register:02X}")
             self._events.notify_all()
 
-    def _set_fault_message(self, message: str):
-        self._message = message
-        self._last_error = message
+    def _on_tpdo(self, pdo_map):
+        with self._events:
+            for variable in pdo_map.map:
+                if variable.index == 0x6041:
+                    self._statusword = variable.raw
+                elif variable.index == 0x6064:
+                    self._position = variable.raw
+                elif variable.index == 0x30D1:
+                    self._current = variable.raw
+            self._tpdo_count += 1
+            if self._ready and _state_name(self._statusword) == "QUICK STOP ACTIVE" and not self._message:
+                self._set_fault("the drive quick-stopped itself (lost host heartbeat? 0x6007)")
+            if self._ready and _state_name(self._statusword) in ("FAULT", "FAULT REACTION ACTIVE") \
+                    and not self._message:
+                self._set_fault("drive in FAULT")
+            if self._homed and self._statusword is not None and not self._statusword & SW_REFERENCED:
+                self._homed = False
+                self._log("position reference lost (statusword bit 15 cleared): re-homing needed")
+            self._events.notify_all()
+
+    def _set_fault(self, message: str):
+        with self._lock:
+            if not self._message:
+                self._log("fault: " + message)
+            self._message = self._message or message
+            self._last_error = self._message
+
+    def _log(self, text: str):
+        self._event_log.append((time.monotonic(), text))
+        logger.warning("EPOS4 node %d: %s", self.config.node_id, text)
+
+    def events(self) -> typing.List[typing.Tuple[float, str]]:
+        """The driver's event log: (time.monotonic(), text) of homing, faults and resets."""
+        return list(self._event_log)
 
     def _wait(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + max(timeout, 0.0)
@@ -428,38 +679,33 @@ class Epos4Driver:
                 self._events.wait(min(remaining, 0.01))
         return True
 
-    # ------------------------------------------------------------------ SDO helpers
-
-    def _sdo_read(self, index: int, subindex: typing.Optional[int] = None):
-        entry = self.node.sdo[index]
-        return (entry if subindex is None else entry[subindex]).raw
-
-    def _sdo_write(self, index: int, subindex: typing.Optional[int], value):
-        entry = self.node.sdo[index]
-        try:
-            (entry if subindex is None else entry[subindex]).raw = value
-        except SdoAbortedError as exc:
-            where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
-            raise Epos4Error(self.config, f"refused {where} = {value} ({exc})") from None
-
-    def _try_read_statusword(self) -> typing.Optional[int]:
-        try:
-            return self._sdo_read(0x6041)
-        except _SDO_ERRORS:
-            return None
-
-    def _refresh(self):
-        """Reads statusword and position actual (SDO)."""
-        self._statusword = self._sdo_read(0x6041)
-        self._position = self._sdo_read(0x6064)
-
     def _read_fault_code(self):
         try:
-            code = self._sdo_read(0x603F)
+            with self._sdo_lock:
+                code = self.node.sdo[0x603F].raw
         except _SDO_ERRORS:
             return
         if code:
             self._fault_code = code
+
+    def _supervise(self):
+        """Every supervision_period: 0x1001 by SDO (its time-out or a set bit is a fault)."""
+        while not self._stop.wait(self.config.supervision_period):
+            if not self.heartbeat_ok() or self._message:
+                continue
+            try:
+                with self._sdo_lock:
+                    register = self.node.sdo[0x1001].raw
+            except SdoCommunicationError as exc:
+                if not self._stop.is_set():
+                    self._set_fault(f"SDO time-out reading 0x1001 ({exc})")
+                continue
+            except (SdoAbortedError, can.CanError, OSError) as exc:
+                if not self._stop.is_set():
+                    self._set_fault(f"SDO failed reading 0x1001 ({exc})")
+                continue
+            if register:
+                self._set_fault(f"error register 0x1001 = 0x{register:02X}")
 
     # ------------------------------------------------------------------ public API
 
@@ -468,163 +714,175 @@ class Epos4Driver:
         return math.inf if last is None else time.monotonic() - last
 
     def heartbeat_ok(self) -> bool:
-        """The drive's last heartbeat is at most ``heartbeat_timeout`` old."""
         return self.heartbeat_age() <= self.config.heartbeat_timeout
 
+    def _check_bus(self):
+        try:
+            self.network.check()
+        except Exception as exc:  # the receive thread died: the interface is gone
+            self._set_fault(f"CAN interface down ({type(exc).__name__}: {exc})")
+
     def _hold_reason(self) -> str:
-        """Why no set-point may go out now ("" if one may)."""
         if not self._connected:
             return "driver closed"
+        if self._message:
+            return self._message
         if not self.heartbeat_ok():
             return f"heartbeat lost ({self.heartbeat_age():.3f} s old)"
-        if self._rebooted:
-            return self._message
-        if self._emcy_active:
-            return self._message
         if self._nmt_state != NMT_OPERATIONAL:
             return f"NMT state {_NMT_NAMES.get(self._nmt_state, self._nmt_state)}"
-        states = {_state_name(self._statusword)}
-        if 0x6041 in self.node.tpdo_pointers:
-            states.add(_state_name(self.node.tpdo_values.get(0x6041)))
-        if states != {"OPERATION ENABLED"}:
-            return "drive " + "/".join(sorted(states))
+        if not self._homed:
+            return "not homed"
+        if not self._ready:
+            return "not enabled"
+        state = _state_name(self._statusword)
+        if state != "OPERATION ENABLED":
+            return "drive " + state
         return ""
 
     def poll(self) -> Epos4Status:
-        """Reads statusword and position actual by SDO (skipped while the heartbeat is lost,
-        so that a missing drive does not block on SDO timeouts) and returns the status."""
-        with self._lock:
-            if self._connected and self.heartbeat_ok():
-                try:
-                    self._refresh()
-                except _SDO_ERRORS as exc:
-                    self._comm_message = f"SDO: {exc}"
-                else:
-                    self._comm_message = ""
-                    if _state_name(self._statusword) in ("FAULT", "FAULT REACTION ACTIVE"):
-                        self._read_fault_code()
-                        if not self._message:
-                            self._set_fault_message(
-                                f"drive in FAULT (error code 0x{self._fault_code:04X})")
-            return self.status(refresh=False)
+        """The status from what the PDOs, heartbeats and EMCYs brought (no bus traffic)."""
+        if self._connected:
+            self._check_bus()
+        return self.status()
 
-    def status(self, refresh: bool = True) -> Epos4Status:
-        """The status; ``refresh`` reads the drive first (``poll()``)."""
-        if refresh:
-            return self.poll()
+    def status(self) -> Epos4Status:
         with self._lock:
-            state = _state_name(self._statusword)
-            fault = (state in ("FAULT", "FAULT REACTION ACTIVE") or self._emcy_active
-                     or self._rebooted)
             hold = self._hold_reason()
-            message = self._message or hold or self._comm_message
+            fault = bool(self._message) or _state_name(self._statusword) in ("FAULT", "FAULT REACTION ACTIVE")
+            data = self.data
             return Epos4Status(
-                state=state, enabled=not hold and not fault, fault=fault,
-                fault_code=self._fault_code if fault else 0, message=message,
-                last_error=self._last_error,
-                heartbeat_ok=self.heartbeat_ok(), heartbeat_age=self.heartbeat_age(),
+                state=_state_name(self._statusword), enabled=not hold and not fault, fault=fault,
+                fault_code=self._fault_code if fault else 0, message=hold,
+                last_error=self._last_error, heartbeat_ok=self.heartbeat_ok(),
+                heartbeat_age=self.heartbeat_age(),
                 nmt_state=_NMT_NAMES.get(self._nmt_state, str(self._nmt_state)),
-                position=math.nan if self._position is None else self.config.to_angle(self._position),
-                statusword=-1 if self._statusword is None else self._statusword)
+                position=math.nan if self._position is None or data is None else data.to_angle(self._position),
+                output_torque=math.nan if self._current is None or data is None else data.output_torque(self._current),
+                statusword=-1 if self._statusword is None else self._statusword, homed=self._homed)
 
     def set_jaw(self, angle: float) -> bool:
-        """Commands the jaw angle (rad), clamped to [jaw_closed, jaw_open]: writes the target
-        position 0x607A, then controlword 0x3F (new set-point, change immediately) and 0x0F,
-        all by SDO. Returns False, sending nothing, while a fault, a reboot or a lost heartbeat
-        holds the jaw (``status().message`` says why) or when a transfer fails. An unchanged
-        target (same increment) is not sent again."""
+        """Advances the set-point handshake by one step toward ``angle`` (rad, clamped to the
+        jaw range); never blocks. Returns False while the jaw is held (``status().message``)."""
         if not math.isfinite(angle):
             return False
-        config = self.config
+        config, data = self.config, self.data
         angle = min(max(float(angle), config.jaw_closed), config.jaw_open)
-        low, high = config.position_limits
-        counts = min(max(config.to_counts(angle), low), high)
+        low, high = self.position_limits
+        counts = min(max(data.to_counts(angle), low), high)
         with self._lock:
-            reason = self._hold_reason()
-            if reason:
+            if self._hold_reason():
                 return False
-            if counts == self._last_target:
-                return True
+            statusword, now = self._statusword, time.monotonic()
+            fresh = self._tpdo_count > self._sent_seq
             try:
-                self.node.sdo[0x607A].raw = counts
-                self.node.sdo[0x6040].raw = CW_NEW_SETPOINT
-                self.node.sdo[0x6040].raw = CW_ENABLE_OPERATION
-            except _SDO_ERRORS as exc:
-                self._last_target = None
-                self._comm_message = f"set-point not sent: {exc}"
+                if self._handshake == "sent":
+                    if fresh and statusword & SW_SETPOINT_ACK:
+                        self._acked = self._pending
+                        self._send(CW_SETPOINT_DONE, self._pending)
+                        self._handshake, self._sent_at, self._sent_seq = "release", now, self._tpdo_count
+                    elif now - self._sent_at > config.ack_timeout:
+                        if self._sent_count > config.ack_retries:
+                            self._set_fault(f"set-point not acknowledged (statusword bit 12) after "
+                                            f"{self._sent_count} sends of {config.ack_timeout:g} s")
+                            return False
+                        self._send(CW_SETPOINT_DONE, self._pending)   # a new rising edge of bit 4
+                        self._send(CW_NEW_SETPOINT, self._pending)
+                        self._sent_count += 1
+                        self._sent_at, self._sent_seq = now, self._tpdo_count
+                    return True
+                if self._handshake == "release":
+                    if not statusword & SW_SETPOINT_ACK:
+                        self._handshake = "idle"
+                    elif now - self._sent_at > config.ack_timeout:
+                        self._send(CW_SETPOINT_DONE, self._acked)
+                        self._sent_at = now
+                        return True
+                    else:
+                        return True
+                if counts != self._acked:
+                    self._send(CW_NEW_SETPOINT, counts)
+                    self._pending, self._handshake = counts, "sent"
+                    self._sent_at, self._sent_count, self._sent_seq = now, 1, self._tpdo_count
+                    self._commanded = data.to_angle(counts)
+                return True
+            except (can.CanError, OSError, ValueError):
                 return False
-            self._comm_message = ""
-            self._last_target = counts
-            self._commanded = angle
-            return True
 
     @property
     def commanded_jaw(self) -> float:
-        """The last jaw angle sent (rad, clamped), nan before the first."""
+        """The last jaw angle sent (rad), nan before the first."""
         return self._commanded
 
-    def jaw_angle(self) -> float:
-        """The jaw angle (rad) from the position actual value 0x6064 (SDO)."""
-        with self._lock:
-            self._position = self._sdo_read(0x6064)
-            return self.config.to_angle(self._position)
+    @property
+    def acknowledged_jaw(self) -> float:
+        """The last jaw angle the drive acknowledged (rad), nan before the first."""
+        acked = self._acked
+        return math.nan if acked is None else self.data.to_angle(acked)
 
     def reset_fault(self) -> Epos4Status:
-        """Clears a fault (canopen's reset_from_fault: fault reset, then to OPERATION ENABLED)
-        or, after a reboot of the drive, configures it again. Raises Epos4Error on failure."""
-        with self._lock:
+        """The operator's reset: fault reset (or, after a reboot, the whole start-up), re-homing
+        when the position was lost, then OPERATION ENABLED holding the jaw where it is."""
+        with self._sdo_lock:
             if not self.heartbeat_ok():
                 raise Epos4Error(self.config, "cannot reset: heartbeat lost")
-            if self._rebooted:
-                with self._events:
-                    self._rebooted = False
-                    self._emcy_active = False
-                    self._message = ""
-                self._configured = False
-                self._bring_up()
-                return self.status(refresh=False)
-            self._refresh()
+            self._check_bus()
+            if self._message.startswith("CAN interface down"):
+                raise Epos4Error(self.config, f"cannot reset: {self._message}")
+            with self._lock:
+                rebooted, self._rebooted = self._rebooted, False
+                self._ready = False
+                self._message, self._fault_code = "", 0
+                self._emcy_times.clear()
             try:
+                if rebooted:
+                    self._log("re-homing after the reboot (position reference lost)")
+                    self._bring_up_steps()
+                    return self.status()
+                self._start_host_heartbeat()
                 if _state_name(self._statusword) in ("FAULT", "FAULT REACTION ACTIVE"):
-                    self.node.reset_from_fault()
-                else:
-                    self.node.state = "OPERATION ENABLED"
-            except (RuntimeError, ValueError) as exc:
+                    self._send(CW_DISABLE_VOLTAGE, self._position)
+                    self._send(CW_FAULT_RESET, self._position)
+                    if not self._wait_status(lambda sw: _state_name(sw) == "SWITCH ON DISABLED", 1.0):
+                        self._read_fault_code()
+                        raise Epos4Error(self.config, f"fault reset failed (state {_state_name(self._statusword)}, "
+                                                      f"error code 0x{self._fault_code:04X})")
+                if not self._statusword & SW_REFERENCED:
+                    self._log("re-homing after the fault: the drive lost its position reference (bit 15)")
+                    self._home()
+                self._enter_profile_position()
+            except (SdoCommunicationError, SdoAbortedError, can.CanError) as exc:
                 raise Epos4Error(self.config, f"fault reset failed ({exc})") from None
-            self._refresh()
-            state = _state_name(self._statusword)
-            if state != "OPERATION ENABLED":
-                self._read_fault_code()
-                raise Epos4Error(self.config, f"fault reset failed (state {state}, error code "
-                                              f"0x{self._fault_code:04X})")
-            with self._events:
-                self._emcy_active = False
-                self._fault_code = 0
-                self._message = ""
-            self._last_target = None
-            return self.status(refresh=False)
+            self._log("fault reset: OPERATION ENABLED")
+            return self.status()
 
     def close(self, *, hold: bool = False):
-        """Quick stop, disable voltage, disconnect. Idempotent.
+        """Quick stop, disable voltage, stop the host heartbeat (0x1016 off), disconnect.
 
-        With ``hold`` the drive is left in Operation Enabled at its last target, so the jaw
-        keeps its grip (what a shutdown of the teleoperation does), and only the CAN
-        connection is closed."""
-        with self._lock:
-            if not self._connected:
-                return
-            if not hold and self.heartbeat_ok():
-                for controlword in (CW_QUICK_STOP, CW_DISABLE_VOLTAGE):
-                    try:
-                        self.node.sdo[0x6040].raw = controlword
-                    except _SDO_ERRORS as exc:
-                        logger.warning("EPOS4 node %d: controlword 0x%02X not sent on close: %s",
-                                       self.config.node_id, controlword, exc)
-                        break
+        With ``hold`` the drive is left enabled at its last target and the host heartbeat
+        just stops: the drive then quick-stops by itself (0x6007) and keeps the jaw under
+        position control (0x605A = 6), so the jaw keeps its grip."""
+        if not self._connected:
+            return
+        self._stop.set()
+        if self._supervisor is not None:
+            self._supervisor.join()
+        self._ready = False
+        with self._sdo_lock:  # not self._lock: the receive thread's callbacks take it
+            if not hold and self.heartbeat_ok() and self._statusword is not None:
+                try:
+                    self._send(CW_QUICK_STOP, self._position)
+                    self._send(CW_DISABLE_VOLTAGE, self._position)
+                    self.node.sdo[0x1016][1].raw = 0
+                except (*_SDO_ERRORS, OSError, ValueError) as exc:
+                    logger.warning("EPOS4 node %d: not all sent on close: %s", self.config.node_id, exc)
+            self.stop_host_heartbeat()
             self._disconnect()
 
     def _disconnect(self):
         self._connected = False
+        self._stop.set()
+        self.stop_host_heartbeat()
         try:
             self.network.disconnect()
         except Exception as exc:  # a receive-thread error re-raised by canopen's check()
@@ -637,30 +895,30 @@ class Epos4Driver:
         self.close()
 
 
-def check(config: Epos4Gripper, *, bus: typing.Optional[can.BusABC] = None) -> typing.Tuple[bool, str]:
-    """Start-up check: brings the drive up (connect, configure, OPERATION ENABLED), reports,
-    and closes again (quick stop, disable). Returns (ok, one line), e.g.
-    ``(True, "gripper: EPOS4 node 1 on can0 found, state OPERATION ENABLED")``,
-    ``(False, "gripper: EPOS4 node 1 on can0 missing (no heartbeat in 0.5 s)")`` or
-    ``(False, "gripper: EPOS4 node 1 on can0 wrong mode (...)")``."""
+def check(config: Epos4Gripper, *, bus: typing.Optional[can.BusABC] = None,
+          max_output_torque: float = MAX_OUTPUT_TORQUE) -> typing.Tuple[bool, str]:
+    """Start-up check: brings the drive up (homing included), reports and closes again.
+    Returns (ok, one line), e.g. ``(True, "gripper: EPOS4 node 1 on can0 found, state OPERATION
+    ENABLED, homed; current limit 197 mA = 0.500 N·m at the output (...)")``."""
     prefix = f"gripper: EPOS4 node {config.node_id} on {config.channel}"
     try:
         config.validate()
     except ValueError as exc:
         return False, f"{prefix} not configured ({exc})"
     try:
-        driver = Epos4Driver(config, bus=bus)
+        driver = Epos4Driver(config, bus=bus, max_output_torque=max_output_torque)
     except Epos4Error as exc:
         return False, f"{prefix} {exc.reason}"
     try:
         status = driver.poll()
+        line = driver.torque_limit_line()
     finally:
         driver.close()
     if status.fault:
         return False, f"{prefix} found, state {status.state}: {status.message}"
     if not status.enabled:
         return False, f"{prefix} found, state {status.state} ({status.message})"
-    return True, f"{prefix} found, state {status.state}"
+    return True, f"{prefix} found, state {status.state}, homed; {line}"
 
 
 class Epos4GripperSystem(LeafSystem):
@@ -674,18 +932,19 @@ class Epos4GripperSystem(LeafSystem):
         output_ports:
         - jaw_position_measured
         - gripper_status
+        - jaw_output_torque
 
-    - ``jaw_position_desired`` (1): jaw angle set-point (rad), e.g. from GripperController;
-      clamped to [jaw_closed, jaw_open]. Non-finite or unconnected: no new set-point.
-    - ``jaw_position_measured`` (1): jaw angle (rad) from the drive's position actual value at
-      the last update (the last good value while the drive cannot be read).
+    - ``jaw_position_desired`` (1): jaw angle set-point (rad from home), e.g. from
+      GripperController; clamped to [jaw_closed, jaw_open]. Non-finite or unconnected: no new
+      set-point.
+    - ``jaw_position_measured`` (1): jaw angle (rad) from the drive's TxPDO at the last update.
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] (1.0 / 0.0) at the last update.
+    - ``jaw_output_torque`` (1): N·m at the gearhead output from the current actual (TxPDO2)
+      x torque constant x gear reduction (0 before the first).
 
-    All bus traffic happens in one periodic discrete update (``period`` s): poll the drive,
-    then send the set-point if the drive is enabled (``Epos4Driver.set_jaw``), and latch the
-    results in the discrete state the outputs show. On a fault or a lost heartbeat no new
-    set-point is sent, so the drive holds the last one, and the status keeps being reported.
-    The system does not own the driver: the caller closes it.
+    All bus traffic happens in one periodic discrete update (``period`` s): the status from
+    the PDOs, then one step of the set-point handshake (``Epos4Driver.set_jaw``). The system
+    does not own the driver: the caller closes it.
     """
 
     def __init__(self, driver: Epos4Driver, period: float = 0.01):
@@ -693,16 +952,17 @@ class Epos4GripperSystem(LeafSystem):
         if not period > 0:
             raise ValueError(f"Epos4GripperSystem: period must be > 0, got {period}")
         self._driver = driver
-        status = driver.status(refresh=False)
+        status = driver.status()
         q0 = status.position if math.isfinite(status.position) else driver.config.jaw_closed
         self._desired = self.DeclareVectorInputPort(name="jaw_position_desired", size=1)
         self._measured = self.DeclareDiscreteState(np.array([q0]))
         self._status = self.DeclareDiscreteState(self._status_vector(status))
         self._setpoint = self.DeclareDiscreteState(np.array([driver.commanded_jaw]))
-        self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=float(period), offset_sec=0.0, update=self._update)
+        self._torque = self.DeclareDiscreteState(np.zeros(1))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=float(period), offset_sec=0.0, update=self._update)
         self.DeclareStateOutputPort("jaw_position_measured", self._measured)
         self.DeclareStateOutputPort("gripper_status", self._status)
+        self.DeclareStateOutputPort("jaw_output_torque", self._torque)
 
     @staticmethod
     def _status_vector(status: Epos4Status) -> np.ndarray:
@@ -718,20 +978,24 @@ class Epos4GripperSystem(LeafSystem):
         setpoint = context.get_discrete_state(self._setpoint).GetAtIndex(0)
         if status.enabled and math.isfinite(desired) and self._driver.set_jaw(desired):
             setpoint = self._driver.commanded_jaw
+            status = self._driver.status()
         measured = context.get_discrete_state(self._measured).GetAtIndex(0)
         if math.isfinite(status.position):
             measured = status.position
         discrete_state.set_value(self._measured, [measured])
         discrete_state.set_value(self._status, self._status_vector(status))
         discrete_state.set_value(self._setpoint, [setpoint])
+        if math.isfinite(status.output_torque):
+            discrete_state.set_value(self._torque, [status.output_torque])
 
 
 class Epos4GripperDrive(Epos4GripperSystem):
     """An Epos4GripperSystem that owns its driver: connects from a config, reports faults to
     the run supervisor, and on close holds the jaw where it is and closes the CAN port."""
 
-    def __init__(self, config: Epos4Gripper, period: float = 0.01, *, bus=None):
-        self._owned_driver = Epos4Driver(config, bus=bus)
+    def __init__(self, config: Epos4Gripper, period: float = 0.01, *, bus=None,
+                 max_output_torque: float = MAX_OUTPUT_TORQUE):
+        self._owned_driver = Epos4Driver(config, bus=bus, max_output_torque=max_output_torque)
         super().__init__(self._owned_driver, period=period)
 
     def fault_message(self, context):
