@@ -1,9 +1,12 @@
-"""The EPOS4 jaw driver against the simulated EPOS4, over python-can's virtual bus.
+"""The EPOS4 jaw driver against the simulated EPOS4 (uadt_drake/standins/epos4.py), over
+python-can's virtual bus.
 
 The driver and the simulated drive each have their own bus object on one virtual channel
-(unique per test), so every frame crosses the bus: SDO, NMT, heartbeat, EMCY and TxPDO.
-The simulated drive moves only when the test steps it; conditions that depend on other
-threads (EMCY, heartbeat) are polled with a bounded wait, never slept on.
+(unique per test), so every frame crosses the bus: SDO, NMT, heartbeats (both ways), EMCY and
+PDOs. The drive runs in its own thread on the wall clock (the host's heartbeat, which it
+watches, is on the wall clock too); conditions are polled with a bounded wait, never slept on.
+Two motor data sets (torque constant, gear, encoder) are used so that nothing passes by
+matching the defaults.
 """
 
 import itertools
@@ -13,23 +16,30 @@ import time
 import can
 import numpy as np
 import pytest
+from canopen.sdo import SdoCommunicationError
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus
-from pydrake.systems.primitives import ConstantVectorSource
 
 from uadt_drake.drivers.epos4 import (
-    MAX_MOTOR_TORQUE, Epos4Driver, Epos4Gripper, Epos4GripperSystem, check)
-from uadt_drake.drivers.epos4_sim import SimulatedEpos4
+    DriveData, Epos4Driver, Epos4Error, Epos4Gripper, Epos4GripperSystem, check)
+from uadt_drake.standins.epos4 import MotorData, SimulatedEpos4
 
 _channels = itertools.count()
 
-# Set-points are held after heartbeat_timeout; a loaded 2-core machine can delay a thread
-# by tens of ms, so the tests give the heartbeat more slack than the 0.1 s default.
-TEST_HEARTBEAT_TIMEOUT = 0.4
+MOTORS = {
+    "84:1, 30.2 mN·m/A, 1024 lines": MotorData(torque_constant=30200, gear_numerator=84, gear_denominator=1,
+                                               encoder_pulses=1024),
+    "157:2, 13.6 mN·m/A, 512 lines": MotorData(torque_constant=13600, gear_numerator=157, gear_denominator=2,
+                                               encoder_pulses=512),
+}
+OTHER = MOTORS["157:2, 13.6 mN·m/A, 512 lines"]
+
+# Heartbeats and acknowledges are judged on the wall clock; on a loaded 2-core machine a
+# thread can stall for ~150 ms, so the tests give them that slack.
+SLACK = dict(heartbeat_timeout=0.4, host_heartbeat_period=0.05, host_heartbeat_timeout=0.5,
+             ack_timeout=0.2, connect_timeout=2.0, sdo_timeout=0.5)
 
 
-def wait_for(condition, timeout=3.0, poll=0.005, what="condition"):
+def wait_for(condition, timeout=5.0, poll=0.005, what="condition"):
     deadline = time.monotonic() + timeout
     while True:
         value = condition()
@@ -44,9 +54,18 @@ def virtual_bus(channel):
     return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
 
 
-def run_drive(drive, seconds, dt=0.01):
-    for _ in range(int(round(seconds / dt))):
-        drive.step(dt)
+def start_drive(channel, **kwargs):
+    drive = SimulatedEpos4(virtual_bus(channel), node_id=1, **kwargs)
+    drive.start_thread()
+    return drive
+
+
+def move(driver, angle, timeout=5.0):
+    """Ticks the set-point handshake (as the 100 Hz system does) until the drive is there."""
+    target = driver.data.to_counts(angle)
+    wait_for(lambda: (driver.set_jaw(angle) or True) and driver.status().position is not None
+             and abs(driver.data.to_counts(driver.status().position) - target) <= 1, timeout,
+             poll=0.01, what=f"jaw at {angle} rad")
 
 
 @pytest.fixture
@@ -56,15 +75,14 @@ def channel(request):
 
 @pytest.fixture
 def drive(channel):
-    sim = SimulatedEpos4(virtual_bus(channel), node_id=1)
+    sim = start_drive(channel)
     yield sim
     sim.close()
 
 
 @pytest.fixture
 def config(channel):
-    return Epos4Gripper(interface="virtual", channel=channel, node_id=1,
-                        heartbeat_timeout=TEST_HEARTBEAT_TIMEOUT)
+    return Epos4Gripper(interface="virtual", channel=channel, node_id=1, **SLACK)
 
 
 @pytest.fixture
@@ -74,220 +92,246 @@ def driver(drive, config):
     d.close()
 
 
-def test_config_loads_from_yaml_and_converts_units():
+def test_config_loads_from_yaml_and_is_validated():
     config = yaml_load_typed(schema=Epos4Gripper, data="""
         interface: socketcan
         channel: can1
         node_id: 3
         jaw_open: 0.3
-        profile_velocity: 1.0
+        homing: index
     """)
-    assert (config.channel, config.node_id, config.jaw_open) == ("can1", 3, 0.3)
-    assert config.counts_per_rad == pytest.approx(4096 * 84 / (2 * math.pi))
-    # 1 jaw rad/s = 84 motor rad/s = 802.1 rpm.
-    assert config.to_rpm(1.0) == round(84 * 60 / (2 * math.pi))
-    assert config.current_limit_ma * 1e-3 * config.torque_constant <= MAX_MOTOR_TORQUE
-    with pytest.raises(ValueError, match="max_motor_torque"):
-        Epos4Gripper(max_motor_torque=0.8).validate()
-    with pytest.raises(ValueError, match="jaw_open"):
-        Epos4Gripper(jaw_open=-0.1).validate()
+    assert (config.channel, config.node_id, config.jaw_open, config.homing) == ("can1", 3, 0.3, "index")
+    for bad, field in ((dict(jaw_open=-0.1), "jaw_open"), (dict(homing="switch"), "homing"),
+                       (dict(host_node_id=1), "host_node_id"),
+                       (dict(host_heartbeat_timeout=0.03), "host_heartbeat_timeout")):
+        with pytest.raises(ValueError, match=field):
+            Epos4Gripper(**bad).validate()
 
 
-def test_connect_starts_node_and_enables_profile_position(drive, driver):
-    assert drive.nmt_state == "OPERATIONAL"
-    assert drive.state == "OPERATION ENABLED"
-    assert drive.statusword & 0x6F == 0x27
-    assert drive.mode == 1
-    assert drive.value(0x6060) == 1
-    status = driver.status()
-    assert (status.state, status.enabled, status.fault, status.heartbeat_ok) == (
-        "OPERATION ENABLED", True, False, True)
-    assert status.nmt_state == "OPERATIONAL"
-    # The heartbeat producer was set to a quarter of the timeout.
-    assert drive.value(0x1017) == int(TEST_HEARTBEAT_TIMEOUT * 1000 / 4)
+@pytest.mark.parametrize("name", sorted(MOTORS))
+def test_current_limit_from_the_drives_own_motor_data(channel, name):
+    motor = MOTORS[name]
+    kt, gear = motor.torque_constant * 1e-6, motor.gear_numerator / motor.gear_denominator
+    with start_drive(channel, motor=motor) as sim:
+        config = Epos4Gripper(interface="virtual", channel=channel, **SLACK)
+        with Epos4Driver(config, max_output_torque=0.5) as d:
+            written = sim.value(0x3001, 2)
+            assert written == d.current_limit_ma == math.floor(0.5 / (kt * gear) * 1000)
+            allowed = written * 1e-3 * kt * gear
+            assert 0.5 - kt * gear * 1e-3 < allowed <= 0.5
+            assert f"{written} mA = {allowed:.3f} N·m at the output" in d.torque_limit_line()
+            assert d.data == DriveData(kt, gear, 4 * motor.encoder_pulses)
+            # The jaw's units come from the same data: 0.2 rad is where the drive says.
+            move(d, 0.2)
+            assert sim.position == round(0.2 * 4 * motor.encoder_pulses * gear / (2 * math.pi))
+        # A lower scenario limit lowers the current limit with it.
+        with Epos4Driver(config, max_output_torque=0.3) as d:
+            assert sim.value(0x3001, 2) == math.floor(0.3 / (kt * gear) * 1000)
 
 
-def test_configuration_lands_in_the_drive(drive, driver, config):
-    assert drive.value(0x6081) == config.to_rpm(config.profile_velocity)
-    assert drive.value(0x6083) == config.to_rpm(config.profile_acceleration)
-    assert drive.value(0x6084) == config.to_rpm(config.profile_acceleration)
-    assert drive.value(0x6085) == config.to_rpm(config.quick_stop_deceleration)
-    low, high = drive.value(0x607D, 1), drive.value(0x607D, 2)
-    assert (low, high) == (math.ceil(config.jaw_closed * config.counts_per_rad),
-                           math.floor(config.jaw_open * config.counts_per_rad))
-    assert config.jaw_closed <= low / config.counts_per_rad < config.jaw_closed + 1.0 / config.counts_per_rad
-    assert config.jaw_open - 1.0 / config.counts_per_rad < high / config.counts_per_rad <= config.jaw_open
-    current_limit_ma = drive.value(0x3001, 2)
-    assert current_limit_ma == config.current_limit_ma > 0
-    assert current_limit_ma * 1e-3 * config.torque_constant <= 0.5
+def test_refuses_a_motor_that_is_not_commissioned_or_implausible(channel):
+    config = Epos4Gripper(interface="virtual", channel=channel, **SLACK)
+    with start_drive(channel, motor=None):  # maxon's defaults: torque constant 0, gear 1:1
+        with pytest.raises(Epos4Error, match=r"0x3001 sub 5 torque constant is 0"):
+            Epos4Driver(config)
+    other = channel + "-gear"
+    with start_drive(other, motor=MotorData(gear_numerator=20000)):
+        with pytest.raises(Epos4Error, match=r"0x3003 gear reduction 20000/1 is implausible"):
+            Epos4Driver(Epos4Gripper(interface="virtual", channel=other, **SLACK))
 
 
-def test_move_reaches_target(drive, driver, config):
-    assert driver.set_jaw(0.2)
-    target = round(0.2 * config.counts_per_rad)
-    assert drive.target == target
-    run_drive(drive, 0.6)
-    assert drive.position == target
-    assert drive.statusword & (1 << 10)  # target reached
-    assert driver.jaw_angle() == pytest.approx(0.2, abs=1.0 / config.counts_per_rad)
+def test_gripping_something_the_output_torque_stays_under_the_limit(channel):
+    with start_drive(channel, motor=OTHER) as sim:
+        with Epos4Driver(Epos4Gripper(interface="virtual", channel=channel, **SLACK)) as d:
+            move(d, 0.1)
+            sim.place_obstacle(sim.raw_position - d.data.to_counts(0.08) + 400)  # tissue at ~0.02 rad
+            wait_for(lambda: (d.set_jaw(0.0) or True) and sim.statusword & (1 << 11), poll=0.01,
+                     what="current limit active (bit 11)")
+            assert abs(sim.current) == pytest.approx(d.current_limit_ma)
+            assert 0.49 < sim.output_torque() <= 0.5
+            wait_for(lambda: d.status().output_torque > 0.49, what="TxPDO2 current")
+            assert d.status().output_torque <= 0.5 and d.status().enabled
 
 
-def test_set_point_is_clamped_to_the_jaw_range(drive, driver, config):
-    assert driver.set_jaw(5.0)
-    open_counts = math.floor(config.jaw_open * config.counts_per_rad)
-    assert drive.value(0x607A) == open_counts
-    run_drive(drive, 1.0)
-    assert drive.position == open_counts
-    assert driver.jaw_angle() <= config.jaw_open + 1e-9
-    assert driver.set_jaw(-1.0)
-    assert drive.value(0x607A) == math.ceil(config.jaw_closed * config.counts_per_rad)
+def test_homing_against_the_closed_stop_sets_the_range_from_home(drive, driver, config):
+    # The stop is 3000 increments below the power-up position; after homing 0 is the stop.
+    offset = driver.data.to_counts(config.home_offset)
+    assert drive.position == offset
+    assert drive.raw_position == pytest.approx(-3000 + offset, abs=1)
+    assert drive.statusword & (1 << 15) and drive.statusword & (1 << 9)  # referenced, remote
+    assert drive.mode == 1 and drive.state == "OPERATION ENABLED"
+    assert (drive.value(0x607D, 1), drive.value(0x607D, 2)) == driver.position_limits
+    assert driver.position_limits[0] == 0
+    assert drive.value(0x6098) == -4
+    assert 0 < drive.value(0x30B2) < drive.value(0x3001, 2)
+    assert any("homed (current_threshold" in text for _, text in driver.events())
 
 
-def test_the_simulated_drive_clamps_to_its_software_limits(drive, driver, config):
-    # Even a target written behind the driver's back stays inside 0x607D.
-    driver.node.sdo[0x607A].raw = 10 * math.floor(config.jaw_open * config.counts_per_rad)
-    driver.node.sdo[0x6040].raw = 0x3F
-    driver.node.sdo[0x6040].raw = 0x0F
-    assert drive.target == math.floor(config.jaw_open * config.counts_per_rad)
+def test_homing_on_the_index(channel):
+    with start_drive(channel, index_offset=700.0) as sim:
+        config = Epos4Gripper(interface="virtual", channel=channel, homing="index", **SLACK)
+        with Epos4Driver(config) as d:
+            offset = d.data.to_counts(config.home_offset)
+            assert sim.value(0x6098) == 33
+            # The first index below the power-up position is at 700 - 4096 increments.
+            assert sim.raw_position == pytest.approx(700 - 4096 + offset, abs=1)
+            assert sim.position == offset
 
 
-def test_fault_holds_the_jaw_until_reset(drive, driver, config):
-    assert driver.set_jaw(0.1)
-    run_drive(drive, 0.5)
-    held = drive.position
-    drive.inject_fault(0x2320)
-    wait_for(lambda: driver.status(refresh=False).fault, what="EMCY at the driver")
-    status = driver.status()
-    assert status.fault and not status.enabled
-    assert status.state == "FAULT"
-    assert status.fault_code == 0x2320
-    assert "0x2320" in status.message
-    assert drive.value(0x603F) == 0x2320
-    assert drive.value(0x1001) & 0x01
-
-    assert not driver.set_jaw(0.3)
-    run_drive(drive, 0.5)
-    assert drive.position == held
-    assert drive.value(0x607A) == round(0.1 * config.counts_per_rad)
-
-    status = driver.reset_fault()
-    assert status.enabled and not status.fault
-    assert drive.state == "OPERATION ENABLED"
-    assert drive.value(0x603F) == 0
-    assert "0x2320" in status.last_error
-    assert driver.set_jaw(0.3)
-    run_drive(drive, 0.5)
-    assert drive.position == round(0.3 * config.counts_per_rad)
+def test_pdos_are_mapped_and_read_back(drive, driver):
+    assert [drive.value(0x1600, k) for k in range(3)] == [2, 0x60400010, 0x607A0020]
+    assert [drive.value(0x1A00, k) for k in range(3)] == [2, 0x60410010, 0x60640020]
+    assert [drive.value(0x1A01, k) for k in range(3)] == [2, 0x60410010, 0x30D10220]
+    for index in (0x1401, 0x1402, 0x1403, 0x1802, 0x1803):
+        assert drive.value(index, 1) & 0x80000000, hex(index)
+    assert drive.value(0x1400, 1) == 0x201 and drive.value(0x1801, 1) & 0x7FF == 0x281
+    assert drive.value(0x1016, 1) == (127 << 16) | 500
+    assert (drive.value(0x6007), drive.value(0x605A)) == (3, 6)
 
 
-def test_heartbeat_loss_stops_set_points(drive, driver, config):
-    assert driver.heartbeat_ok()
-    drive.stop_heartbeat()
-    wait_for(lambda: not driver.heartbeat_ok(), timeout=TEST_HEARTBEAT_TIMEOUT + 3.0,
-             what="heartbeat timeout")
-    status = driver.status()
-    assert not status.heartbeat_ok and not status.enabled
-    assert status.heartbeat_age > TEST_HEARTBEAT_TIMEOUT
-    before = drive.value(0x607A)
-    assert not driver.set_jaw(0.25)
-    assert drive.value(0x607A) == before
+def test_set_points_wait_for_the_acknowledge(drive, driver):
+    received = drive.rpdo_count
+    move(driver, 0.25)
+    assert drive.target == driver.data.to_counts(0.25)
+    assert driver.acknowledged_jaw == pytest.approx(0.25, abs=1 / driver.data.counts_per_rad)
+    assert drive.controlword & 0x10 == 0  # bit 4 cleared after the acknowledge
+    sent = drive.rpdo_count - received
+    # Unchanged target: nothing more goes out.
+    for _ in range(5):
+        driver.set_jaw(0.25)
+    assert drive.rpdo_count - received == sent
+
+
+def test_a_drive_that_does_not_acknowledge_is_a_fault(drive, channel):
+    config = Epos4Gripper(interface="virtual", channel=channel, **{**SLACK, "ack_timeout": 0.05}, ack_retries=2)
+    with Epos4Driver(config) as d:
+        drive.drop_rpdos()
+        received = drive.rpdo_count
+        wait_for(lambda: not d.set_jaw(0.2) and d.status().fault, poll=0.01, what="no-ack fault")
+        assert "not acknowledged (statusword bit 12) after 3 sends" in d.status().message
+        assert drive.rpdo_count - received == 1 + 2 * 2  # the first send, then 2 re-sends of 2 frames
+        assert drive.target is None  # nothing reached the drive: the jaw held
+
+
+def test_a_target_outside_the_software_limits_faults_the_drive(drive, driver):
+    high = driver.position_limits[1]
+    driver._send(0x2F, high + 100)
+    driver._send(0x3F, high + 100)
+    wait_for(lambda: drive.state == "FAULT", what="FAULT")
+    assert drive.error_code == 0x8A82
+    wait_for(lambda: driver.status().fault, what="fault at the driver")
+    assert "0x8A82" in driver.status().message
     assert drive.target is None
 
+
+def test_sdo_is_refused_in_stopped(drive, driver):
+    driver.node.nmt.state = "STOPPED"
+    wait_for(lambda: drive.nmt_state == "STOPPED", what="STOPPED")
+    with pytest.raises(SdoCommunicationError):
+        driver.node.sdo[0x6041].raw
+
+
+def test_a_lost_host_makes_the_drive_quick_stop_itself(drive, driver):
+    move(driver, 0.15)
+    held = drive.position
+    driver.stop_host_heartbeat()
+    wait_for(lambda: drive.state == "QUICK STOP ACTIVE", what="quick stop")
+    assert drive.error_code == 0x8130
+    wait_for(lambda: driver.status().fault, what="fault at the driver")
+    assert not driver.set_jaw(0.3)
+    assert abs(drive.position - held) < 5  # stopped where it was, under position control
+    status = driver.reset_fault()         # restarts the host's heartbeat
+    assert status.enabled, status.message
+    move(driver, 0.3)
+
+
+def test_a_fault_that_loses_the_position_rehomes_before_moving(drive, driver, config):
+    move(driver, 0.2)
+    drive.inject_fault(0x7320, lose_position=True)
+    wait_for(lambda: driver.status().fault, what="fault")
+    assert not drive.statusword & (1 << 15)
+    assert "0x7320" in driver.status().message
+    status = driver.reset_fault()
+    assert status.enabled and status.homed
+    assert any("re-homing after the fault" in text for _, text in driver.events())
+    assert drive.position == driver.data.to_counts(config.home_offset)
+    move(driver, 0.1)
+
+
+def test_a_fault_that_keeps_the_position_needs_no_homing(drive, driver):
+    move(driver, 0.2)
+    drive.inject_fault(0x2320)
+    wait_for(lambda: driver.status().fault, what="fault")
+    status = driver.reset_fault()
+    assert status.enabled
+    assert not any("re-homing" in text for _, text in driver.events())
+    assert drive.position == driver.data.to_counts(0.2)
+
+
+def test_the_can_interface_going_down_is_a_fault(drive, driver):
+    move(driver, 0.1)
+    driver.network.bus.shutdown()
+    wait_for(lambda: driver.poll().fault, what="fault")
+    assert "CAN interface down" in driver.status().message
+    assert not driver.set_jaw(0.3)
+    wait_for(lambda: drive.state == "QUICK STOP ACTIVE", what="drive stops itself (no host heartbeat)")
+
+
+def test_sdo_time_outs_are_a_fault(drive, driver):
+    drive.mute_sdo()
+    wait_for(lambda: driver.status().fault, what="SDO fault")
+    assert "SDO time-out reading 0x1001" in driver.status().message
+    assert not driver.set_jaw(0.3)
+
+
+def test_an_emcy_storm_is_a_fault(drive, driver):
+    drive.emcy_storm(30)
+    wait_for(lambda: "EMCY storm" in driver.status().last_error or "EMCY" in driver.status().message,
+             what="EMCY fault")
+    assert driver.status().fault and not driver.set_jaw(0.3)
+
+
+def test_heartbeat_loss_holds_set_points_until_it_is_back(drive, driver, config):
+    drive.stop_heartbeat()
+    wait_for(lambda: not driver.heartbeat_ok(), what="heartbeat timeout")
+    status = driver.status()
+    assert not status.heartbeat_ok and not status.enabled and not status.fault
+    assert not driver.set_jaw(0.25)
     drive.resume_heartbeat()
     wait_for(driver.heartbeat_ok, what="heartbeat back")
-    assert driver.status().enabled
-    assert driver.set_jaw(0.25)
-    run_drive(drive, 0.6)
-    assert drive.position == round(0.25 * config.counts_per_rad)
-
-
-def test_close_quick_stops_and_disables(drive, config):
-    d = Epos4Driver(config)
-    assert drive.state == "OPERATION ENABLED"
-    d.close()
-    assert drive.state == "SWITCH ON DISABLED"
-    d.close()  # idempotent
+    move(driver, 0.25)
 
 
 def test_check_reports_found_missing_and_wrong_mode(drive, config, channel):
     ok, line = check(config)
     assert ok, line
-    assert line == f"gripper: EPOS4 node 1 on {channel} found, state OPERATION ENABLED"
-
-    missing = Epos4Gripper(interface="virtual", channel=channel + "-empty", node_id=1)
-    started = time.monotonic()
-    ok, line = check(missing)
-    assert not ok
-    assert line == f"gripper: EPOS4 node 1 on {channel}-empty missing (no heartbeat in 0.5 s)"
-    assert time.monotonic() - started < 3.0
-
-    other = channel + "-csv"
-    with SimulatedEpos4(virtual_bus(other), node_id=1, modes=(3, 9)):
-        ok, line = check(Epos4Gripper(interface="virtual", channel=other, node_id=1))
-    assert not ok
-    assert line.startswith(f"gripper: EPOS4 node 1 on {other} wrong mode"), line
-
-
-def test_driver_on_a_given_bus_object(drive, channel):
-    config = Epos4Gripper(interface="socketcan", channel="unused", node_id=1,
-                          heartbeat_timeout=TEST_HEARTBEAT_TIMEOUT)
-    with Epos4Driver(config, bus=virtual_bus(channel)) as d:
-        assert d.status().enabled
+    assert line.startswith(f"gripper: EPOS4 node 1 on {channel} found, state OPERATION ENABLED, homed; "
+                           "current limit 197 mA = 0.500 N·m at the output")
     assert drive.state == "SWITCH ON DISABLED"
+    missing = Epos4Gripper(interface="virtual", channel=channel + "-empty", **SLACK)
+    ok, line = check(missing)
+    assert not ok and "missing (no SDO answer" in line
+    other = channel + "-csv"
+    with start_drive(other, modes=(3, 9)):
+        ok, line = check(Epos4Gripper(interface="virtual", channel=other, **SLACK))
+    assert not ok and "wrong mode" in line, line
 
 
-def test_system_in_a_simulator_moves_the_jaw(drive, driver, config):
-    builder = DiagramBuilder()
-    gripper = builder.AddSystem(Epos4GripperSystem(driver, period=0.01))
-    source = builder.AddSystem(ConstantVectorSource([0.2]))
-    builder.Connect(source.get_output_port(), gripper.GetInputPort("jaw_position_desired"))
-    builder.ExportOutput(gripper.GetOutputPort("jaw_position_measured"), "jaw")
-    builder.ExportOutput(gripper.GetOutputPort("gripper_status"), "status")
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    # The drive advances with simulated time, one period per simulator step.
-    def advance_drive(context):
-        drive.step(0.01)
-        return EventStatus.Succeeded()
-
-    simulator.set_monitor(advance_drive)
-    simulator.AdvanceTo(0.8)
-    context = simulator.get_context()
-    assert diagram.GetOutputPort("jaw").Eval(context)[0] == pytest.approx(
-        0.2, abs=2.0 / config.counts_per_rad)
-    np.testing.assert_array_equal(diagram.GetOutputPort("status").Eval(context), [1.0, 0.0, 1.0])
-    assert drive.position == round(0.2 * config.counts_per_rad)
-
-
-def test_system_holds_the_set_point_on_a_fault(drive, driver, config):
+def test_system_moves_the_jaw_and_reports_output_torque(drive, driver):
     system = Epos4GripperSystem(driver, period=0.01)
     context = system.CreateDefaultContext()
-    measured = system.GetOutputPort("jaw_position_measured")
-    status = system.GetOutputPort("gripper_status")
 
     def tick(desired):
         system.GetInputPort("jaw_position_desired").FixValue(context, [desired])
         context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context))
+        return system.GetOutputPort("jaw_position_measured").Eval(context)[0]
 
-    tick(0.15)
-    np.testing.assert_array_equal(status.Eval(context), [1.0, 0.0, 1.0])
-    assert system.last_setpoint(context) == pytest.approx(0.15)
-    run_drive(drive, 0.5)
-    tick(0.15)
-    assert measured.Eval(context)[0] == pytest.approx(0.15, abs=1.0 / config.counts_per_rad)
-
+    wait_for(lambda: abs(tick(0.15) - 0.15) < 2 / driver.data.counts_per_rad, poll=0.01, what="jaw at 0.15")
+    np.testing.assert_array_equal(system.GetOutputPort("gripper_status").Eval(context), [1.0, 0.0, 1.0])
+    assert system.last_setpoint(context) == pytest.approx(0.15, abs=1e-4)
     drive.inject_fault(0x8611)
-    wait_for(lambda: driver.status(refresh=False).fault, what="EMCY at the driver")
+    wait_for(lambda: driver.status().fault, what="fault at the driver")
     tick(0.3)
-    np.testing.assert_array_equal(status.Eval(context), [0.0, 1.0, 1.0])
-    assert system.last_setpoint(context) == pytest.approx(0.15)
-    run_drive(drive, 0.5)
-    tick(0.3)
-    assert drive.value(0x607A) == round(0.15 * config.counts_per_rad)
-    assert measured.Eval(context)[0] == pytest.approx(0.15, abs=1.0 / config.counts_per_rad)
-
-    drive.stop_heartbeat()
-    wait_for(lambda: not driver.heartbeat_ok(), timeout=TEST_HEARTBEAT_TIMEOUT + 3.0,
-             what="heartbeat timeout")
-    tick(0.3)
-    np.testing.assert_array_equal(status.Eval(context), [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(system.GetOutputPort("gripper_status").Eval(context), [0.0, 1.0, 1.0])
+    assert system.last_setpoint(context) == pytest.approx(0.15, abs=1e-4)
+    assert system.GetOutputPort("jaw_output_torque").Eval(context)[0] <= 0.5

@@ -700,9 +700,13 @@ class Epos4Driver:
                 if not self._stop.is_set():
                     self._set_fault(f"SDO time-out reading 0x1001 ({exc})")
                 continue
-            except (SdoAbortedError, can.CanError, OSError) as exc:
+            except (can.CanError, OSError) as exc:
                 if not self._stop.is_set():
-                    self._set_fault(f"SDO failed reading 0x1001 ({exc})")
+                    self._set_fault(f"CAN interface down or bus-off (SDO to 0x1001 not sent: {exc})")
+                continue
+            except SdoAbortedError as exc:
+                if not self._stop.is_set():
+                    self._set_fault(f"SDO refused reading 0x1001 ({exc})")
                 continue
             if register:
                 self._set_fault(f"error register 0x1001 = 0x{register:02X}")

@@ -63,7 +63,8 @@ Behaviours, each with what it follows:
 - Faults (``inject_fault``): FAULT with 0x603F, 0x1001, 0x1003 and an EMCY; ``lose_position``
   clears the home reference (bit 15) too, as an encoder error does.
 - Test hooks: ``stop_heartbeat`` / ``resume_heartbeat`` (the drive's own heartbeat),
-  ``mute_sdo`` (an SDO server that stops answering), ``emcy_storm`` (a stream of EMCY frames).
+  ``mute_sdo`` (an SDO server that stops answering), ``emcy_storm`` (a stream of EMCY frames),
+  ``drop_rpdos`` (set-points lost on the way), ``place_obstacle`` (something in the jaw).
 
 The drive has its own clock: it advances only in ``step(dt)`` (deterministic tests), or with
 the wall clock in ``start_thread()``; the host heartbeat's age is measured on that clock.
@@ -224,6 +225,7 @@ class SimulatedEpos4:
         self._stored = motor.stored() if motor is not None else {}
         self._modes = tuple(int(m) for m in modes)
         self._stop_low, self._stop_high = stop_low, stop_high
+        self._obstacle: typing.Optional[float] = None
         self._index_offset, self._gain, self._friction = float(index_offset), float(gain), float(friction)
         self._lock = threading.RLock()
         self._time = 0.0
@@ -231,6 +233,9 @@ class SimulatedEpos4:
         self._init_drive()
         self._heartbeat_stopped = False
         self._sdo_muted = False
+        self._rpdos_dropped = False
+        self.rpdo_count = 0
+        """RxPDOs received (taken or dropped)."""
         self._tpdo_running = False
         self._pdo_dirty = True
         self._rpdo_hooked: set = set()
@@ -339,6 +344,16 @@ class SimulatedEpos4:
         """The SDO server stops answering (requests are dropped), or answers again."""
         self._sdo_muted = bool(muted)
 
+    def drop_rpdos(self, dropped: bool = True):
+        """RxPDOs are lost before the drive takes them (so nothing is acknowledged)."""
+        self._rpdos_dropped = bool(dropped)
+
+    def place_obstacle(self, raw: typing.Optional[float]):
+        """Something gripped: the jaw cannot close below ``raw`` increments (from power-up);
+        None removes it (the closed stop is back)."""
+        with self._lock:
+            self._obstacle = raw
+
     def emcy_storm(self, count: int, code: int = 0x8120):
         """``count`` EMCY frames back to back (CiA 301 0x8120: CAN in error passive)."""
         register = _error_register(code)
@@ -404,8 +419,9 @@ class SimulatedEpos4:
 
     def _blocked(self, raw: float) -> float:
         """Where the motor actually is when the demand is ``raw``: held by the stops."""
-        if self._stop_low is not None:
-            raw = max(raw, self._stop_low)
+        for low in (self._stop_low, self._obstacle):
+            if low is not None:
+                raw = max(raw, low)
         if self._stop_high is not None:
             raw = min(raw, self._stop_high)
         return raw
@@ -848,6 +864,9 @@ class SimulatedEpos4:
                 self._rpdo_hooked.add(id(pdo_map))
 
     def _on_rpdo(self, pdo_map):
+        self.rpdo_count += 1
+        if self._rpdos_dropped:
+            return
         if self.node.nmt.state != "OPERATIONAL" or not pdo_map.enabled:
             return
         variables = sorted(pdo_map.map, key=lambda v: v.index == 0x6040)  # controlword last
@@ -895,6 +914,11 @@ class SimulatedEpos4:
     def statusword(self) -> int:
         with self._lock:
             return self._statusword()
+
+    @property
+    def controlword(self) -> int:
+        with self._lock:
+            return self._controlword
 
     @property
     def mode(self) -> int:
