@@ -265,11 +265,12 @@ def lcm_malformed() -> FaultResult:
 
 def _epos4_rig():
     """A rig whose jaw drive is the EPOS4 driver on a virtual CAN bus, against the simulated
-    drive (its own thread); real time, since the drive's heartbeat keeps wall-clock time."""
+    drive (uadt_drake/standins/epos4.py, its own thread); real time, since the heartbeats
+    (the drive's and the host's) keep wall-clock time."""
     import can
 
     from uadt_drake.drivers.epos4 import Epos4Gripper
-    from uadt_drake.drivers.epos4_sim import SimulatedEpos4
+    from uadt_drake.standins.epos4 import SimulatedEpos4
 
     channel = f"epos4-fault-{uuid.uuid4().hex[:8]}"
     drive = SimulatedEpos4(can.Bus(interface="virtual", channel=channel, receive_own_messages=False), node_id=1)
@@ -280,43 +281,118 @@ def _epos4_rig():
     # the simulation are threads of one Python process on a virtual machine that pauses (a
     # busy loop saw pauses up to 142 ms in 3 min); with the default, a beat late by 75 ms
     # tripped the watchdog before the fault. The heartbeat row's fault lasts 0.4 s to fit it.
+    # The host's heartbeat (which the drive watches), the set-point acknowledge and the SDO
+    # answer get the same slack.
     rig = _Rig(gripper=Epos4Gripper(interface="virtual", channel=channel, node_id=1,
-                                    heartbeat_timeout=EPOS4_ROW_HEARTBEAT_TIMEOUT), realtime=True)
+                                    heartbeat_timeout=EPOS4_ROW_HEARTBEAT_TIMEOUT,
+                                    host_heartbeat_period=0.05, host_heartbeat_timeout=EPOS4_ROW_HEARTBEAT_TIMEOUT,
+                                    ack_timeout=0.2, sdo_timeout=EPOS4_ROW_SDO_TIMEOUT,
+                                    supervision_period=0.1, connect_timeout=2.0), realtime=True)
     return rig, drive
 
 
-def epos4_heartbeat() -> FaultResult:
-    rig, drive = _epos4_rig()
-    try:
-        teleop = _build(rig)
-        clear_at = FAULT_AT + EPOS4_ROW_HEARTBEAT_TIMEOUT + 0.1
-        rig.actions += [(FAULT_AT, lambda c: drive.stop_heartbeat()), (clear_at, lambda c: drive.resume_heartbeat())]
-        simulator = rig.run(teleop)
-        return _evaluate("EPOS4 heartbeat", "the jaw drive's heartbeat stops (virtual CAN)", teleop, rig,
-                         simulator, ("watchdog",), clear_at=clear_at)
-    finally:
-        _close(teleop if "teleop" in locals() else None)
-        drive.close()
+EPOS4_ROW_SDO_TIMEOUT = 0.25
+"""The EPOS4 rows' SDO time-out (s). A pause of the whole process is not taken for one (the
+driver counts a time-out only when the drive's heartbeat arrived meanwhile); with the 0.1 s
+supervision period the SDO row's fault is detected by 0.35 s after it starts, in time to clear
+it at FAULT_AT + 0.4 s, before the pedals are released."""
 
 
-def epos4_fault() -> FaultResult:
+def _epos4_row(name, description, inject, clear=None, *, clear_at=CLEAR_AT, kinds=("watchdog", "fault"),
+               extra=None):
+    """An EPOS4 row: ``inject(drive, driver)`` at FAULT_AT, ``clear(drive, driver)`` at
+    ``clear_at`` (None: the fault stays), then the common checks plus: the jaw held (did not
+    move) from detection to the clear, and ``extra(drive, driver, seen)`` checks."""
     rig, drive = _epos4_rig()
+    teleop = None
     try:
         teleop = _build(rig)
-        epos4 = teleop.station.diagram.GetSubsystemByName("gripper.epos4")
-        rig.actions += [(FAULT_AT, lambda c: drive.inject_fault(0x2320)),
-                        (CLEAR_AT, lambda c: epos4._owned_driver.reset_fault())]
+        driver = teleop.station.diagram.GetSubsystemByName("gripper.epos4")._owned_driver
+        seen = {}
+        rig.actions.append((FAULT_AT, lambda c: inject(drive, driver)))
+        rig.actions.append((clear_at - 0.02, lambda c: seen.update(state=drive.state, error=drive.error_code,
+                                                                    message=driver.status().message)))
+        if clear is not None:
+            rig.actions.append((clear_at, lambda c: clear(drive, driver)))
         simulator = rig.run(teleop)
-        result = _evaluate("EPOS4 fault", "the jaw drive faults (EMCY, virtual CAN): the jaw holds",
-                           teleop, rig, simulator, ("watchdog", "fault"))
+        result = _evaluate(name, description, teleop, rig, simulator, kinds, clear_at=clear_at)
         log = collect_log(teleop, simulator.get_context())
-        during = (log["t"] > FAULT_AT + 0.05) & (log["t"] < CLEAR_AT)
-        result.checks["jaw held during the fault"] = bool(np.ptp(log["jaw"][during]) < 1e-6)
+        if math.isfinite(result.detected_at):
+            during = (log["t"] > result.detected_at + 0.05) & (log["t"] < clear_at - 0.02)
+            result.checks["jaw held during the fault"] = bool(during.any() and np.ptp(log["jaw"][during]) < 1e-6)
+        else:
+            result.checks["jaw held during the fault"] = False
+        if clear is None:
+            # Nothing clears it: the arm stays stopped to the end instead of resuming.
+            result.checks.pop("held still after the fault cleared, pedals still down")
+            result.checks.pop("resumed only after a fresh press")
+            t, p, _, _ = _tool_track(teleop, rig, simulator)
+            speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
+            after = t > result.detected_at + STOP_WITHIN + 0.01
+            result.checks["stopped to the end (the fault stays; a fresh press does not resume)"] = bool(
+                after.any() and speed[after].max() < STOP_SPEED)
+        for check, ok in (extra(drive, driver, seen) if extra else {}).items():
+            result.checks[check] = bool(ok)
         result.survived = all(result.checks.values())
         return result
     finally:
-        _close(teleop if "teleop" in locals() else None)
+        _close(teleop)
         drive.close()
+
+
+def epos4_heartbeat() -> FaultResult:
+    return _epos4_row("EPOS4 heartbeat", "the jaw drive's heartbeat stops (virtual CAN)",
+                      lambda drive, driver: drive.stop_heartbeat(), lambda drive, driver: drive.resume_heartbeat(),
+                      clear_at=FAULT_AT + EPOS4_ROW_HEARTBEAT_TIMEOUT + 0.1, kinds=("watchdog",))
+
+
+def epos4_fault() -> FaultResult:
+    return _epos4_row("EPOS4 fault", "the jaw drive faults (EMCY, virtual CAN): the jaw holds",
+                      lambda drive, driver: drive.inject_fault(0x2320), lambda drive, driver: driver.reset_fault())
+
+
+def epos4_host_lost() -> FaultResult:
+    """The host's heartbeat stops (a hung host): the drive stops itself (0x1016, 0x6007)."""
+    def restart(drive, driver):
+        driver.reset_fault()  # restarts the host's heartbeat
+
+    return _epos4_row(
+        "EPOS4 host lost", "the host's heartbeat stops: the drive quick-stops itself (0x1016/0x6007)",
+        lambda drive, driver: driver.stop_host_heartbeat(), restart,
+        clear_at=FAULT_AT + EPOS4_ROW_HEARTBEAT_TIMEOUT + 0.1,
+        extra=lambda drive, driver, seen: {
+            "the drive stopped itself (QUICK STOP ACTIVE, EMCY 0x8130)":
+                seen.get("state") == "QUICK STOP ACTIVE" and seen.get("error") == 0x8130})
+
+
+def epos4_bus_off() -> FaultResult:
+    """The host's CAN interface goes down (bus-off, unplugged adapter) and stays down."""
+    return _epos4_row(
+        "EPOS4 CAN down", "the host's CAN interface goes down and stays down",
+        lambda drive, driver: driver.network.bus.shutdown(), None,
+        extra=lambda drive, driver, seen: {
+            "reported as CAN interface down": "CAN interface down" in seen.get("message", ""),
+            "the drive stopped itself (no host heartbeat)": seen.get("state") == "QUICK STOP ACTIVE"})
+
+
+def epos4_sdo_timeout() -> FaultResult:
+    """The drive's SDO server stops answering (the supervision read of 0x1001 times out)."""
+    def clear(drive, driver):
+        drive.mute_sdo(False)
+        driver.reset_fault()
+
+    return _epos4_row(
+        "EPOS4 SDO time-out", "the drive stops answering SDO (supervision of 0x1001)",
+        lambda drive, driver: drive.mute_sdo(), clear, clear_at=FAULT_AT + 0.4,
+        extra=lambda drive, driver, seen: {"reported as an SDO time-out": "SDO time-out" in seen.get("message", "")})
+
+
+def epos4_emcy_storm() -> FaultResult:
+    return _epos4_row(
+        "EPOS4 EMCY storm", "the drive floods the bus with 200 EMCY frames",
+        lambda drive, driver: drive.emcy_storm(200), lambda drive, driver: driver.reset_fault(),
+        extra=lambda drive, driver, seen: {"reported as an EMCY storm": "EMCY storm" in driver.status().last_error
+                                           or "EMCY storm" in seen.get("message", "")})
 
 
 def pedal_malformed() -> FaultResult:
@@ -605,6 +681,10 @@ FAULTS = {
     "lcm_malformed": lcm_malformed,
     "epos4_heartbeat": epos4_heartbeat,
     "epos4_fault": epos4_fault,
+    "epos4_host_lost": epos4_host_lost,
+    "epos4_bus_off": epos4_bus_off,
+    "epos4_sdo_timeout": epos4_sdo_timeout,
+    "epos4_emcy_storm": epos4_emcy_storm,
     "pedal_malformed": pedal_malformed,
     "lumen_wall": lumen_wall,
     "tip_depth": tip_depth,

@@ -68,7 +68,7 @@ import numpy as np
 from canopen.emcy import EmcyError
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 logger = logging.getLogger(__name__)
 
@@ -300,7 +300,7 @@ class Epos4Driver:
     """
 
     def __init__(self, config: Epos4Gripper, *, bus: typing.Optional[can.BusABC] = None,
-                 max_output_torque: float = MAX_OUTPUT_TORQUE):
+                 max_output_torque: float = MAX_OUTPUT_TORQUE, watch_host: bool = True):
         config.validate()
         if not 0 < max_output_torque <= MAX_OUTPUT_TORQUE:
             raise ValueError(f"max_output_torque must be in (0, {MAX_OUTPUT_TORQUE}] N·m, got {max_output_torque}")
@@ -316,6 +316,8 @@ class Epos4Driver:
         self._events = threading.Condition(self._lock)
         self._event_log: typing.List[typing.Tuple[float, str]] = []
         self._last_heartbeat: typing.Optional[float] = None
+        self._heartbeats = 0
+        self._watching = False
         self._nmt_state: typing.Optional[int] = None
         self._rebooted = False
         self._fault_code = 0
@@ -362,8 +364,8 @@ class Epos4Driver:
         except BaseException:
             self._disconnect()
             raise
-        self._supervisor = threading.Thread(target=self._supervise, name="Epos4Supervisor", daemon=True)
-        self._supervisor.start()
+        if watch_host:
+            self.watch_host()
 
     # ------------------------------------------------------------------ bring-up
 
@@ -434,7 +436,8 @@ class Epos4Driver:
         self._start_host_heartbeat()
         self._write(0x6007, None, 3)
         self._write(0x605A, None, 6)
-        self._write(0x1016, 1, (config.host_node_id << 16) | max(1, int(round(config.host_heartbeat_timeout * 1000))))
+        if self._watching:
+            self._arm_consumer()
 
         # 4. PDOs.
         self._map_pdos()
@@ -475,6 +478,24 @@ class Epos4Driver:
         if self._host_task is None:
             self._host_task = self.network.send_periodic(
                 0x700 + self.config.host_node_id, bytes([NMT_OPERATIONAL]), self.config.host_heartbeat_period)
+
+    def _arm_consumer(self):
+        config = self.config
+        self._write(0x1016, 1, (config.host_node_id << 16) | max(1, int(round(config.host_heartbeat_timeout * 1000))))
+
+    def watch_host(self):
+        """From now on the drive watches the host's heartbeat (0x1016 sub 1) and the driver
+        supervises the drive by SDO. Idempotent. ``Epos4GripperDrive`` calls it when the
+        simulation starts: building a Diagram holds Python's interpreter lock for up to 0.5 s
+        here (measured: the host's heartbeat paused 0.47 and 0.52 s while the fault rig's
+        Diagram was built), which would look like a hung host to the drive."""
+        if self._watching:
+            return
+        with self._sdo_lock:
+            self._arm_consumer()
+        self._watching = True
+        self._supervisor = threading.Thread(target=self._supervise, name="Epos4Supervisor", daemon=True)
+        self._supervisor.start()
 
     def stop_host_heartbeat(self):
         """The host's heartbeat stops (what a hung host looks like to the drive)."""
@@ -617,6 +638,7 @@ class Epos4Driver:
                 self._set_fault("drive rebooted (boot-up message): position reference lost")
             self._nmt_state = state
             self._last_heartbeat = time.monotonic()
+            self._heartbeats += 1
             self._events.notify_all()
 
     def _on_emcy(self, emcy: EmcyError):
@@ -627,8 +649,11 @@ class Epos4Driver:
                 self._emcy_times.popleft()
             if emcy.code:
                 self._fault_code = emcy.code
-                if len(self._emcy_times) > self.config.emcy_storm:
-                    self._set_fault(f"EMCY storm ({len(self._emcy_times)} in 1 s, last 0x{emcy.code:04X})")
+                if len(self._emcy_times) > self.config.emcy_storm and "EMCY storm" not in self._message:
+                    if self._message.startswith("EMCY"):
+                        self._message = ""  # the storm says more than its first frame
+                    self._set_fault(f"EMCY storm (more than {self.config.emcy_storm} in 1 s, "
+                                    f"last 0x{emcy.code:04X})")
                 elif not self._message:
                     self._set_fault(f"EMCY 0x{emcy.code:04X} ({emcy.get_desc() or 'error'}), "
                                     f"error register 0x{emcy.register:02X}")
@@ -689,16 +714,23 @@ class Epos4Driver:
             self._fault_code = code
 
     def _supervise(self):
-        """Every supervision_period: 0x1001 by SDO (its time-out or a set bit is a fault)."""
+        """Every supervision_period: 0x1001 by SDO (its time-out or a set bit is a fault).
+
+        A time-out counts only when the drive's heartbeat arrived at least twice while the
+        driver waited: the drive and the bus were alive and the SDO went unanswered. A pause
+        of this whole process (the interpreter lock held by a long call) delays the answer
+        and the heartbeats alike, and is not an SDO fault."""
         while not self._stop.wait(self.config.supervision_period):
             if not self.heartbeat_ok() or self._message:
                 continue
+            beats = self._heartbeats
             try:
                 with self._sdo_lock:
                     register = self.node.sdo[0x1001].raw
             except SdoCommunicationError as exc:
-                if not self._stop.is_set():
-                    self._set_fault(f"SDO time-out reading 0x1001 ({exc})")
+                if not self._stop.is_set() and self._heartbeats - beats >= 2:
+                    self._set_fault(f"SDO time-out reading 0x1001 ({exc}; {self._heartbeats - beats} "
+                                    "heartbeats of the drive meanwhile)")
                 continue
             except (can.CanError, OSError) as exc:
                 if not self._stop.is_set():
@@ -746,7 +778,7 @@ class Epos4Driver:
 
     def poll(self) -> Epos4Status:
         """The status from what the PDOs, heartbeats and EMCYs brought (no bus traffic)."""
-        if self._connected:
+        if self._connected and not self._message.startswith("CAN interface down"):
             self._check_bus()
         return self.status()
 
@@ -869,7 +901,7 @@ class Epos4Driver:
         if not self._connected:
             return
         self._stop.set()
-        if self._supervisor is not None:
+        if self._supervisor is not None and self._supervisor is not threading.current_thread():
             self._supervisor.join()
         self._ready = False
         with self._sdo_lock:  # not self._lock: the receive thread's callbacks take it
@@ -964,9 +996,18 @@ class Epos4GripperSystem(LeafSystem):
         self._setpoint = self.DeclareDiscreteState(np.array([driver.commanded_jaw]))
         self._torque = self.DeclareDiscreteState(np.zeros(1))
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=float(period), offset_sec=0.0, update=self._update)
+        self.DeclareInitializationPublishEvent(self._start)
         self.DeclareStateOutputPort("jaw_position_measured", self._measured)
         self.DeclareStateOutputPort("gripper_status", self._status)
         self.DeclareStateOutputPort("jaw_output_torque", self._torque)
+
+    def _start(self, context):
+        """The simulation starts: the drive watches the host from now on."""
+        try:
+            self._driver.watch_host()
+        except Epos4Error as exc:
+            self._driver._set_fault(f"could not arm the host watch: {exc.reason}")
+        return EventStatus.Succeeded()
 
     @staticmethod
     def _status_vector(status: Epos4Status) -> np.ndarray:
@@ -999,7 +1040,7 @@ class Epos4GripperDrive(Epos4GripperSystem):
 
     def __init__(self, config: Epos4Gripper, period: float = 0.01, *, bus=None,
                  max_output_torque: float = MAX_OUTPUT_TORQUE):
-        self._owned_driver = Epos4Driver(config, bus=bus, max_output_torque=max_output_torque)
+        self._owned_driver = Epos4Driver(config, bus=bus, max_output_torque=max_output_torque, watch_host=False)
         super().__init__(self._owned_driver, period=period)
 
     def fault_message(self, context):

@@ -59,7 +59,7 @@ Behaviours, each with what it follows:
   (node id in bits 16-23, time in ms in bits 0-15) is armed by the first heartbeat of that
   node; when it is older than the time, an EMCY 0x8130 (CiA 301: life guard / heartbeat
   error) and the abort-connection reaction of 0x6007: 1 fault, 2 disable voltage, 3 quick
-  stop, 0 none.
+  stop, 0 none. The next heartbeat of the host ends that error unless it faulted the drive.
 - Faults (``inject_fault``): FAULT with 0x603F, 0x1001, 0x1003 and an EMCY; ``lose_position``
   clears the home reference (bit 15) too, as an encoder error does.
 - Test hooks: ``stop_heartbeat`` / ``resume_heartbeat`` (the drive's own heartbeat),
@@ -383,8 +383,14 @@ class SimulatedEpos4:
             self._abort_connection()
         self._publish_tpdos()
 
-    def start_thread(self, period: float = 0.002):
-        """Steps the drive with wall-clock time in a background thread."""
+    def start_thread(self, period: float = 0.005, max_step: float = 0.05):
+        """Steps the drive with wall-clock time in a background thread.
+
+        A step longer than ``max_step`` counts as ``max_step``: the thread was held (the host
+        that this stand-in shares a process with held the interpreter lock, or the machine
+        paused), and a pause of the whole process is not time the host went silent: a real
+        drive runs on its own while the host pauses, but then the host's heartbeat pauses
+        with it, which a stand-in in the same process cannot tell apart."""
         if self._thread is not None:
             return
         self._thread_stop.clear()
@@ -393,7 +399,7 @@ class SimulatedEpos4:
             last = time.monotonic()
             while not self._thread_stop.wait(period):
                 now = time.monotonic()
-                self.step(now - last)
+                self.step(min(now - last, max_step))
                 last = now
 
         self._thread = threading.Thread(target=run, name="SimulatedEpos4", daemon=True)
@@ -680,8 +686,15 @@ class SimulatedEpos4:
             self._subscribe(0x700 + node_id, self._on_host_heartbeat)
 
     def _on_host_heartbeat(self, can_id, data, timestamp):
+        """A heartbeat of the host (re-)arms the watch; one after a heartbeat error that did
+        not fault the drive ends that error (CiA 301 7.2.7: EMCY 0000 "error reset")."""
         with self._lock:
             self._host_seen = self._time
+            recovered = self._error_code == HEARTBEAT_ERROR and self._state != FAULT
+            if recovered:
+                self._error_code = self._error_register = 0
+        if recovered:
+            self.node.emcy.reset(0)
 
     def _host_timed_out(self) -> bool:
         node_id, timeout = self._host
