@@ -14,6 +14,14 @@ Nothing here imports the SDK until an ``OmegaDevice`` is opened; when something 
 ``OmegaUnavailable`` says exactly what and how to install it, and ``check()`` gives the
 start-up line.
 
+Lifecycle (the SDK's drd/dhd calls as forcedimension-core binds them): the device is opened
+with drd.open / drd.openID; it must be an Omega.7 (dhd.getSystemType 35 right or 37 left)
+with a gripper (dhd.hasGripper); it must be calibrated (drd.isInitialized): if not, with
+``calibrate`` drd.autoInit calibrates it (the handle moves by itself), otherwise it is refused
+with the reason. Forces are switched off (dhd.enableForce(False)) on every way out: close(),
+a refusal or error while opening, garbage collection, and interpreter exit (atexit) after a
+Ctrl-C or a fault that ends the run.
+
 What is read (dhd calls): getLinearVelocity (m/s, the SDK's estimate over its velocity window),
 getAngularVelocityRad (rad/s), the gripper gap (getGripperGap, m) or angle (getGripperAngleRad,
 rad, sign depends on left/right handed devices so its magnitude is used) mapped linearly to
@@ -23,6 +31,7 @@ are in the device base frame, which is {in}. This driver commands no force unles
 that path and the default gripper range are untested on hardware here: calibrate them.
 """
 
+import atexit
 import ctypes
 import dataclasses
 import glob
@@ -32,6 +41,7 @@ import math
 import os
 import platform
 import sys
+import weakref
 from typing import Optional
 
 import numpy as np
@@ -67,6 +77,8 @@ class OmegaConfig:
     [0, 1]. The defaults (0 .. 25 mm) are unverified: measure your device.
     ``zero_force`` enables forces and commands zero force/torque/gripper force at every read,
     so the SDK's gravity compensation holds the handle (untested here).
+    ``calibrate``: when the device is not calibrated (drd.isInitialized false), run
+    drd.autoInit, which moves the handle to its end stops by itself; False refuses the device.
     """
 
     device_index: int = -1
@@ -74,6 +86,7 @@ class OmegaConfig:
     gripper_closed: float = 0.0
     gripper_open: float = 0.025
     zero_force: bool = False
+    calibrate: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +132,25 @@ def find_libdrd() -> Optional[str]:
     return None
 
 
+def load_sdk():
+    """(dhd, drd) of forcedimension-core; raises OmegaUnavailable naming what is missing."""
+    dhd = load_dhd()
+    return dhd, importlib.import_module(f"{MODULE}.drd")
+
+
+_OPEN_DEVICES = weakref.WeakSet()
+
+
+@atexit.register
+def _forces_off_at_exit():
+    """The last way out: an Omega.7 still open when the interpreter exits gets its forces off."""
+    for device in list(_OPEN_DEVICES):
+        try:
+            device.close()
+        except Exception:
+            pass
+
+
 def load_dhd():
     """Imports ``forcedimension_core.dhd``; raises OmegaUnavailable naming what is missing."""
     if importlib.util.find_spec(MODULE) is None:
@@ -147,39 +179,70 @@ class OmegaDevice:
 
     Args:
         config: OmegaConfig.
-        dhd: the ``forcedimension_core.dhd`` module (loaded lazily when None); tests pass a
-            stand-in with the same functions.
+        dhd, drd: forcedimension-core's ``dhd`` and ``drd`` modules (loaded when None); tests
+            pass the stand-in's (uadt_drake/standins/forcedimension.py), with the same calls.
 
     Raises:
-        OmegaUnavailable: bindings or SDK library missing, no device, or a device without a
-            gripper.
+        OmegaUnavailable: bindings or SDK library missing, no device, not an Omega.7, no
+            gripper, not calibrated (and ``calibrate`` not set) or calibration failed.
     """
 
-    def __init__(self, config: Optional[OmegaConfig] = None, *, dhd=None):
+    def __init__(self, config: Optional[OmegaConfig] = None, *, dhd=None, drd=None):
         self.config = config if config is not None else OmegaConfig()
         if self.config.gripper_source not in ("gap", "angle"):
             raise ValueError(f"gripper_source {self.config.gripper_source!r}: expected 'gap' or 'angle'")
         if self.config.gripper_open == self.config.gripper_closed:
             raise ValueError("gripper_open must differ from gripper_closed")
-        self._dhd = dhd if dhd is not None else load_dhd()
+        self._id = -1
+        if dhd is None:
+            dhd, drd = load_sdk()
+        elif drd is None:
+            raise ValueError("OmegaDevice: pass both dhd and drd (or neither)")
+        self._dhd, self._drd = dhd, drd
         d = self._dhd
         index = self.config.device_index
-        self._id = d.open() if index < 0 else d.openID(index)
+        self._id = drd.open() if index < 0 else drd.openID(index)
         if self._id < 0:
             raise OmegaUnavailable(
-                f"no Force Dimension device found (dhd.open: {d.errorGetLastStr()}): is the Omega.7 "
+                f"no Force Dimension device found (drd.open: {d.errorGetLastStr()}): is the Omega.7 "
                 "plugged in and powered, and may this user access it (udev rules)?")
-        self.name = d.getSystemName(self._id) or "unknown device"
-        self.device_type = _OMEGA7_TYPES.get(int(d.getSystemType(self._id)), self.name)
-        if not d.hasGripper(self._id):
-            d.close(self._id)
-            self._id = -1
-            raise OmegaUnavailable(f"{self.name} has no gripper: an Omega.7 is needed")
-        if self.config.zero_force:
-            d.enableForce(True, self._id)
+        _OPEN_DEVICES.add(self)
+        try:
+            self._start()
+        except BaseException:
+            self.close()  # forces off, device closed, on every refusal and on Ctrl-C
+            raise
         self._v = [0.0, 0.0, 0.0]
         self._w = [0.0, 0.0, 0.0]
         self._g = ctypes.c_double()
+
+    def _start(self):
+        d, drd, ID = self._dhd, self._drd, self._id
+        self.name = d.getSystemName(ID) or "unknown device"
+        device_type = int(d.getSystemType(ID))
+        if device_type not in _OMEGA7_TYPES:
+            raise OmegaUnavailable(f"{self.name} (device type {device_type}) is not an Omega.7 "
+                                   f"(types {', '.join(f'{k} {v}' for k, v in _OMEGA7_TYPES.items())})")
+        self.device_type = _OMEGA7_TYPES[device_type]
+        if not d.hasGripper(ID):
+            raise OmegaUnavailable(f"{self.name} has no gripper: an Omega.7 is needed")
+        self.calibrated_here = False
+        if not drd.isInitialized(ID):
+            if not self.config.calibrate:
+                raise OmegaUnavailable(
+                    f"{self.device_type} not calibrated (drdIsInitialized is false): set 'calibrate: "
+                    "true' to run drdAutoInit at start-up (the handle moves to its end stops by "
+                    "itself: hands off), or calibrate it with Force Dimension's tools")
+            if drd.autoInit(ID) < 0:
+                raise OmegaUnavailable(f"{self.device_type} calibration failed (drdAutoInit: "
+                                       f"{d.errorGetLastStr()})")
+            if drd.isRunning(ID):
+                drd.stop(True, ID)
+            if not drd.isInitialized(ID):
+                raise OmegaUnavailable(f"{self.device_type} still not calibrated after drdAutoInit")
+            self.calibrated_here = True
+        if d.enableForce(bool(self.config.zero_force), ID) < 0:
+            raise OmegaUnavailable(f"dhd.enableForce failed: {d.errorGetLastStr()}")
 
     @property
     def is_open(self) -> bool:
@@ -220,11 +283,14 @@ class OmegaDevice:
         return float(np.clip(x, 0.0, 1.0)) if math.isfinite(x) else float("nan")
 
     def close(self) -> None:
+        """Forces off (always, whatever zero_force says), then the device closed. Idempotent."""
         if self.is_open:
-            if self.config.zero_force:
-                self._dhd.enableForce(False, self._id)
-            self._dhd.close(self._id)
-            self._id = -1
+            ID, self._id = self._id, -1
+            _OPEN_DEVICES.discard(self)
+            try:
+                self._dhd.enableForce(False, ID)
+            finally:
+                self._drd.close(ID)
 
     def __enter__(self):
         return self
@@ -234,19 +300,21 @@ class OmegaDevice:
 
     def __del__(self):
         try:
-            self.close()
+            if getattr(self, "_id", -1) >= 0:
+                self.close()
         except Exception:
             pass
 
 
-def check(config: Optional[OmegaConfig] = None) -> tuple:
+def check(config: Optional[OmegaConfig] = None, *, dhd=None, drd=None) -> tuple:
     """(found, start-up line): opens and closes the device once.
 
-    "haptic: Omega.7 found (<name>)" or "haptic: Omega.7 missing (<what and how to install>)".
+    "haptic: Omega.7 found (<type>, calibrated)" or "haptic: Omega.7 missing (<what and how>)".
     """
     try:
-        with OmegaDevice(config) as device:
-            return True, f"haptic: Omega.7 found ({device.device_type})"
+        with OmegaDevice(config, dhd=dhd, drd=drd) as device:
+            how = "calibrated now (drdAutoInit)" if device.calibrated_here else "calibrated"
+            return True, f"haptic: Omega.7 found ({device.device_type}, {how})"
     except OmegaUnavailable as e:
         return False, f"haptic: Omega.7 missing ({e})"
 
