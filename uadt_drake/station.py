@@ -8,9 +8,11 @@ teleoperation controller never knows which one it drives:
 - ``gripper.position_commanded`` (in, 1): jaw angle set-point (rad).
 - ``gripper.position_measured`` (out, 1): jaw angle (rad).
 - hardware only: ``panda.status_age`` (out, 1: age of the arm's last status, s);
-  with an EPOS4 (either station): ``gripper.status`` (out, 3: [enabled, fault, heartbeat_ok]).
+  with an EPOS4 (either station): ``gripper.status`` (out, 3: [enabled, fault, heartbeat_ok])
+  and ``gripper.net_actuation`` (out, 1: the torque at the forceps, N·m, from the drive's
+  current x torque constant x gear).
 - simulation only: ``query_object``, ``body_poses``, ``plant.state``,
-  ``panda.net_actuation``, ``gripper.net_actuation``.
+  ``panda.net_actuation``, ``gripper.net_actuation`` (the simulated jaw's actuator).
 """
 
 from __future__ import annotations
@@ -206,7 +208,8 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
         builder.ExportInput(jaw_reference.get_input_port(0), "gripper.position_commanded")
         builder.ExportOutput(jaw_demux.get_output_port(0), "gripper.position_measured")
     builder.ExportOutput(plant.get_net_actuation_output_port(panda), "panda.net_actuation")
-    builder.ExportOutput(plant.get_net_actuation_output_port(jaw_instance), "gripper.net_actuation")
+    if not isinstance(scenario.gripper_drive, Epos4Gripper):  # the EPOS4's own output torque otherwise
+        builder.ExportOutput(plant.get_net_actuation_output_port(jaw_instance), "gripper.net_actuation")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(plant.get_state_output_port(), "plant.state")
@@ -256,6 +259,8 @@ def add_epos4(builder: DiagramBuilder, scenario: Scenario):
         scenario.gripper_drive, period=scenario.gripper.update_period,
         max_output_torque=scenario.gripper.max_output_torque))
     builder.ExportOutput(drive.GetOutputPort("gripper_status"), "gripper.status")
+    # The torque at the forceps (gearhead output) from the drive's current: the session's jaw_torque.
+    builder.ExportOutput(drive.GetOutputPort("jaw_output_torque"), "gripper.net_actuation")
     return drive.GetInputPort("jaw_position_desired"), drive.GetOutputPort("jaw_position_measured")
 
 
