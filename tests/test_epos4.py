@@ -258,6 +258,19 @@ def test_a_fault_that_loses_the_position_rehomes_before_moving(drive, driver, co
     move(driver, 0.1)
 
 
+def test_a_reboot_of_the_drive_is_a_fault_and_the_reset_starts_it_up_again(drive, driver, config):
+    move(driver, 0.2)
+    driver.node.nmt.send_command(0x81)  # reset node: the drive reboots with its stored parameters
+    wait_for(lambda: driver.status().fault, what="reboot seen")
+    assert "rebooted" in driver.status().message
+    assert drive.value(0x1017) == 0 and not drive.statusword & (1 << 15)
+    status = driver.reset_fault()
+    assert status.enabled and status.homed
+    assert any("re-homing after the reboot" in text for _, text in driver.events())
+    assert drive.value(0x1016, 1) == (127 << 16) | 500  # the host is watched again
+    move(driver, 0.1)
+
+
 def test_a_fault_that_keeps_the_position_needs_no_homing(drive, driver):
     move(driver, 0.2)
     drive.inject_fault(0x2320)

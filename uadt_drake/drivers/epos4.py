@@ -538,7 +538,8 @@ class Epos4Driver:
                     raise Epos4Error(self.config, f"{kind.upper()}{number} still valid after disabling it")
         self._rpdo = self.node.rpdo[1]
         for number in (1, 2):
-            self.node.tpdo[number].add_callback(self._on_tpdo)
+            if self._on_tpdo not in self.node.tpdo[number].callbacks:
+                self.node.tpdo[number].add_callback(self._on_tpdo)
 
     # ------------------------------------------------------------------ the state walk
 
@@ -860,7 +861,7 @@ class Epos4Driver:
         """The operator's reset: fault reset (or, after a reboot, the whole start-up), re-homing
         when the position was lost, then OPERATION ENABLED holding the jaw where it is."""
         with self._sdo_lock:
-            if not self.heartbeat_ok():
+            if not self.heartbeat_ok() and not self._rebooted:  # a rebooted drive beats again once 0x1017 is set
                 raise Epos4Error(self.config, "cannot reset: heartbeat lost")
             self._check_bus()
             if self._message.startswith("CAN interface down"):
