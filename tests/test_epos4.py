@@ -16,7 +16,7 @@ import time
 import can
 import numpy as np
 import pytest
-from canopen.sdo import SdoCommunicationError
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from pydrake.common.yaml import yaml_load_typed
 
 from uadt_drake.drivers.epos4 import (
@@ -153,6 +153,27 @@ def test_gripping_something_the_output_torque_stays_under_the_limit(channel):
             assert d.status().output_torque <= 0.5 and d.status().enabled
 
 
+def test_the_simulated_drive_starts_with_maxons_defaults(channel):
+    with SimulatedEpos4(virtual_bus(channel), motor=None) as sim:
+        assert [sim.value(0x1A00, k) for k in range(2)] == [1, 0x60410010]  # TxPDO1: statusword only
+        assert [sim.value(0x1600, k) for k in range(2)] == [1, 0x60400010]  # RxPDO1: controlword only
+        assert (sim.value(0x1800, 1), sim.value(0x1800, 2), sim.value(0x1800, 3)) == (0x40000181, 255, 10)
+        assert sim.value(0x1400, 1) == 0x201 and all(sim.value(0x1400 + k, 1) & 0x80000000 for k in (1, 2, 3))
+        assert (sim.value(0x1017), sim.value(0x1016, 1), sim.value(0x6007), sim.value(0x605A)) == (0, 0, 3, 6)
+        assert (sim.value(0x3001, 5), sim.value(0x3003, 1), sim.value(0x3003, 2)) == (0, 1, 1)
+        assert (sim.value(0x607D, 1), sim.value(0x607D, 2), sim.value(0x6065)) == (0, 0, 2000)
+        assert sim.nmt_state == "PRE-OPERATIONAL" and sim.state == "SWITCH ON DISABLED"
+
+
+def test_a_blocked_jaw_beyond_the_following_error_window_faults(drive, driver, config):
+    move(driver, 0.2)
+    drive.place_obstacle(drive.raw_position - driver.data.to_counts(0.05))  # 0.15 rad from the stop
+    wait_for(lambda: (driver.set_jaw(0.0) or True) and drive.state == "FAULT", poll=0.01, what="FAULT")
+    assert drive.error_code == 0x8611
+    assert drive.value(0x6065) == driver.data.to_counts(config.following_error_window)
+    wait_for(lambda: driver.status().fault, what="fault at the driver")
+
+
 def test_homing_against_the_closed_stop_sets_the_range_from_home(drive, driver, config):
     # The stop is 3000 increments below the power-up position; after homing 0 is the stop.
     offset = driver.data.to_counts(config.home_offset)
@@ -187,6 +208,9 @@ def test_pdos_are_mapped_and_read_back(drive, driver):
     assert drive.value(0x1400, 1) == 0x201 and drive.value(0x1801, 1) & 0x7FF == 0x281
     assert drive.value(0x1016, 1) == (127 << 16) | 500
     assert (drive.value(0x6007), drive.value(0x605A)) == (3, 6)
+    # CiA 301: a mapping entry may change only while sub 0 is 0.
+    with pytest.raises(SdoAbortedError, match="0x06010000"):
+        driver.node.sdo[0x1A00][1].raw = 0x60770010
 
 
 def test_set_points_wait_for_the_acknowledge(drive, driver):
