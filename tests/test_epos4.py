@@ -140,6 +140,19 @@ def test_refuses_a_motor_that_is_not_commissioned_or_implausible(channel):
             Epos4Driver(Epos4Gripper(interface="virtual", channel=other, **SLACK))
 
 
+def test_refuses_a_drive_whose_gear_cannot_be_read(channel, tmp_path):
+    import re
+
+    from uadt_drake.drivers.epos4 import EPOS4_EDS
+    text = open(EPOS4_EDS).read()
+    without_gear = re.sub(r"\[3003(sub\d)?\]\n(?:[^\[]*\n)*?(?=\[|\Z)", "", text)
+    eds = tmp_path / "no_gear.eds"
+    eds.write_text(without_gear)
+    with start_drive(channel, eds=str(eds)):
+        with pytest.raises(Epos4Error, match=r"cannot read 0x3003 sub 1 \(gear\)"):
+            Epos4Driver(Epos4Gripper(interface="virtual", channel=channel, **SLACK))
+
+
 def test_gripping_something_the_output_torque_stays_under_the_limit(channel):
     with start_drive(channel, motor=OTHER) as sim:
         with Epos4Driver(Epos4Gripper(interface="virtual", channel=channel, **SLACK)) as d:

@@ -289,6 +289,8 @@ class SimulatedEpos4:
         """The parameters saved in the drive (EDS defaults overridden by commissioning)."""
         self.node.data_store.clear()
         for (index, subindex), value in self._stored.items():
+            if index not in self.node.object_dictionary:
+                continue  # a dictionary without the object (a drive that lacks it)
             od = self.node.object_dictionary[index][subindex]
             self.node.data_store.setdefault(index, {})[subindex] = od.encode_raw(value)
         self._pdo_dirty = True
