@@ -877,6 +877,7 @@ class Epos4Driver:
                     self._bring_up_steps()
                     return self.status()
                 self._start_host_heartbeat()
+                self._wait_error_register_clear()
                 if _state_name(self._statusword) in ("FAULT", "FAULT REACTION ACTIVE"):
                     self._send(CW_DISABLE_VOLTAGE, self._position)
                     self._send(CW_FAULT_RESET, self._position)
@@ -892,6 +893,13 @@ class Epos4Driver:
                 raise Epos4Error(self.config, f"fault reset failed ({exc})") from None
             self._log("fault reset: OPERATION ENABLED")
             return self.status()
+
+    def _wait_error_register_clear(self):
+        """A heartbeat error ends with the host's next heartbeat (0x1001 back to 0); any other
+        error register bit stays until the fault reset below."""
+        deadline = time.monotonic() + 2 * self.config.host_heartbeat_period + 0.2
+        while self._read(0x1001) & 0x10 and time.monotonic() < deadline:  # bit 4: communication
+            self._wait(lambda: False, 0.01)
 
     def close(self, *, hold: bool = False):
         """Quick stop, disable voltage, stop the host heartbeat (0x1016 off), disconnect.
