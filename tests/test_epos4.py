@@ -318,6 +318,8 @@ def test_a_fault_that_keeps_the_position_needs_no_homing(drive, driver):
     assert drive.position == driver.data.to_counts(0.2)
 
 
+# The receive thread of the driver's bus dies with the bus: that is the fault being tested.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_the_can_interface_going_down_is_a_fault(drive, driver):
     move(driver, 0.1)
     driver.network.bus.shutdown()
