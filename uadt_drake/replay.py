@@ -34,7 +34,8 @@ Two ways to record a run and play it back:
    case the original log can be in (it is False if the log shows the input changing at a
    time that is not a multiple of ``log_period``; it cannot see changes between samples).
    A replay is only meaningful on the scenario that was recorded (same initial posture,
-   mapping and safety settings): pass the same ``scenario_name_or_file``. The replay
+   mapping and safety settings): by default it is the one the log carries
+   (``scenario_yaml``); ``scenario_name_or_file`` overrides it (for a log without one). The replay
    also keeps the recorded ``log_period``: the logger's sample events bound the
    integrator's steps, so a different period alone moves the joints by ~1e-4 rad.
    Measured here: a 2 s default-scenario session with on-grid input replays with 0.0 m
@@ -184,13 +185,14 @@ def compare_logs(recorded: dict, replayed: dict, *, tolerance_m: float = DEFAULT
 
 
 def replay(log_path: str | Path, out_path: str | Path | None = None, *,
-           scenario_name_or_file: str = "default", tolerance_m: float = DEFAULT_TOLERANCE_M,
+           scenario_name_or_file: str | None = None, tolerance_m: float = DEFAULT_TOLERANCE_M,
            tolerance_rad: float = DEFAULT_TOLERANCE_RAD) -> tuple[dict, dict]:
     """Replays a recorded session log through the scenario's Diagram.
 
     Loads ``log_path`` (ValueError naming the file and the missing key if it is not a
     session log), writes its haptic/pedal stream as ``<out>.csv`` next to ``out_path``
-    (default ``<log>_replay.npz``), simulates ``scenario_name_or_file`` with that stream
+    (default ``<log>_replay.npz``), simulates ``scenario_name_or_file`` (by default the
+    scenario the log carries, see uadt_drake.log_metadata) with that stream
     (!ScriptedHaptic + !ScriptedPedals) for the log's duration, saves the replayed log to
     ``out_path`` and compares it with the recorded one.
 
@@ -207,7 +209,12 @@ def replay(log_path: str | Path, out_path: str | Path | None = None, *,
     out_path = Path(out_path) if out_path is not None else _default_out(log_path)
     script_path = write_script_csv(out_path.with_suffix(".csv"), script_from_log(recorded))
 
-    scenario = load_scenario(scenario_name_or_file)
+    if scenario_name_or_file is None:
+        from uadt_drake.log_metadata import scenario_from_log
+
+        scenario = scenario_from_log(recorded, str(log_path))
+    else:
+        scenario = load_scenario(scenario_name_or_file)
     scenario.haptic = ScriptedHaptic(file=str(script_path.resolve()))
     scenario.pedals = ScriptedPedals()
     t = recorded["t"]

@@ -27,7 +27,10 @@ from uadt_drake.panda_lcm import LcmPanda
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 SCENARIOS_FILE = PACKAGE_DIR / "scenarios.yaml"
-MODELS_DIR = PACKAGE_DIR.parent / "models"
+# The models ship inside the package (``uadt_drake/models`` in a wheel, mapped from the
+# top-level ``models/`` by pyproject.toml); a checkout or an editable install reads them there.
+MODELS_DIR = next((d for d in (PACKAGE_DIR / "models", PACKAGE_DIR.parent / "models")
+                   if (d / "package.xml").is_file()), PACKAGE_DIR / "models")
 
 
 DEFAULT_HARDWARE_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from uadt_drake.log_metadata import log_metadata
 from uadt_drake.station import TIP_FRAME
 from uadt_drake.systems.safety_events import KINDS, events_to_arrays
 from uadt_drake.teleop import TeleopDiagram, build_teleop_diagram
@@ -110,6 +111,7 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
         "R_WC": teleop.controller.rcm_mapper.R_WC.copy(),
         "q0": (teleop.q0 if teleop.q0 is not None else q[0]).copy(),
         "twist_layout": np.array(TWIST_LAYOUT),
+        **log_metadata(teleop.scenario),
     }
 
 

@@ -1,0 +1,69 @@
+"""What a session log says about how it was made.
+
+Every ``.npz`` session log carries, beside its samples (README, "Session log"):
+
+- ``scenario_yaml``: the scenario that ran, written by ``pydrake.common.yaml.yaml_dump_typed``
+  (every field, device tags included), so ``uadt-drake replay LOG`` rebuilds the same
+  Diagram from the log alone;
+- ``uadt_drake_version``: the package version (``uadt_drake.__version__``);
+- ``git_commit``: the commit of the checkout the package ran from, with ``+modified`` when
+  its tracked files differed from it; empty for an installed wheel, which has no checkout.
+"""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+import uadt_drake
+
+METADATA_KEYS = ("scenario_yaml", "uadt_drake_version", "git_commit")
+_CHECKOUT = Path(uadt_drake.__file__).resolve().parent.parent
+
+
+@functools.lru_cache(maxsize=None)
+def git_commit(checkout: Path = _CHECKOUT) -> str:
+    """``HEAD`` of ``checkout`` (``+modified`` if tracked files differ), or "" when the package
+    does not run from a git checkout (a wheel in site-packages) or git is missing. Only the
+    checkout's own ``.git`` counts, so a virtual environment inside some other repository
+    does not lend its commit to an installed wheel."""
+    if not (checkout / ".git").exists():
+        return ""
+    try:
+        head = subprocess.run(["git", "-C", str(checkout), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(checkout), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return head + ("+modified" if dirty else "")
+
+
+def log_metadata(scenario) -> dict:
+    """The metadata keys of a session log for a run of ``scenario``."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return {
+        "scenario_yaml": np.array(yaml_dump_typed(scenario)),
+        "uadt_drake_version": np.array(uadt_drake.__version__),
+        "git_commit": np.array(git_commit()),
+    }
+
+
+def scenario_from_log(log: dict, where: str = "session log"):
+    """The scenario a log was recorded with (ValueError if the log does not carry one)."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    from uadt_drake.scenario import Scenario
+
+    if "scenario_yaml" not in log:
+        raise ValueError(f"{where}: the log carries no scenario (it predates scenario_yaml); "
+                         "pass the one it was recorded with: --scenario NAME_OR_FILE")
+    text = str(np.asarray(log["scenario_yaml"]))
+    try:
+        return yaml_load_typed(schema=Scenario, data=text)
+    except RuntimeError as e:  # pydrake's YAML errors
+        raise ValueError(f"{where}: key 'scenario_yaml' is not a scenario this version reads: {e}") from None
