@@ -63,3 +63,14 @@ def test_svg_is_rendered_by_graphviz_from_the_committed_dot():
     # Same graph as a fresh rendering (layout coordinates may differ between Graphviz builds).
     strip = lambda svg: sorted(re.findall(r"<title>(.*?)</title>", svg))
     assert strip(committed_svg) == strip(rendered)
+
+
+def test_rendered_diagram_reads_at_page_width():
+    """Laid out top to bottom in clusters, not Drake's 10:1 left-to-right chain."""
+    root = ElementTree.fromstring((DIAGRAMS_DIR / "teleop.svg").read_bytes())
+    width, height = (float(root.get(k).removesuffix("pt")) for k in ("width", "height"))
+    assert 0.5 <= width / height <= 2.0, (width, height)
+    dot_text = (DIAGRAMS_DIR / "teleop.dot").read_text()
+    assert "rankdir=TB" in dot_text
+    for cluster in ("cluster_surgeon", "cluster_controller", "cluster_patient"):
+        assert cluster in dot_text

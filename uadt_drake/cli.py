@@ -1,31 +1,101 @@
 """The ``uadt-drake`` command line; a thin layer over the library.
 
     uadt-drake sim [--scenario NAME_OR_FILE] [--haptic FILE.csv] [--duration S]
-                   [--log FILE.npz] [--meshcat]
+                   [--log FILE.npz] [--meshcat] [--meshcat-html FILE.html]
     uadt-drake sim --interactive [--scenario NAME_OR_FILE] [--host ADDR] [--port N] [--duration S]
-    uadt-drake diagram
+    uadt-drake diagram [--out DIR]
+    uadt-drake export LOG --mcap FILE.mcap
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
     uadt-drake bench --console [--duration S] [--json FILE]
-    uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
+    uadt-drake run --scenario FILE [--duration S] [--log FILE.npz] [--record-lcm FILE]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
-    uadt-drake replay LOG [--out FILE]
-    uadt-drake experiment stability [--participants N] [--out DIR]
+    uadt-drake replay LOG [--out FILE] [--scenario NAME_OR_FILE]
+    uadt-drake experiment stability [--participants N] [--out DIR] [--seed N] [--quick]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import re
 import sys
 from pathlib import Path
 
-from uadt_drake.scenario import ScenarioError, ScriptedHaptic, load_scenario, scenario_names
-from uadt_drake.systems.haptic_source import HapticScriptError, load_haptic_csv
+import uadt_drake
+
+# Only the standard library is imported here, so `uadt-drake --help` answers at once; each
+# command imports pydrake and the rest of the project when it runs (in its _command function).
+PACKAGE_DIR = Path(uadt_drake.__file__).resolve().parent
+
+
+def _scenario_names() -> list[str]:
+    """The named scenarios of uadt_drake/scenarios.yaml (its top-level keys, less the hidden
+    ``.anchors``), read without the YAML loader (tests/test_cli.py checks they are
+    ``scenario.scenario_names()``)."""
+    text = (PACKAGE_DIR / "scenarios.yaml").read_text()
+    return [name for name in re.findall(r"^([A-Za-z_][\w-]*):", text, flags=re.M)]
+
+
+def _fault_rows() -> list[tuple[str, str]]:
+    """(name, what is injected) of each row of ``faults.FAULTS``, read from the source (ast)
+    without importing it (importing the rigs takes seconds): the description each row
+    function hands on with its name (the first call whose first two arguments are strings:
+    ``_evaluate(NAME, DESCRIPTION, ...)``, ``_fixture_row``, ``_refused``), else its
+    docstring's first line."""
+    tree = ast.parse((PACKAGE_DIR / "faults.py").read_text())
+
+    def description(function: ast.FunctionDef) -> str:
+        for node in ast.walk(function):
+            if (isinstance(node, ast.Call) and len(node.args) > 1
+                    and all(isinstance(a, ast.Constant) and isinstance(a.value, str) for a in node.args[:2])):
+                return node.args[1].value
+        return (ast.get_docstring(function) or "").split("\n")[0]
+
+    docs = {node.name: description(node) for node in tree.body if isinstance(node, ast.FunctionDef)}
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "FAULTS" for t in node.targets):
+            return [(key.value, docs.get(getattr(value, "id", ""), ""))
+                    for key, value in zip(node.value.keys, node.value.values)]
+    return []
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Appends an option's default to its help unless the help already says it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: {action.default})"
+
+
+class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+class _Version(argparse.Action):
+    """``--version``: the package version and, in a git checkout, the commit."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from uadt_drake.log_metadata import git_commit
+
+        commit = git_commit()
+        print(f"uadt-drake {uadt_drake.__version__}" + (f" (git {commit})" if commit else ""))
+        parser.exit()
 
 
 def _sim(args) -> int:
+    from uadt_drake.scenario import ScenarioError, ScriptedHaptic, load_scenario
+    from uadt_drake.systems.haptic_source import load_haptic_csv
+
     if args.interactive:
         return _sim_interactive(args)
     if args.port or args.host != "localhost":
@@ -43,12 +113,16 @@ def _sim(args) -> int:
             raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
         scenario.duration = args.duration
     meshcat = None
-    if args.meshcat:
+    if args.meshcat or args.meshcat_html:
         from pydrake.geometry import StartMeshcat
 
+        from uadt_drake.interactive import EXOSCOPE_VIEW, camera_poses
+
         meshcat = StartMeshcat()
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat)
+        meshcat.SetCameraPose(*camera_poses(scenario)[EXOSCOPE_VIEW])
+        if args.meshcat:
+            print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat, realtime=bool(args.meshcat))
     print(f"scenario {args.scenario}: simulated {summary['duration_s']:.2f} s "
           f"at {summary['realtime_factor']:.2f}x real time")
     print(f"  pedals pressed {summary['pedal_pressed_s']:.2f} s, tip travel {summary['tip_travel_mm']:.1f} mm")
@@ -63,6 +137,12 @@ def _sim(args) -> int:
     if len(events) > 20:
         print(f"    ... {len(events) - 20} more in the log")
     print(f"  log {summary['log']}, plot {summary['plot']}")
+    if args.meshcat_html:
+        from uadt_drake.session import write_meshcat_html
+
+        print(f"  Meshcat recording {write_meshcat_html(meshcat, args.meshcat_html)} (a standalone page)")
+    if meshcat is not None and not args.meshcat:
+        return 0
     if meshcat is not None:
         print(f"Meshcat recording published at {meshcat.web_url()}; press Enter to exit.", flush=True)
         try:
@@ -73,6 +153,7 @@ def _sim(args) -> int:
 
 
 def _sim_interactive(args) -> int:
+    from uadt_drake.scenario import ScenarioError, load_scenario
     from uadt_drake.interactive import run_interactive
 
     if args.haptic is not None or args.meshcat:
@@ -98,9 +179,9 @@ def _sim_interactive(args) -> int:
 
 
 def _diagram(args) -> int:
-    from uadt_drake.diagram_render import write_diagrams
+    from uadt_drake.diagram_render import default_out_dir, write_diagrams
 
-    dot_path, svg_path = write_diagrams()
+    dot_path, svg_path = write_diagrams(Path(args.out) if args.out else default_out_dir())
     print(f"wrote {dot_path} and {svg_path}")
     return 0
 
@@ -126,6 +207,7 @@ def _bench(args) -> int:
 
 
 def _run(args) -> int:
+    from uadt_drake.scenario import ScenarioError, load_scenario
     from uadt_drake.hardware_run import run
 
     scenario = load_scenario(args.scenario)
@@ -143,6 +225,7 @@ def _run(args) -> int:
 
 
 def _panda_sim_driver(args) -> int:
+    from uadt_drake.scenario import load_scenario
     from uadt_drake.hardware_run import run_panda_sim_driver
     from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL
 
@@ -154,6 +237,7 @@ def _panda_sim_driver(args) -> int:
 
 
 def _faults(args) -> int:
+    from uadt_drake.scenario import ScenarioError
     from uadt_drake.faults import FAULTS, run_faults
 
     unknown = [name for name in args.only or [] if name not in FAULTS]
@@ -166,6 +250,7 @@ def _faults(args) -> int:
 
 
 def _analyze(args) -> int:
+    from uadt_drake.scenario import ScenarioError
     from uadt_drake.analysis.errors import DataError
 
     try:
@@ -201,7 +286,22 @@ def _replay(args) -> int:
     return 0 if report["matches"] else 1
 
 
+def _export(args) -> int:
+    from uadt_drake.export_mcap import export_mcap
+    from uadt_drake.replay import load_session_log
+
+    try:
+        log = load_session_log(args.log)
+        path, counts = export_mcap(log, args.mcap)
+    except ValueError as e:
+        print(f"uadt-drake: error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}: " + ", ".join(f"{topic} {n}" for topic, n in counts.items()))
+    return 0
+
+
 def _experiment(args) -> int:
+    from uadt_drake.scenario import ScenarioError
     from uadt_drake.experiments.stability import run_stability
 
     if args.participants < 1:
@@ -213,16 +313,27 @@ def _experiment(args) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="uadt-drake", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    """The command line. A subcommand is a block here: ``sub.add_parser(NAME, help=...)``,
+    its options, each with help text (the formatter appends a non-empty default), and
+    ``set_defaults(func=_NAME)``; ``_NAME(args)`` imports what it needs when it runs and
+    returns the exit code (tests/test_cli.py checks every option's help and ``--help``'s
+    imports)."""
+    parser = _Parser(prog="uadt-drake", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action=_Version, help="print the version (and git commit) and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     sim = sub.add_parser("sim", help="simulate a teleoperation session, write its log and plot")
     sim.add_argument("--scenario", default=None,
-                     help=f"a name ({', '.join(scenario_names())}), FILE.yaml or FILE.yaml:NAME "
+                     help=f"a name ({', '.join(_scenario_names())}), FILE.yaml or FILE.yaml:NAME "
                           "(default: 'default', or 'interactive' with --interactive)")
-    sim.add_argument("--haptic", help="haptic CSV (t,vx,vy,vz,wx,wy,wz,gripper,pedal) to replay")
-    sim.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
-    sim.add_argument("--log", default="out/session.npz", help="session log (.npz); the plot goes beside it")
-    sim.add_argument("--meshcat", action="store_true", help="show the run in Meshcat, in real time")
+    sim.add_argument("--haptic", metavar="FILE.csv",
+                     help="haptic CSV (t,vx,vy,vz,wx,wy,wz,gripper,pedal) to replay (default: the scenario's)")
+    sim.add_argument("--duration", type=float, metavar="S", help="simulated time in s (default: the scenario's)")
+    sim.add_argument("--log", default="out/session.npz", metavar="FILE.npz",
+                     help="session log (.npz); the plot goes beside it (.png)")
+    sim.add_argument("--meshcat", action="store_true",
+                     help="show the run in Meshcat from the exoscope's view, in real time; waits for Enter")
+    sim.add_argument("--meshcat-html", metavar="FILE.html",
+                     help="save the run's Meshcat recording as one standalone page (default: none)")
     sim.add_argument("--interactive", action="store_true",
                      help="drive the simulation from a web browser, in real time, until Ctrl-C; prints the URL")
     sim.add_argument("--port", type=int, default=0, help="with --interactive: the console's port (default: any free)")
@@ -231,61 +342,87 @@ def make_parser() -> argparse.ArgumentParser:
                           "machine only), 0.0.0.0 (every interface: another machine, a container's host) "
                           "or an interface's address")
     sim.set_defaults(func=_sim)
-    diagram = sub.add_parser("diagram", help="write diagrams/teleop.dot and diagrams/teleop.svg")
+    diagram = sub.add_parser("diagram", help="write the block diagram: teleop.dot and teleop.svg")
+    diagram.add_argument("--out", metavar="DIR",
+                         help="output folder (default: diagrams/ of the checkout the package runs from, "
+                              "else the current folder)")
     diagram.set_defaults(func=_diagram)
     run = sub.add_parser("run", help="run the Diagram on the scenario's devices, in real time")
     run.add_argument("--scenario", required=True, help="a hardware scenario: NAME, FILE.yaml or FILE.yaml:NAME")
-    run.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
-    run.add_argument("--log", default="out/run.npz", help="session log (.npz)")
-    run.add_argument("--record-lcm", help="also record the run's LCM traffic with lcm-logger into this file")
+    run.add_argument("--duration", type=float, metavar="S", help="stop after S s (default: until Ctrl-C)")
+    run.add_argument("--log", default="out/run.npz", metavar="FILE.npz", help="session log (.npz)")
+    run.add_argument("--record-lcm", metavar="FILE",
+                     help="also record the run's LCM traffic with lcm-logger into this file (default: none)")
     run.set_defaults(func=_run)
     driver = sub.add_parser("panda-sim-driver",
                             help="a simulated Panda answering on LCM as drake-franka-driver does")
     driver.add_argument("--scenario", default="default", help="scene and starting posture")
-    driver.add_argument("--lcm-url", help="LCM URL (default: UDP multicast, ttl=0)")
-    driver.add_argument("--command-channel", default="PANDA_COMMAND")
-    driver.add_argument("--status-channel", default="PANDA_STATUS")
+    driver.add_argument("--lcm-url", help="LCM URL (default: udpm://239.255.76.67:7667?ttl=0)")
+    driver.add_argument("--command-channel", default="PANDA_COMMAND", help="channel of lcmt_panda_command")
+    driver.add_argument("--status-channel", default="PANDA_STATUS", help="channel of lcmt_panda_status")
     driver.add_argument("--expire-sec", type=float, default=0.1,
                         help="a command older than this gives zero velocity (s)")
-    driver.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
+    driver.add_argument("--duration", type=float, metavar="S", help="stop after S s (default: until Ctrl-C)")
     driver.set_defaults(func=_panda_sim_driver)
     bridge = sub.add_parser("surgeon-bridge", add_help=False,
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
                                  "(uadt-drake surgeon-bridge --help)")
     bridge.set_defaults(func=None)  # main() hands its arguments to uadt_drake.surgeon_bridge
     analyze = sub.add_parser("analyze", help="study analysis of real or example data: emg | sus | ueq")
-    analyze.add_argument("what", choices=["emg", "sus", "ueq"])
+    analyze.add_argument("what", choices=["emg", "sus", "ueq"], help="which analysis")
     analyze.add_argument("files", nargs="+", help="emg: <participant>_<freehand|teleoperated>.csv files "
                                                   "(Myo, 8 channels); sus/ueq: one questionnaire CSV")
-    analyze.add_argument("--out", default="out/analysis", help="output folder for the CSV summary and figures")
+    analyze.add_argument("--out", default="out/analysis", metavar="DIR",
+                         help="output folder for the CSV summary and figures")
     analyze.add_argument("--normalisation", default="participant_max",
                          choices=["participant_max", "channel_max", "none"], help="emg: per-channel normalisation")
     analyze.set_defaults(func=_analyze)
     replay = sub.add_parser("replay", help="feed a recorded haptic/pedal stream back through the Diagram "
                                            "and compare with the recording")
     replay.add_argument("log", help="a session log (.npz) written by sim or run")
-    replay.add_argument("--out", help="replayed log (.npz; default LOG_replay.npz)")
-    replay.add_argument("--scenario", default="default", help="the scenario the log was recorded with")
+    replay.add_argument("--out", metavar="FILE.npz", help="replayed log (default: LOG_replay.npz)")
+    replay.add_argument("--scenario", default=None,
+                        help="NAME_OR_FILE to replay on (default: the scenario the log carries)")
     replay.set_defaults(func=_replay)
+    export = sub.add_parser("export", help="convert a session log for other viewers: MCAP for Foxglove")
+    export.add_argument("log", help="a session log (.npz) written by sim, run or replay")
+    export.add_argument("--mcap", required=True, metavar="FILE.mcap",
+                        help="write an MCAP file with Foxglove schemas (transforms, joints, RCM error, "
+                             "pedals and gate, safety events)")
+    export.set_defaults(func=_export)
     experiment = sub.add_parser("experiment", help="the paper's experiments in simulation: stability")
-    experiment.add_argument("which", choices=["stability"])
-    experiment.add_argument("--participants", type=int, default=10)
-    experiment.add_argument("--out", default="out/stability")
-    experiment.add_argument("--seed", type=int, default=0)
+    experiment.add_argument("which", choices=["stability"], help="which experiment")
+    experiment.add_argument("--participants", type=int, default=10, metavar="N", help="simulated participants")
+    experiment.add_argument("--out", default="out/stability", metavar="DIR",
+                            help="folder for stability_trials.csv and stability_boxplot.png")
+    experiment.add_argument("--seed", type=int, default=0, help="seed of the participants' tremor and speed")
     experiment.add_argument("--quick", action="store_true", help="two protrusions, short holds (for a try-out)")
     experiment.set_defaults(func=_experiment)
-    faults = sub.add_parser("faults", help="run the fault-injection suite and print its table")
-    faults.add_argument("only", nargs="*", help="fault names (default: all)")
+    rows = _fault_rows()
+    faults = sub.add_parser("faults", help="run the fault-injection suite and print its table",
+                            epilog="rows:\n" + "\n".join(f"  {name:20s} {doc}" for name, doc in rows))
+    faults.add_argument("only", nargs="*", metavar="NAME", help="fault rows to run (default: all, listed below)")
     faults.set_defaults(func=_faults)
     bench = sub.add_parser("bench", help="controller tick time, real-time factors, RCM error")
-    bench.add_argument("--scenario", default="default")
-    bench.add_argument("--duration", type=float, help="simulated time in s (default: the scenario's)")
-    bench.add_argument("--json", help="also write the figures to this JSON file")
+    bench.add_argument("--scenario", default="default", help="scenario to measure: NAME, FILE.yaml or FILE.yaml:NAME")
+    bench.add_argument("--duration", type=float, metavar="S",
+                       help="simulated time in s (default: the scenario's; with --console 20)")
+    bench.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file (default: none)")
     bench.add_argument("--console", action="store_true",
                        help="instead: the browser console under headless Chromium (post round trip, input age, "
                             "real-time rate); needs Playwright and Chromium")
     bench.set_defaults(func=_bench)
     return parser
+
+
+def _user_errors() -> tuple[type, ...]:
+    """The errors that mean bad input (exit code 2, one line), from the modules loaded so far."""
+    found = []
+    for module, name in (("uadt_drake.scenario", "ScenarioError"),
+                         ("uadt_drake.systems.haptic_source", "HapticScriptError")):
+        if module in sys.modules:
+            found.append(getattr(sys.modules[module], name))
+    return tuple(found)
 
 
 def main(argv=None) -> int:
@@ -297,7 +434,9 @@ def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ScenarioError, HapticScriptError) as e:
+    except Exception as e:
+        if not isinstance(e, _user_errors()):
+            raise
         print(f"uadt-drake: error: {e}", file=sys.stderr)
         return 2
 

@@ -183,12 +183,24 @@ def plot_session(log: dict, path: str | Path) -> Path:
     return path
 
 
-def run_session(scenario, *, duration=None, log_path="out/session.npz", meshcat=None) -> tuple[dict, dict]:
-    """Builds, simulates, writes the log and its plot; returns (log, summary)."""
+def write_meshcat_html(meshcat, path: str | Path) -> Path:
+    """Meshcat's scene and its published recording as one standalone page (``StaticHtml``):
+    it opens in a browser without a server, with the recording's playback controls."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(meshcat.StaticHtml())
+    return path
+
+
+def run_session(scenario, *, duration=None, log_path="out/session.npz", meshcat=None,
+                realtime: bool | None = None) -> tuple[dict, dict]:
+    """Builds, simulates, writes the log and its plot; returns (log, summary). With
+    ``meshcat`` the run is recorded there (and, unless ``realtime`` is False, paced at real time)."""
     teleop = build_teleop_diagram(scenario, meshcat=meshcat)
     if meshcat is not None:
         meshcat.StartRecording()
-    result = simulate(teleop, duration, realtime_rate=1.0 if meshcat is not None else 0.0)
+    paced = meshcat is not None if realtime is None else realtime
+    result = simulate(teleop, duration, realtime_rate=1.0 if paced else 0.0)
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()

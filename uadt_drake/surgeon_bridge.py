@@ -225,16 +225,23 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
 def main(argv=None) -> int:
     """``python -m uadt_drake.surgeon_bridge --haptic omega --pedals serial:/dev/ttyUSB0``"""
     import argparse
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--lcm-url", default=None, help="e.g. udpm://239.255.76.67:7667?ttl=1")
-    parser.add_argument("--haptic-channel", default=LcmHaptic.channel)
-    parser.add_argument("--pedal-channel", default=LcmPedals.channel)
-    parser.add_argument("--rate-hz", type=float, default=1000.0)
-    parser.add_argument("--haptic", default="zero", help="zero | omega | <haptic CSV>")
+    parser = argparse.ArgumentParser(prog="uadt-drake surgeon-bridge", description=__doc__.splitlines()[0])
+    parser.add_argument("--lcm-url", default=None,
+                        help="LCM URL, e.g. udpm://239.255.76.67:7667?ttl=1 for a second machine "
+                             "(default: udpm://239.255.76.67:7667?ttl=0, this host only)")
+    parser.add_argument("--haptic-channel", default=LcmHaptic.channel,
+                        help=f"channel of uadt.lcmt_haptic_state (default: {LcmHaptic.channel})")
+    parser.add_argument("--pedal-channel", default=LcmPedals.channel,
+                        help=f"channel of uadt.lcmt_pedal_state (default: {LcmPedals.channel})")
+    parser.add_argument("--rate-hz", type=float, default=1000.0, help="publishing rate (default: 1000.0)")
+    parser.add_argument("--haptic", default="zero",
+                        help="zero (held still) | omega (the Omega.7 through the SDK) | a haptic CSV to replay "
+                             "(default: zero)")
     parser.add_argument("--pedals", default=None,
                         help="pressed | released | serial:<port> | <haptic CSV> (default: the "
                              "haptic CSV's pedal column, else released)")
-    parser.add_argument("--duration", type=float, default=None)
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S s (default: until Ctrl-C)")
     args = parser.parse_args(argv)
     from uadt_drake.drivers.omega import OmegaUnavailable
     try:

@@ -34,6 +34,13 @@ class DataError(ValueError):
         super().__init__(f"{', '.join(where)}: {reason}")
 
 
+def _new_file_mode() -> int:
+    """The mode ``open()`` would give a new file: 0666 less the process's umask (0644 usually)."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def write_outputs(outputs: Mapping[os.PathLike | str, bytes]) -> list[Path]:
     """Write several files (path -> bytes) all-or-nothing, as far as the file system allows.
 
@@ -50,6 +57,7 @@ def write_outputs(outputs: Mapping[os.PathLike | str, bytes]) -> list[Path]:
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
             staged.append((tmp, path))
             with os.fdopen(fd, "wb") as f:
+                os.fchmod(f.fileno(), _new_file_mode())  # mkstemp makes 0600; outputs are for others too
                 f.write(data)
                 f.flush()
                 os.fsync(f.fileno())

@@ -40,7 +40,6 @@ import csv
 import dataclasses
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -211,12 +210,12 @@ class _Setup:
         return log["t"], log["p_WF"], log["R_WF"], log
 
 
-def _bar(done: int, total: int, label: str, start: float, width: int = 30) -> None:
-    n = int(width * done / total) if total else width
-    sys.stdout.write(f"\r[{'#' * n}{'.' * (width - n)}] {done}/{total} {label:<28s} {time.perf_counter() - start:6.1f} s")
-    if done == total:
-        sys.stdout.write("\n")
-    sys.stdout.flush()
+def progress_bar(total: int, description: str):
+    """A tqdm bar on stderr, shown only when stderr is a terminal (quiet in logs and pipes)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=description, unit="trial", file=sys.stderr,
+                disable=not sys.stderr.isatty(), leave=True)
 
 
 def run_stability(participants: int = 10, out_dir: str | Path = "stability", seed: int = 0, progress: bool = True, *,
@@ -234,14 +233,14 @@ def run_stability(participants: int = 10, out_dir: str | Path = "stability", see
     setup = _Setup(scenario, n_targets)
     rows: list[dict] = []
     total = 2 * participants
-    start = time.perf_counter()
+    bar = progress_bar(total, "stability") if progress else None
     with tempfile.TemporaryDirectory() as workdir:
         for i in range(participants):
             participant = Participant.make(i, seed)
             plan = operator_plan(participant, setup.targets_C, timing)
             for c, condition in enumerate(CONDITIONS):
-                if progress:
-                    _bar(2 * i + c, total, f"participant {i + 1} {condition}", start)
+                if bar is not None:
+                    bar.set_postfix_str(f"participant {i + 1} {condition}")
                 if condition == "freehand":
                     t, p_WF, R_WF = freehand_trajectory(plan, setup.p_W0, setup.R_W0, setup.R_WC)
                 else:
@@ -254,8 +253,10 @@ def run_stability(participants: int = 10, out_dir: str | Path = "stability", see
                     rows.append(dict(participant=i + 1, condition=condition, sensor=s + 1,
                                      rms_acc_m_s2=float(value), duration_s=float(t_s[-1] - t_s[0]),
                                      n_samples=len(t_s)))
-    if progress:
-        _bar(total, total, "done", start)
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_trials_csv(out_dir / "stability_trials.csv", rows)
