@@ -100,6 +100,7 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
         "V_EE_cmd": data["V_EE_cmd"],
         "v_cmd": data["v_cmd"],
         "diff_ik_status": data["diff_ik_status"][:, 0],
+        "gate_state": data["gate_state"] if "gate_state" in data else np.full((len(t), 4), np.nan),
         "gripper_opening": data["gripper_opening"][:, 0],
         "gripper_cmd": data["gripper_cmd"][:, 0],
         "jaw": data["jaw"][:, 0],
@@ -146,8 +147,31 @@ def save_log(log: dict, path: str | Path) -> Path:
     return path
 
 
+EVENT_COLORS = {"pedals": "tab:green", "recovery": "tab:green", "watchdog": "tab:red", "fault": "tab:red",
+                "rejected_input": "tab:red", "limit": "tab:orange", "fixture": "tab:purple"}
+
+
+def _mark_events(event_axis, axes, log: dict) -> None:
+    """The safety events (``events_*``): one row per kind in ``event_axis`` (a marker at each
+    event, coloured by kind), and a dotted line at each event across ``axes``."""
+    kinds = [str(k) for k in log["events_kind"]]
+    rows = list(dict.fromkeys(kinds))
+    for t_e, kind in zip(log["events_t"], kinds):
+        color = EVENT_COLORS.get(kind, "tab:gray")
+        event_axis.plot(t_e, rows.index(kind), marker="v", color=color, markersize=7)
+        for ax in axes:
+            ax.axvline(t_e, color=color, linewidth=0.8, alpha=0.5, linestyle=":")
+    event_axis.set_yticks(range(len(rows)), rows, fontsize=8)
+    event_axis.set_ylim(-0.7, max(len(rows), 1) - 0.3)
+    event_axis.set_ylabel("safety\nevents")
+    if not rows:
+        event_axis.text(0.5, 0.5, "no safety events", transform=event_axis.transAxes, ha="center",
+                        va="center", fontsize=8)
+
+
 def plot_session(log: dict, path: str | Path) -> Path:
-    """Tip motion in the view frame, RCM error, pedal and jaw, one PNG."""
+    """Tip motion in the view frame, RCM error (µm), pedal, roll and jaw, one PNG; the
+    safety events (``events_*``) marked on every axis."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -156,13 +180,14 @@ def plot_session(log: dict, path: str | Path) -> Path:
     t = log["t"]
     R_CW = log["R_WC"].T
     p_C = (log["p_WF"] - log["p_WF"][0]) @ R_CW.T * 1e3
-    fig, axes = plt.subplots(5, 1, figsize=(9, 12), sharex=True)
+    fig, (event_axis, *axes) = plt.subplots(6, 1, figsize=(9, 13), sharex=True,
+                                            gridspec_kw={"height_ratios": [1, 2, 2, 2, 2, 2]})
     for i, label in enumerate(("x (insertion)", "y (monitor left)", "z (monitor up)")):
         axes[0].plot(t, p_C[:, i], label=label)
     axes[0].set_ylabel("tip displacement\nin the view (mm)")
     axes[0].legend(loc="upper left", fontsize=8)
-    axes[1].plot(t, log["rcm_error"] * 1e3, color="tab:red")
-    axes[1].set_ylabel("RCM error (mm)")
+    axes[1].plot(t, log["rcm_error"] * 1e6, color="tab:red")
+    axes[1].set_ylabel("RCM error (µm)")
     axes[2].step(t, log["pedal"], where="post", label="both pedals")
     axes[2].plot(t, np.linalg.norm(log["V_in"][:, 3:], axis=1) * 10, label="|v_in| (x10, m/s)")
     axes[2].set_ylabel("operator")
@@ -174,6 +199,7 @@ def plot_session(log: dict, path: str | Path) -> Path:
     axes[4].set_ylabel("jaw (rad)")
     axes[4].set_xlabel("time (s)")
     axes[4].legend(loc="upper left", fontsize=8)
+    _mark_events(event_axis, axes, log)
     fig.suptitle("uadt_drake simulated teleoperation session")
     fig.tight_layout()
     path = Path(path)

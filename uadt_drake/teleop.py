@@ -58,6 +58,7 @@ LOGGED_PORTS = {
     "jaw": ("station", "gripper.position_measured"),
     "jaw_torque": ("station", "gripper.net_actuation"),
     "rcm_error": ("rcm_mapper", "rcm_error"),
+    "gate_state": ("pedal_gate", "safety_state"),
 }
 
 
