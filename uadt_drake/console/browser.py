@@ -1,6 +1,7 @@
 """Driving the console from a real browser: the interactive simulation in a process of its
-own and Debian's Chromium, headless, through Playwright (``pip install playwright``, with
-``apt-get install chromium``). Used by the console's benchmark and its end-to-end test."""
+own and Chromium, headless, through Playwright (``pip install playwright``, with Debian's
+``apt-get install chromium`` or Playwright's ``playwright install --with-deps chromium``).
+Used by the console's benchmark and its end-to-end test."""
 
 from __future__ import annotations
 
@@ -13,7 +14,10 @@ import sys
 import time
 import urllib.request
 
-CHROMIUM = "/usr/bin/chromium"
+CHROMIUM = os.environ.get("UADT_CHROMIUM", "/usr/bin/chromium")
+"""Debian's Chromium (``apt-get install chromium``), or the file ``$UADT_CHROMIUM`` names. Where
+neither exists (Ubuntu, whose ``chromium`` is a snap), Playwright's own Chromium is used, as
+installed by ``playwright install --with-deps chromium``."""
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--no-first-run", "--disable-quic"]
@@ -49,15 +53,20 @@ def interactive_simulation(*args: str):
 
 @contextlib.contextmanager
 def headless_chromium():
-    """A Playwright Browser on Debian's Chromium."""
+    """A Playwright Browser on Debian's Chromium, else on Playwright's own (see CHROMIUM)."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError as exc:
         raise RuntimeError("driving the console needs Playwright: python3 -m pip install playwright") from exc
-    if not os.path.exists(CHROMIUM):
-        raise RuntimeError(f"driving the console needs Chromium at {CHROMIUM}: apt-get install chromium")
+    executable = CHROMIUM if os.path.exists(CHROMIUM) else None
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+        except Exception as exc:  # noqa: BLE001 - Playwright's own Chromium not installed either
+            if executable is not None:
+                raise
+            raise RuntimeError(f"driving the console needs Chromium: Debian's at {CHROMIUM} (apt-get install "
+                               "chromium) or Playwright's (playwright install --with-deps chromium)") from exc
         try:
             yield browser
         finally:
