@@ -5,6 +5,7 @@
     uadt-drake sim --interactive [--scenario NAME_OR_FILE] [--host ADDR] [--port N] [--duration S]
     uadt-drake diagram [--out DIR]
     uadt-drake export LOG --mcap FILE.mcap
+    uadt-drake lcm-spy-jar [--out FILE.jar]
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
     uadt-drake bench --console [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz] [--record-lcm FILE]
@@ -301,6 +302,18 @@ def _export(args) -> int:
     return 0
 
 
+def _lcm_spy_jar(args) -> int:
+    from uadt_drake.lcm_spy import build_spy_jar
+
+    try:
+        jar = build_spy_jar(args.out)
+    except (RuntimeError, FileNotFoundError) as e:
+        print(f"uadt-drake: error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {jar}; decode the project's channels with: CLASSPATH={jar} lcm-spy --lcm-url URL")
+    return 0
+
+
 def _experiment(args) -> int:
     from uadt_drake.scenario import ScenarioError
     from uadt_drake.experiments.stability import run_stability
@@ -391,6 +404,10 @@ def make_parser() -> argparse.ArgumentParser:
                         help="write an MCAP file with Foxglove schemas (transforms, joints, RCM error, "
                              "pedals and gate, safety events)")
     export.set_defaults(func=_export)
+    spy = sub.add_parser("lcm-spy-jar", help="the project's LCM types (uadt and drake-franka-driver's) "
+                                             "compiled for lcm-spy")
+    spy.add_argument("--out", default="out/uadt_lcmtypes.jar", metavar="FILE.jar", help="the jar to write")
+    spy.set_defaults(func=_lcm_spy_jar)
     experiment = sub.add_parser("experiment", help="the paper's experiments in simulation: stability")
     experiment.add_argument("which", choices=["stability"], help="which experiment")
     experiment.add_argument("--participants", type=int, default=10, metavar="N", help="simulated participants")
