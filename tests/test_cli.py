@@ -74,3 +74,26 @@ def test_scenario_names_in_help_are_the_scenarios():
     from uadt_drake.scenario import scenario_names
 
     assert cli._scenario_names() == scenario_names()
+
+
+def test_analysis_outputs_are_readable_by_others(tmp_path):
+    """write_outputs stages in mkstemp files (0600); the outputs get the usual mode."""
+    import os
+
+    from uadt_drake.analysis.errors import write_outputs
+
+    old = os.umask(0o022)
+    try:
+        paths = write_outputs({tmp_path / "a.csv": b"x\n", tmp_path / "sub" / "b.png": b"png"})
+    finally:
+        os.umask(old)
+    assert [oct(p.stat().st_mode & 0o777) for p in paths] == ["0o644", "0o644"]
+
+
+def test_diagram_out_folder(tmp_path, capsys):
+    from uadt_drake.diagram_render import DIAGRAMS_DIR, default_out_dir
+
+    assert default_out_dir() == DIAGRAMS_DIR  # a checkout
+    assert cli.main(["diagram", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "teleop.dot").read_text() == (DIAGRAMS_DIR / "teleop.dot").read_text()
+    assert (tmp_path / "teleop.svg").stat().st_size > 10_000
