@@ -158,8 +158,9 @@ def _sim_interactive(args) -> int:
     from uadt_drake.scenario import ScenarioError, load_scenario
     from uadt_drake.interactive import run_interactive
 
-    if args.haptic is not None or args.meshcat:
-        raise ScenarioError("--interactive takes its input from the browser: drop --haptic and --meshcat")
+    if args.haptic is not None or args.meshcat or args.meshcat_html:
+        raise ScenarioError("--interactive takes its input from the browser: drop --haptic, --meshcat "
+                            "and --meshcat-html")
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
     if not 0 <= args.port <= 65535:
