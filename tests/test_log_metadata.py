@@ -67,3 +67,15 @@ def test_readme_key_table_names_every_key(recorded):
     documented = {key for cell in re.findall(r"^\| ([^|]+) \|", section, flags=re.M)
                   for key in re.findall(r"`([^`]+)`", cell)}
     assert set(log) <= documented, sorted(set(log) - documented)
+
+
+def test_a_live_device_object_is_written_as_the_fields_default():
+    from uadt_drake.log_metadata import scenario_yaml
+    from uadt_drake.scenario import Scenario
+
+    scenario = load_scenario("default")
+    scenario.pedals = object()  # e.g. a running PedalSerialReader handed in by a rig
+    text = scenario_yaml(scenario)
+    assert text.startswith("# not representable in YAML, written as the default: pedals\n")
+    again = scenario_from_log({"scenario_yaml": np.array(text)})
+    assert again.pedals == Scenario().pedals and again.mapping == scenario.mapping

@@ -108,11 +108,28 @@ def test_teleoperated_is_steadier_than_freehand(setup, quick_trial):
 
 def test_run_stability_quick_writes_csv_and_png(tmp_path, capsys):
     rows = run_stability(1, tmp_path, seed=0, quick=True)
-    out = capsys.readouterr().out
-    assert "2/2" in out and "#" in out
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == ""  # no progress bar where stderr is no terminal
     assert len(rows) == 4 and {r["condition"] for r in rows} == {"freehand", "teleoperated"}
     with open(tmp_path / "stability_trials.csv") as f:
         read = list(csv.DictReader(f))
     assert list(read[0]) == ["participant", "condition", "sensor", "rms_acc_m_s2", "duration_s", "n_samples"]
     assert all(float(r["rms_acc_m_s2"]) > 0 and int(r["n_samples"]) > 40 for r in read)
     assert (tmp_path / "stability_boxplot.png").stat().st_size > 5_000
+
+
+def test_progress_bar_on_a_terminal(monkeypatch):
+    import io
+    import sys
+
+    from uadt_drake.experiments.stability import progress_bar
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal = Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    with progress_bar(2, "stability") as bar:
+        bar.update(2)
+    assert "stability" in terminal.getvalue() and "2/2" in terminal.getvalue()

@@ -4,7 +4,7 @@ Every ``.npz`` session log carries, beside its samples (README, "Session log"):
 
 - ``scenario_yaml``: the scenario that ran, written by ``pydrake.common.yaml.yaml_dump_typed``
   (every field, device tags included), so ``uadt-drake replay LOG`` rebuilds the same
-  Diagram from the log alone;
+  Diagram from the log alone (see ``scenario_yaml`` for a field holding a live object);
 - ``uadt_drake_version``: the package version (``uadt_drake.__version__``);
 - ``git_commit``: the commit of the checkout the package ran from, with ``+modified`` when
   its tracked files differed from it; empty for an installed wheel, which has no checkout.
@@ -12,6 +12,7 @@ Every ``.npz`` session log carries, beside its samples (README, "Session log"):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import subprocess
 from pathlib import Path
@@ -42,12 +43,30 @@ def git_commit(checkout: Path = _CHECKOUT) -> str:
     return head + ("+modified" if dirty else "")
 
 
-def log_metadata(scenario) -> dict:
-    """The metadata keys of a session log for a run of ``scenario``."""
+def scenario_yaml(scenario) -> str:
+    """``scenario`` as YAML. A field that holds a live object rather than its configuration
+    (a caller's running device reader, as the fault rigs pass in) has no YAML: it is written
+    as the field's default, and a first comment line names it."""
     from pydrake.common.yaml import yaml_dump_typed
 
+    try:
+        return yaml_dump_typed(scenario)
+    except RuntimeError:
+        pass
+    default, written, replaced = type(scenario)(), dataclasses.replace(scenario), []
+    for field in dataclasses.fields(scenario):
+        try:
+            yaml_dump_typed(dataclasses.replace(default, **{field.name: getattr(scenario, field.name)}))
+        except RuntimeError:
+            setattr(written, field.name, getattr(default, field.name))
+            replaced.append(field.name)
+    return f"# not representable in YAML, written as the default: {', '.join(replaced)}\n" + yaml_dump_typed(written)
+
+
+def log_metadata(scenario) -> dict:
+    """The metadata keys of a session log for a run of ``scenario``."""
     return {
-        "scenario_yaml": np.array(yaml_dump_typed(scenario)),
+        "scenario_yaml": np.array(scenario_yaml(scenario)),
         "uadt_drake_version": np.array(uadt_drake.__version__),
         "git_commit": np.array(git_commit()),
     }
