@@ -206,6 +206,43 @@ class Safety:
 
 
 @dc.dataclass
+class Feedback:
+    """Haptic force feedback (uadt_drake/systems/haptic_feedback.py): what the safety layer
+    removes from the command, rendered on the Omega.7 as a spring-damper in {in}, and the
+    jaw's torque as a gripper force. Published on LCM when the haptic device is !LcmHaptic."""
+    stiffness: float = 300.0
+    """Spring toward the admissible motion, on the hand's excess displacement in {in} (N/m)."""
+    damping: float = 5.0
+    """Damper on the removed hand velocity in {in} (N·s/m)."""
+    max_force: float = 3.0
+    """Cap on the translational feedback force (N)."""
+    gripper_force_per_torque: float = 4.0
+    """Gripper force per jaw motor torque (N per N·m)."""
+    max_gripper_force: float = 2.0
+    """Cap on the gripper force (N)."""
+    channel: str = "UADT_HAPTIC_FEEDBACK"
+    """LCM channel of uadt.lcmt_haptic_feedback."""
+    publish_period: float = 0.001
+    """How often the feedback is published (s)."""
+
+
+@dc.dataclass
+class ViewCorridor:
+    """The microscope's line of sight through the laryngoscope, kept clear of the shaft
+    (uadt_drake/systems/view_corridor.py): a cone with its apex at ``target``, around the
+    axis from ``target`` to ``eye``. None for either point: the exoscope's view (its camera
+    and target, uadt_drake.interactive.camera_poses)."""
+    half_angle_deg: float = 1.5
+    """Half-angle of the cone (deg)."""
+    eye: typing.Optional[typing.List[float]] = None
+    """The viewer's position in W (m); None: the exoscope camera."""
+    target: typing.Optional[typing.List[float]] = None
+    """Where the line of sight ends, the cone's apex, in W (m); None: the exoscope's target."""
+    margin: float = 0.001
+    """Distance from the cone where the slow-down starts (m)."""
+
+
+@dc.dataclass
 class InitialPosture:
     """How the starting posture is solved: the shaft through the laryngoscope entrance at
     the RCM location, along the laryngoscope's axis; IK picks the joints."""
@@ -240,6 +277,10 @@ class Scenario:
     gripper: Gripper = dc.field(default_factory=Gripper)
     safety: Safety = dc.field(default_factory=Safety)
     initial_posture: InitialPosture = dc.field(default_factory=InitialPosture)
+    feedback: typing.Optional[Feedback] = None
+    """Haptic force feedback; None: off."""
+    view_corridor: typing.Optional[ViewCorridor] = None
+    """The view-corridor constraint; None: off."""
     base_dir: str = ""
     """Folder that relative file names in this scenario are taken from (set by the loader)."""
 
@@ -323,6 +364,16 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "safety.tip_depth_range": (lambda v: len(v) == 2 and v[0] < v[1], "[min, max] depths in m, min < max"),
     "safety.fixture_margin": (_positive, "a margin > 0 m"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
+    "feedback.stiffness": (lambda x: 0 <= x <= 2000, "a stiffness in [0, 2000] N/m"),
+    "feedback.damping": (lambda x: 0 <= x <= 50, "a damping in [0, 50] N·s/m"),
+    "feedback.max_force": (lambda x: 0 < x <= 3, "a force cap in (0, 3] N"),
+    "feedback.gripper_force_per_torque": (_nonnegative, "a gain >= 0 N/(N·m)"),
+    "feedback.max_gripper_force": (lambda x: 0 < x <= 2, "a force cap in (0, 2] N"),
+    "feedback.publish_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s"),
+    "view_corridor.half_angle_deg": (lambda x: 0 < x < 30, "a half-angle in (0, 30) deg"),
+    "view_corridor.eye": (lambda v: v is None or len(v) == 3, "null (the exoscope) or a point [x, y, z] in m"),
+    "view_corridor.target": (lambda v: v is None or len(v) == 3, "null (the exoscope) or a point [x, y, z] in m"),
+    "view_corridor.margin": (_positive, "a margin > 0 m"),
 }
 
 

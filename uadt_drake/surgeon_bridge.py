@@ -32,6 +32,8 @@ from typing import Optional
 import numpy as np
 
 from uadt_drake.drivers.lcm_haptic import HapticPublisher, LcmHaptic, LcmPedals, PedalPublisher
+from uadt_drake.haptic_link import FEEDBACK_CHANNEL, FeedbackLink
+from uadt_drake.passivity import PassivityController
 from uadt_drake.systems.haptic_source import HapticScript, load_haptic_csv
 
 
@@ -58,13 +60,14 @@ class _ScriptHaptic:
 
 
 class _OmegaHaptic:
-    def __init__(self):
+    def __init__(self, dhd=None):
         from uadt_drake.drivers.omega import OmegaDevice, OmegaReadError
-        self._device = OmegaDevice()
+        self._device = OmegaDevice(dhd=dhd)
         self.line = f"haptic: Omega.7 found ({self._device.device_type})"
         self._read_error = OmegaReadError
         self._gripper = 0.0
         self.failures = 0
+        self.render_failures = 0
 
     def sample(self, t):
         try:
@@ -75,6 +78,12 @@ class _OmegaHaptic:
         if math.isfinite(s.gripper):
             self._gripper = s.gripper
         return s.V_in, s.gripper, s.buttons
+
+    def render(self, force, gripper_force):
+        try:
+            self._device.render(force, gripper_force)
+        except self._read_error:
+            self.render_failures += 1
 
     def close(self):
         self._device.close()
@@ -116,11 +125,11 @@ class _SerialPedals:
         self._reader.close()
 
 
-def _make_haptic(haptic: str):
+def _make_haptic(haptic: str, dhd=None):
     if haptic == "zero":
         return _ZeroHaptic()
     if haptic == "omega":
-        return _OmegaHaptic()
+        return _OmegaHaptic(dhd)
     if Path(haptic).suffix.lower() == ".csv" or Path(haptic).is_file():
         return _ScriptHaptic(load_haptic_csv(haptic))
     raise ValueError(f"haptic {haptic!r}: expected 'zero', 'omega' or a haptic CSV path")
@@ -144,10 +153,74 @@ def _make_pedals(pedals: Optional[str], haptic_source):
         f"pedals {pedals!r}: expected 'pressed', 'released', 'serial:<port>' or a haptic CSV path")
 
 
+class SurgeonBridge:
+    """One tick of the bridge at a time, on a clock the caller owns (``run_surgeon_bridge`` runs
+    it on the wall clock; the closed-loop tests on a simulated one).
+
+    Each ``tick(t)``: read the haptic device and the pedals, publish both, take in the feedback
+    messages that have arrived (when ``feedback`` subscribes on ``lc``) and render the force on
+    the device (when it can render one: the Omega.7). ``stop()`` zeroes the device's force and
+    sends a zero twist with the pedals released, so the patient side stops even if it latches.
+    """
+
+    def __init__(self, *, lc, haptic_source, pedal_source, haptic_channel: str = LcmHaptic.channel,
+                 pedal_channel: str = LcmPedals.channel, feedback=None):
+        self.lc = lc
+        self.haptic_source = haptic_source
+        self.pedal_source = pedal_source
+        self.feedback = feedback
+        self.haptic_pub = HapticPublisher(haptic_channel, lc=lc)
+        self.pedal_pub = PedalPublisher(pedal_channel, lc=lc)
+        self.ticks = 0
+        self.last_gripper = 0.0
+        self.force = np.zeros(3)
+        self.gripper_force = 0.0
+        self.why_no_force = "no feedback"
+        self._t_previous = None
+
+    def tick(self, t: float, utime: Optional[int] = None) -> None:
+        V_in, gripper, buttons = self.haptic_source.sample(t)
+        pressed, connected = self.pedal_source.sample(t)
+        utime = int(time.time() * 1e6) if utime is None else utime
+        self.haptic_pub.publish(V_in, gripper, buttons, utime=utime)
+        self.pedal_pub.publish(pressed, connected, utime=utime)
+        if math.isfinite(gripper):
+            self.last_gripper = min(max(float(gripper), 0.0), 1.0)
+        self.ticks += 1
+        render = getattr(self.haptic_source, "render", None)
+        if self.feedback is not None and render is not None:
+            if self.feedback.subscription is not None:
+                while self.lc.handle_timeout(0) > 0:
+                    pass
+            dt = None if self._t_previous is None else t - self._t_previous
+            self.force, self.gripper_force, self.why_no_force = self.feedback.render(
+                t, np.asarray(V_in, dtype=float)[3:], bool(pressed and connected), dt=dt if dt else None)
+            render(self.force, self.gripper_force)
+        self._t_previous = t
+
+    def stop(self) -> None:
+        try:
+            render = getattr(self.haptic_source, "render", None)
+            if render is not None:
+                self.force, self.gripper_force = np.zeros(3), 0.0
+                render(self.force, 0.0)
+        finally:
+            try:
+                utime = int(time.time() * 1e6)
+                self.haptic_pub.publish(np.zeros(6), self.last_gripper, 0, utime=utime)
+                self.pedal_pub.publish(False, True, utime=utime)
+            finally:
+                self.haptic_source.close()
+                if self.pedal_source is not None:
+                    self.pedal_source.close()
+
+
 def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = LcmHaptic.channel,
                        pedal_channel: str = LcmPedals.channel, rate_hz: float = 1000.0,
                        haptic: str = "zero", pedals: Optional[str] = None,
-                       duration: Optional[float] = None, lc=None, log=print) -> int:
+                       duration: Optional[float] = None, lc=None, log=print,
+                       feedback_channel: Optional[str] = FEEDBACK_CHANNEL, passivity: bool = True,
+                       dhd=None) -> int:
     """Publishes haptic and pedal messages at ``rate_hz`` until ``duration`` (s) or Ctrl-C.
 
     Args:
@@ -160,9 +233,15 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
         duration: seconds to run; None runs until Ctrl-C.
         lc: an existing ``lcm.LCM`` to publish on instead of opening ``lcm_url``.
         log: where the start-up and end lines go (None for silence).
+        feedback_channel: where the patient side publishes ``uadt.lcmt_haptic_feedback``; with
+            ``haptic="omega"`` it is rendered on the device (uadt_drake.haptic_link); None: no
+            feedback.
+        passivity: the time-domain passivity controller on the feedback (False: observe only).
+        dhd: a stand-in for ``forcedimension_core.dhd`` (uadt_drake.standins.omega_sim).
 
-    Returns the number of ticks published. The last message sent on Ctrl-C or at the end is
-    a zero twist with the pedals released, so the patient side stops even if it latches.
+    Returns the number of ticks published. The last message sent on Ctrl-C, SIGTERM or at the
+    end is a zero twist with the pedals released, and the device's force is zeroed, on every
+    exit path.
     """
     if not rate_hz > 0:
         raise ValueError(f"rate_hz {rate_hz} must be > 0")
@@ -171,36 +250,32 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
     if lc is None:
         import lcm as lcm_module
         lc = lcm_module.LCM(lcm_url) if lcm_url else lcm_module.LCM()
-    haptic_pub = HapticPublisher(haptic_channel, lc=lc)
-    pedal_pub = PedalPublisher(pedal_channel, lc=lc)
-    haptic_source = _make_haptic(haptic)
-    pedal_source = None
+    haptic_source = _make_haptic(haptic, dhd)
     say = log or (lambda *_: None)
     period = 1.0 / rate_hz
-    ticks = 0
-    last_gripper = 0.0
+    bridge = None
+    previous_term = _raise_on_sigterm()
     try:
         pedal_source = _make_pedals(pedals, haptic_source)
+        t0 = time.monotonic()
+        link = None
+        if feedback_channel and hasattr(haptic_source, "render"):
+            link = FeedbackLink(lc, feedback_channel, clock=lambda: time.monotonic() - t0,
+                                passivity=PassivityController(period=period, enabled=passivity))
+        bridge = SurgeonBridge(lc=lc, haptic_source=haptic_source, pedal_source=pedal_source,
+                               haptic_channel=haptic_channel, pedal_channel=pedal_channel, feedback=link)
         if isinstance(haptic_source, _OmegaHaptic):
             say(haptic_source.line)
         say(f"surgeon bridge: haptic={haptic} pedals={pedals or 'auto'} -> {lcm_url or 'default LCM'} "
             f"({haptic_channel}, {pedal_channel}) at {rate_hz:g} Hz"
+            + (f", feedback from {feedback_channel}" if link else "")
             + (f" for {duration:g} s" if duration is not None else " until Ctrl-C"))
-        t0 = time.monotonic()
         next_tick = t0
         while True:
-            now = time.monotonic()
-            t = now - t0
+            t = time.monotonic() - t0
             if duration is not None and t >= duration:
                 break
-            V_in, gripper, buttons = haptic_source.sample(t)
-            pressed, connected = pedal_source.sample(t)
-            utime = int(time.time() * 1e6)
-            haptic_pub.publish(V_in, gripper, buttons, utime=utime)
-            pedal_pub.publish(pressed, connected, utime=utime)
-            if math.isfinite(gripper):
-                last_gripper = min(max(float(gripper), 0.0), 1.0)
-            ticks += 1
+            bridge.tick(t)
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:
@@ -210,16 +285,32 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
     except KeyboardInterrupt:
         pass
     finally:
-        try:
-            utime = int(time.time() * 1e6)
-            haptic_pub.publish(np.zeros(6), last_gripper, 0, utime=utime)
-            pedal_pub.publish(False, True, utime=utime)
-        finally:
+        _restore_sigterm(previous_term)
+        if bridge is not None:
+            bridge.stop()
+        else:
             haptic_source.close()
-            if pedal_source is not None:
-                pedal_source.close()
+    ticks = bridge.ticks if bridge is not None else 0
     say(f"surgeon bridge: stopped after {ticks} ticks")
     return ticks
+
+
+def _raise_on_sigterm():
+    """SIGTERM ends the bridge like Ctrl-C (through the zeroing ``finally``); main thread only."""
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(*_):
+        raise KeyboardInterrupt
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _restore_sigterm(previous):
+    import signal
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def main(argv=None) -> int:
@@ -235,12 +326,17 @@ def main(argv=None) -> int:
                         help="pressed | released | serial:<port> | <haptic CSV> (default: the "
                              "haptic CSV's pedal column, else released)")
     parser.add_argument("--duration", type=float, default=None)
+    parser.add_argument("--feedback-channel", default=FEEDBACK_CHANNEL,
+                        help="uadt.lcmt_haptic_feedback to render on the Omega.7 ('' for none)")
+    parser.add_argument("--no-passivity", action="store_true",
+                        help="observe the feedback's energy without the passivity controller")
     args = parser.parse_args(argv)
     from uadt_drake.drivers.omega import OmegaUnavailable
     try:
         run_surgeon_bridge(lcm_url=args.lcm_url, haptic_channel=args.haptic_channel,
                            pedal_channel=args.pedal_channel, rate_hz=args.rate_hz,
-                           haptic=args.haptic, pedals=args.pedals, duration=args.duration)
+                           haptic=args.haptic, pedals=args.pedals, duration=args.duration,
+                           feedback_channel=args.feedback_channel or None, passivity=not args.no_passivity)
     except OmegaUnavailable as e:
         print(f"haptic: Omega.7 missing ({e})", file=sys.stderr)
         return 1

@@ -177,6 +177,7 @@ class OmegaDevice:
             raise OmegaUnavailable(f"{self.name} has no gripper: an Omega.7 is needed")
         if self.config.zero_force:
             d.enableForce(True, self._id)
+        self._forces_on = bool(self.config.zero_force)
         self._v = [0.0, 0.0, 0.0]
         self._w = [0.0, 0.0, 0.0]
         self._g = ctypes.c_double()
@@ -213,6 +214,20 @@ class OmegaDevice:
         return OmegaSample(V_in=np.array([*self._w, *self._v], dtype=float),
                            gripper=self.normalize_gripper(value), buttons=buttons)
 
+    def render(self, force, gripper_force: float) -> None:
+        """Commands a force on the handle (3, N, in {in}), no torque (the Omega.7's wrist is
+        passive) and a gripper force (N); the force mode is enabled on the first call and
+        disabled, after a zero command, by close(). Raises OmegaReadError if a call fails."""
+        if not self.is_open:
+            raise OmegaReadError("device is closed")
+        d, ID = self._dhd, self._id
+        if not self._forces_on:
+            self._check(d.enableForce(True, ID), "enableForce")
+            self._forces_on = True
+        self._check(d.setForceAndTorqueAndGripperForce([float(x) for x in force], [0.0] * 3,
+                                                       float(gripper_force), ID),
+                    "setForceAndTorqueAndGripperForce")
+
     def normalize_gripper(self, value: float) -> float:
         """Gap (m) or angle magnitude (rad) -> 0 closed .. 1 open, clipped (NaN stays NaN)."""
         c = self.config
@@ -221,7 +236,8 @@ class OmegaDevice:
 
     def close(self) -> None:
         if self.is_open:
-            if self.config.zero_force:
+            if self._forces_on:
+                self._dhd.setForceAndTorqueAndGripperForce([0.0] * 3, [0.0] * 3, 0.0, self._id)
                 self._dhd.enableForce(False, self._id)
             self._dhd.close(self._id)
             self._id = -1

@@ -6,3 +6,4 @@ lcm-gen 1.5.3
 
 from .lcmt_haptic_state import lcmt_haptic_state as lcmt_haptic_state
 from .lcmt_pedal_state import lcmt_pedal_state as lcmt_pedal_state
+from .lcmt_haptic_feedback import lcmt_haptic_feedback as lcmt_haptic_feedback

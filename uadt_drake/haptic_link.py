@@ -1,0 +1,198 @@
+"""The force feedback across the LCM link: published by the patient side, rendered by the bridge.
+
+Patient side: ``add_haptic_feedback`` adds the HapticFeedback system
+(uadt_drake/systems/haptic_feedback.py) to the teleoperation Diagram and, when the haptic
+device is on LCM, a ``uadt.lcmt_haptic_feedback`` publisher on the scenario's
+``feedback.channel`` (every ``feedback.publish_period``).
+
+Surgeon side: ``FeedbackLink`` receives those messages and says, each tick of the bridge, what
+force the Omega.7 renders. It is zero
+
+- before the first message, and when the last one arrived more than ``stale_after`` (50 ms)
+  ago on the bridge's own clock (arrival time, not the sender's utime: the two machines'
+  clocks are not the same);
+- when the pedals at the surgeon's desk are released, or the patient side says its gate is not
+  engaged;
+- for a message that is malformed (does not decode, non-finite, a force beyond the caps): it is
+  counted and the force is zero until the next good one.
+
+Otherwise the message's force goes through the passivity observer and controller
+(uadt_drake/passivity.py) with the handle's measured velocity. The bridge zeroes the device's
+forces itself on every exit path.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Optional
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.lcm import LcmPublisherSystem
+
+from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
+from uadt_drake.passivity import PassivityController
+from uadt_drake.systems.haptic_feedback import HapticFeedback
+
+FEEDBACK_CHANNEL = "UADT_HAPTIC_FEEDBACK"
+STALE_AFTER = 0.05
+"""A feedback message older than this (s, on the bridge's clock) renders no force."""
+MAX_FORCE = 3.0
+"""A message's force beyond this (N) is rejected (the scenario's cap is at most this)."""
+MAX_GRIPPER_FORCE = 2.0
+"""A message's gripper force beyond this (N) is rejected."""
+
+
+class FeedbackMessageSender(LeafSystem):
+    """Packs the feedback into ``uadt.lcmt_haptic_feedback`` for an LcmPublisherSystem.
+
+    .. pydrake_system::
+
+        name: FeedbackMessageSender
+        input_ports:
+        - f_in
+        - gripper_force
+        - enabled
+        output_ports:
+        - feedback_message
+
+    - ``f_in`` (3): force on the handle in {in} (N). ``gripper_force`` (1): N.
+    - ``enabled`` (1): the pedal gate's output, sent as ``engaged``.
+    - ``feedback_message``: the message, ``utime`` the context time in microseconds.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._f = self.DeclareVectorInputPort("f_in", 3)
+        self._fg = self.DeclareVectorInputPort("gripper_force", 1)
+        self._enabled = self.DeclareVectorInputPort("enabled", 1)
+        self.DeclareAbstractOutputPort("feedback_message", lambda: AbstractValue.Make(lcmt_haptic_feedback()),
+                                       self._calc)
+
+    def _calc(self, context, abstract_value):
+        message = lcmt_haptic_feedback()
+        message.utime = int(round(context.get_time() * 1e6))
+        message.force = [float(x) for x in self._f.Eval(context)]
+        message.gripper_force = float(self._fg.Eval(context)[0])
+        message.engaged = bool(self._enabled.Eval(context)[0] == 1.0)
+        abstract_value.set_value(message)
+
+
+def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, admissible_port=None):
+    """Adds HapticFeedback (named ``haptic_feedback``) fed by the controller chain, and, when
+    the haptic device is ``!LcmHaptic``, its publisher. ``admissible_port``: the output carrying
+    the twist that goes on to the robot (the fixture's, or the view corridor's)."""
+    from uadt_drake.drivers.lcm_haptic import LcmHaptic
+
+    config = scenario.feedback
+    m = scenario.mapping
+    feedback = builder.AddNamedSystem("haptic_feedback", HapticFeedback(
+        alpha_t=m.alpha_t, R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg))),
+        stiffness=config.stiffness, damping=config.damping, max_force=config.max_force,
+        gripper_force_per_torque=config.gripper_force_per_torque,
+        max_gripper_force=config.max_gripper_force, period=scenario.robot.control_period))
+    gate, mapper = controller.pedal_gate, controller.rcm_mapper
+    builder.Connect(gate.GetOutputPort("V_in_gated"), feedback.GetInputPort("V_in"))
+    builder.Connect(gate.GetOutputPort("enabled"), feedback.GetInputPort("enabled"))
+    builder.Connect(mapper.GetOutputPort("V_WC_C"), feedback.GetInputPort("V_WC_C"))
+    builder.Connect(admissible_port or controller.lumen_fixture.GetOutputPort("V_WC_C_admissible"),
+                    feedback.GetInputPort("V_WC_C_admissible"))
+    builder.Connect(mapper.GetOutputPort("X_WC"), feedback.GetInputPort("X_WC"))
+    builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), feedback.GetInputPort("X_WF"))
+    ik = controller.cartesian_velocity_controller
+    builder.Connect(ik.GetOutputPort("twist_scaling"), feedback.GetInputPort("twist_scaling"))
+    builder.Connect(ik.GetOutputPort("limit"), feedback.GetInputPort("ik_limit"))
+    if station is not None and station.diagram.HasOutputPort("gripper.net_actuation"):
+        builder.Connect(station.diagram.GetOutputPort("gripper.net_actuation"), feedback.GetInputPort("jaw_torque"))
+    if isinstance(scenario.haptic, LcmHaptic) and lcm_buses is not None:
+        add_feedback_publisher(builder, feedback, gate, lcm_buses.Find("haptic feedback", scenario.haptic.lcm_bus),
+                               config.channel, config.publish_period)
+    return feedback
+
+
+def add_feedback_publisher(builder, feedback, gate, lcm, channel: str, period: float):
+    """Adds FeedbackMessageSender and an LcmPublisherSystem for ``feedback``'s outputs."""
+    sender = builder.AddNamedSystem("haptic_feedback_sender", FeedbackMessageSender())
+    publisher = builder.AddNamedSystem("haptic_feedback_publisher", LcmPublisherSystem.Make(
+        channel=channel, lcm_type=lcmt_haptic_feedback, lcm=lcm, publish_period=period))
+    builder.Connect(feedback.GetOutputPort("f_in"), sender.GetInputPort("f_in"))
+    builder.Connect(feedback.GetOutputPort("gripper_force"), sender.GetInputPort("gripper_force"))
+    builder.Connect(gate.GetOutputPort("enabled"), sender.GetInputPort("enabled"))
+    builder.Connect(sender.get_output_port(0), publisher.get_input_port())
+    return publisher
+
+
+def feedback_message_problem(message) -> Optional[str]:
+    """Why a decoded lcmt_haptic_feedback is unacceptable, or None."""
+    values = list(message.force) + [message.gripper_force]
+    if not all(math.isfinite(x) for x in values):
+        return "non-finite value"
+    norm = math.sqrt(sum(x * x for x in message.force))
+    if norm > MAX_FORCE * (1 + 1e-9):
+        return f"|force| = {norm:.3g} N > {MAX_FORCE} N"
+    if abs(message.gripper_force) > MAX_GRIPPER_FORCE * (1 + 1e-9):
+        return f"|gripper_force| = {abs(message.gripper_force):.3g} N > {MAX_GRIPPER_FORCE} N"
+    return None
+
+
+class FeedbackLink:
+    """The surgeon side of the feedback: latest message, staleness, pedals, passivity.
+
+    Args:
+        lc: an ``lcm.LCM`` to subscribe on (the bridge's); the caller pumps it
+            (``lc.handle_timeout``), and each message is handed to ``on_message`` with the
+            bridge's clock.
+        channel: the feedback channel.
+        passivity: the PassivityController (None: a default one, enabled).
+        stale_after: see STALE_AFTER.
+    """
+
+    def __init__(self, lc, channel: str = FEEDBACK_CHANNEL, *, passivity: PassivityController | None = None,
+                 stale_after: float = STALE_AFTER, clock=None):
+        self.passivity = passivity if passivity is not None else PassivityController()
+        self.stale_after = float(stale_after)
+        self.rejected = 0
+        self.received = 0
+        self._clock = clock
+        self._message = None
+        self._arrived = -math.inf
+        self.subscription = lc.subscribe(channel, self._handle) if lc is not None else None
+
+    def _handle(self, channel, data):
+        self.on_message(data, self._clock() if self._clock is not None else None)
+
+    def on_message(self, data: bytes, now: float | None) -> None:
+        """Latches one message (encoded bytes) arrived at ``now`` (the bridge's clock, s)."""
+        try:
+            message = lcmt_haptic_feedback.decode(data)
+        except (ValueError, IndexError, struct.error):
+            message = None
+        problem = "undecodable" if message is None else feedback_message_problem(message)
+        if problem is not None:
+            self.rejected += 1
+            self._message = None        # zero force until the next good message
+            return
+        self.received += 1
+        self._message = message
+        self._arrived = math.inf if now is None else float(now)
+
+    def render(self, now: float, velocity, pedal_pressed: bool, dt: float | None = None):
+        """(force (3,), gripper force, why) to render at ``now`` for handle ``velocity`` in {in};
+        why is "" when the force is live, else the reason it is zero."""
+        message = self._message
+        if message is None:
+            why = "no feedback"
+        elif now - self._arrived > self.stale_after:
+            why = "stale feedback"
+        elif not pedal_pressed:
+            why = "pedals released"
+        elif not message.engaged:
+            why = "patient side not engaged"
+        else:
+            step = self.passivity.step(message.force, velocity, dt)
+            return step.force, float(message.gripper_force), ""
+        self.passivity.step(np.zeros(3), velocity, dt)    # nothing rendered: nothing flows
+        return np.zeros(3), 0.0, why

@@ -1,0 +1,1 @@
+"""Stand-ins: programs that play a device when none is attached."""

@@ -1,0 +1,249 @@
+"""Haptic feedback: what the safety layer removes from the command, as a force on the Omega.7.
+
+Patient side. The surgeon commands a twist; the lumen fixture (and the view corridor, when
+configured) reduce it to its admissible part, and differential IK may scale it further at a
+joint, speed or singularity limit. This system turns the part that was removed into a
+spring-damper force on the handle, in the Omega.7's frame {in}, pushing the hand back toward
+the motion the robot admitted; and the jaw motor's torque into a gripper force.
+
+Frames and quantities (monogram notation, as in uadt_drake/systems/rcm_mapper.py):
+
+- W, in, C, F as in the RCM mapper: {in} the Omega.7, {C} the application frame (origin on the
+  shaft at the point nearest the nominal RCM, orientation the fixed view frame), F the tip.
+- V_WC_C = [w_C; v_C] the mapper's command (eq. 1-5), about C's origin, expressed in C.
+- V_WC_C_admissible the fixture's (and corridor's) reduction of it; alpha the fraction of it
+  that differential IK realises (``twist_scaling``), counted only when ``ik_limit`` names a
+  limit (joint position or velocity, singularity, Cartesian speed); the routine smoothing of
+  accelerations is not a constraint the surgeon should feel.
+
+The removed twist, and the tip velocity it stands for, expressed in C:
+
+    dV = V_WC_C - alpha V_WC_C_admissible = [dw_C; dv_C]
+    dv_tip_C = dv_C + dw_C x p_CF_C,           p_CF_C = R_CW (p_WF - p_WC)
+
+Inverting eq. 1. The mapper builds the tool's motion so that the tip moves at the hand's
+scaled velocity: by eq. 1, 4 and 3 the tip velocity in C is v_C = a_t R_C_in v_in (the lateral
+part realised as a pivot about the RCM, eq. 3, whose tip velocity w x (l x_F) gives back the
+lateral v_F exactly; the axial part is the insertion). The drift correction (eq. 5) is not
+hand motion; the fixture passes it unchanged, so it is not in dV unless IK scales the whole
+command. The hand velocity that was not executed is therefore
+
+    dv_in = (1 / a_t) R_C_in^T dv_tip_C                                   (m/s, in {in})
+
+Roll (w_in about the shaft, eq. 3's w_x) is not fed back: the Omega.7's wrist is passive; it
+renders forces on three translations and the gripper only.
+
+Spring-damper toward the admissible motion. A discrete state e_in (m, in {in}) holds the
+hand's excess displacement: what the hand moved that the tool did not follow.
+
+    e_in[n+1] = e_in[n] + dt (dv_in + min(0, v_in . e_hat) e_hat),   |e_in| <= f_max / K
+
+Pushing into a boundary grows it; moving the hand back (v_in against e_hat, with v_in the
+gated hand velocity) shrinks it by exactly the distance moved back, as a real wall would, so
+the spring stores and returns energy without making any (a lossless spring). It is zero
+whenever the pedals are released. The force on the hand, in {in}:
+
+    f_in = -K e_in - B dv_in,   scaled down to |f_in| <= f_max             (N)
+
+Gripper. The jaw motor's torque tau (N·m, ``jaw_torque``; negative closes, jaw_closed <
+jaw_open) is mapped to a gripper force fg = -k_g tau clipped to [-fg_max, fg_max] (N); positive
+fg is taken to push the Omega.7's fingers open (the SDK's bindings do not state the sign:
+check it on the device). A jaw squeezing tissue then pushes back on the surgeon's fingers.
+
+Cost per step: a few 3-vector operations, and none at all beyond a comparison while nothing
+is removed and e_in is zero.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from uadt_drake.spatial import cross3
+from uadt_drake.systems.cartesian_velocity_controller import (CARTESIAN_SPEED, JOINT_POSITION, JOINT_VELOCITY,
+                                                              SINGULARITY)
+
+FELT_LIMITS = (JOINT_POSITION, JOINT_VELOCITY, SINGULARITY, CARTESIAN_SPEED)
+"""The differential-IK limits whose scaling of the command is fed back."""
+
+
+class HapticFeedback(LeafSystem):
+    """The removed command as a spring-damper force on the Omega.7, the jaw torque as a
+    gripper force.
+
+    .. pydrake_system::
+
+        name: HapticFeedback
+        input_ports:
+        - V_in
+        - enabled
+        - V_WC_C
+        - V_WC_C_admissible
+        - X_WC
+        - X_WF
+        - twist_scaling (optional)
+        - ik_limit (optional)
+        - jaw_torque (optional)
+        output_ports:
+        - f_in
+        - gripper_force
+        - excess_in
+
+    - ``V_in`` (6): the gated hand twist in {in}, [w; v] (rad/s, m/s) (the pedal gate's output).
+    - ``enabled`` (1): 1 while the pedals engage the arm; at 0 the force is zero and the spring
+      is reset.
+    - ``V_WC_C`` (6): the mapper's command about C's origin, in C, [w; v].
+    - ``V_WC_C_admissible`` (6): the same after the fixture (and corridor).
+    - ``X_WC``, ``X_WF`` (RigidTransform): {C} and the tip in W.
+    - ``twist_scaling`` (1, optional): differential IK's alpha; with ``ik_limit`` (1) naming one
+      of FELT_LIMITS it scales the admissible command. Unconnected: 1.
+    - ``jaw_torque`` (1, optional): the jaw motor torque (N·m). Unconnected: no gripper force.
+    - ``f_in`` (3): force on the handle, in {in} (N), |f_in| <= max_force.
+    - ``gripper_force`` (1): force on the Omega.7's gripper (N), positive opening.
+    - ``excess_in`` (3): the spring's state e_in (m, in {in}).
+
+    Parameters:
+        alpha_t: the translational scaling of eq. 1 (> 0).
+        R_C_in: RotationMatrix from {in} to {C} (eq. 1).
+        stiffness: K (N/m, >= 0). damping: B (N·s/m, >= 0). max_force: f_max (N, > 0).
+        gripper_force_per_torque: k_g (N/(N·m), >= 0). max_gripper_force: fg_max (N, > 0).
+        period: the control period (s).
+    """
+
+    def __init__(self, *, alpha_t: float, R_C_in: RotationMatrix, stiffness: float, damping: float,
+                 max_force: float, gripper_force_per_torque: float, max_gripper_force: float,
+                 period: float):
+        super().__init__()
+        for name, value in (("alpha_t", alpha_t), ("max_force", max_force),
+                            ("max_gripper_force", max_gripper_force), ("period", period)):
+            if not value > 0:
+                raise ValueError(f"HapticFeedback: {name} must be > 0, got {value}")
+        for name, value in (("stiffness", stiffness), ("damping", damping),
+                            ("gripper_force_per_torque", gripper_force_per_torque)):
+            if not value >= 0:
+                raise ValueError(f"HapticFeedback: {name} must be >= 0, got {value}")
+        self.params = FeedbackParams(alpha_t=float(alpha_t), R_in_C=R_C_in.matrix().T.copy(),
+                                     stiffness=float(stiffness), damping=float(damping),
+                                     max_force=float(max_force), period=float(period))
+        self._k_g = float(gripper_force_per_torque)
+        self._fg_max = float(max_gripper_force)
+
+        self._V_in = self.DeclareVectorInputPort(name="V_in", size=6)
+        self._enabled = self.DeclareVectorInputPort(name="enabled", size=1)
+        self._V_cmd = self.DeclareVectorInputPort(name="V_WC_C", size=6)
+        self._V_adm = self.DeclareVectorInputPort(name="V_WC_C_admissible", size=6)
+        self._X_WC = self.DeclareAbstractInputPort(name="X_WC", model_value=AbstractValue.Make(RigidTransform()))
+        self._X_WF = self.DeclareAbstractInputPort(name="X_WF", model_value=AbstractValue.Make(RigidTransform()))
+        self._alpha = self.DeclareVectorInputPort(name="twist_scaling", size=1)
+        self._limit = self.DeclareVectorInputPort(name="ik_limit", size=1)
+        self._jaw_torque = self.DeclareVectorInputPort(name="jaw_torque", size=1)
+        self._e_index = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
+        self.DeclareVectorOutputPort(name="f_in", size=3, calc=self._calc_f_in)
+        self.DeclareVectorOutputPort(name="gripper_force", size=1, calc=self._calc_gripper_force,
+                                     prerequisites_of_calc={self._jaw_torque.ticket()})
+        self.DeclareStateOutputPort("excess_in", self._e_index)
+
+    def _removed_in(self, context) -> np.ndarray:
+        alpha = 1.0
+        if self._alpha.HasValue(context) and self._limit.HasValue(context) and \
+                int(self._limit.Eval(context)[0]) in FELT_LIMITS:
+            alpha = float(self._alpha.Eval(context)[0])
+        V_cmd = self._V_cmd.Eval(context)
+        V_adm = self._V_adm.Eval(context)
+        if alpha == 1.0 and np.array_equal(V_cmd, V_adm):
+            return None                                       # nothing removed: the common case
+        X_WC = self._X_WC.Eval(context)
+        p_CF_C = X_WC.rotation().inverse().multiply(
+            self._X_WF.Eval(context).translation() - X_WC.translation())
+        return removed_hand_velocity(V_cmd, alpha * np.asarray(V_adm), p_CF_C, self.params)
+
+    def _update(self, context, discrete_state):
+        e = context.get_discrete_state(self._e_index).get_value()
+        if self._enabled.Eval(context)[0] != 1.0:
+            if e.any():
+                discrete_state.set_value(self._e_index, np.zeros(3))
+            return EventStatus.Succeeded()
+        dv_in = self._removed_in(context)
+        if dv_in is None and not e.any():
+            return EventStatus.DidNothing()
+        discrete_state.set_value(self._e_index, next_excess(
+            e, dv_in, np.asarray(self._V_in.Eval(context))[3:], self.params))
+        return EventStatus.Succeeded()
+
+    def _calc_f_in(self, context, output: BasicVector):
+        e = context.get_discrete_state(self._e_index).get_value()
+        if self._enabled.Eval(context)[0] != 1.0:
+            output.SetZero()
+            return
+        dv_in = self._removed_in(context)
+        if dv_in is None and not e.any():
+            output.SetZero()
+            return
+        output.SetFromVector(feedback_force(e, dv_in, self.params))
+
+    def _calc_gripper_force(self, context, output: BasicVector):
+        if not self._jaw_torque.HasValue(context):
+            output.SetZero()
+            return
+        tau = float(self._jaw_torque.Eval(context)[0])
+        output.SetAtIndex(0, min(max(-self._k_g * tau, -self._fg_max), self._fg_max))
+
+
+class FeedbackParams:
+    """HapticFeedback's constants: alpha_t, R_in_C (3 x 3, {C} to {in}), K, B, f_max, dt."""
+    __slots__ = ("alpha_t", "R_in_C", "stiffness", "damping", "max_force", "period")
+
+    def __init__(self, *, alpha_t, R_in_C, stiffness, damping, max_force, period):
+        self.alpha_t, self.R_in_C = alpha_t, R_in_C
+        self.stiffness, self.damping, self.max_force, self.period = stiffness, damping, max_force, period
+
+
+def removed_hand_velocity(V_cmd, V_realised, p_CF_C, params: FeedbackParams) -> np.ndarray:
+    """dv_in (3, m/s, in {in}): the hand velocity whose tip motion was removed (module docstring).
+
+    Args:
+        V_cmd, V_realised: (6,) [w; v] about C's origin, in C: the command and what is executed.
+        p_CF_C: (3,) the tip from C's origin, in C (m).
+    """
+    dV = np.asarray(V_cmd, dtype=float) - np.asarray(V_realised, dtype=float)
+    dv_tip_C = dV[3:] + cross3(dV[:3], np.asarray(p_CF_C, dtype=float))
+    return (params.R_in_C @ dv_tip_C) / params.alpha_t
+
+
+def next_excess(e_in, dv_in, v_in, params: FeedbackParams) -> np.ndarray:
+    """One step of the spring's state e_in (module docstring); dv_in None: nothing removed."""
+    e = np.array(e_in, dtype=float)
+    rate = np.zeros(3) if dv_in is None else np.array(dv_in, dtype=float)
+    norm = math.sqrt(float(e.dot(e)))
+    if norm > 0.0:
+        e_hat = e / norm
+        back = float(np.dot(v_in, e_hat))
+        if back < 0.0:
+            rate += back * e_hat                     # the hand moving back unloads the spring
+    e += params.period * rate
+    if norm > 0.0 and float(e.dot(e_hat)) < 0.0:
+        e[:] = 0.0                                   # moved back past where it started: unloaded
+    if params.stiffness > 0.0:
+        cap = params.max_force / params.stiffness
+        norm = math.sqrt(float(e.dot(e)))
+        if norm > cap:
+            e *= cap / norm
+    else:
+        e[:] = 0.0
+    return e
+
+
+def feedback_force(e_in, dv_in, params: FeedbackParams) -> np.ndarray:
+    """f_in = -K e_in - B dv_in, scaled to |f_in| <= f_max (N, in {in})."""
+    f = -params.stiffness * np.asarray(e_in, dtype=float)
+    if dv_in is not None:
+        f = f - params.damping * np.asarray(dv_in, dtype=float)
+    norm = math.sqrt(float(f.dot(f)))
+    if norm > params.max_force:
+        f *= params.max_force / norm
+    return f
