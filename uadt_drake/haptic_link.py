@@ -23,13 +23,14 @@ forces itself on every exit path.
 
 from __future__ import annotations
 
+import collections
 import math
 import struct
 from typing import Optional
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem
 
@@ -40,6 +41,10 @@ from uadt_drake.systems.haptic_feedback import HapticFeedback
 FEEDBACK_CHANNEL = "UADT_HAPTIC_FEEDBACK"
 STALE_AFTER = 0.05
 """A feedback message older than this (s, on the bridge's clock) renders no force."""
+REFERENCE_WINDOW = 0.25
+"""The passivity controller's floor is the largest stored energy reported over this long (s):
+longer than a round trip, so that a reference the link has delayed cannot let the spring give
+back energy it no longer holds (uadt_drake/passivity.py)."""
 MAX_FORCE = 3.0
 """A message's force beyond this (N) is rejected (the scenario's cap is at most this)."""
 MAX_GRIPPER_FORCE = 2.0
@@ -56,11 +61,13 @@ class FeedbackMessageSender(LeafSystem):
         - f_in
         - gripper_force
         - enabled
+        - stored_energy
         output_ports:
         - feedback_message
 
     - ``f_in`` (3): force on the handle in {in} (N). ``gripper_force`` (1): N.
     - ``enabled`` (1): the pedal gate's output, sent as ``engaged``.
+    - ``stored_energy`` (1): the feedback spring's energy (J).
     - ``feedback_message``: the message, ``utime`` the context time in microseconds.
     """
 
@@ -69,6 +76,7 @@ class FeedbackMessageSender(LeafSystem):
         self._f = self.DeclareVectorInputPort("f_in", 3)
         self._fg = self.DeclareVectorInputPort("gripper_force", 1)
         self._enabled = self.DeclareVectorInputPort("enabled", 1)
+        self._stored = self.DeclareVectorInputPort("stored_energy", 1)
         self.DeclareAbstractOutputPort("feedback_message", lambda: AbstractValue.Make(lcmt_haptic_feedback()),
                                        self._calc)
 
@@ -78,13 +86,16 @@ class FeedbackMessageSender(LeafSystem):
         message.force = [float(x) for x in self._f.Eval(context)]
         message.gripper_force = float(self._fg.Eval(context)[0])
         message.engaged = bool(self._enabled.Eval(context)[0] == 1.0)
+        message.stored_energy = float(self._stored.Eval(context)[0])
         abstract_value.set_value(message)
 
 
-def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, admissible_port=None):
+def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, admissible_port=None,
+                        robot_limits: bool = True):
     """Adds HapticFeedback (named ``haptic_feedback``) fed by the controller chain, and, when
     the haptic device is ``!LcmHaptic``, its publisher. ``admissible_port``: the output carrying
-    the twist that goes on to the robot (the fixture's, or the view corridor's)."""
+    the twist that goes on to the robot (the fixture's, or the view corridor's);
+    ``robot_limits`` False leaves differential IK's scaling out (a robot stand-in without it)."""
     from uadt_drake.drivers.lcm_haptic import LcmHaptic
 
     config = scenario.feedback
@@ -93,18 +104,24 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
         alpha_t=m.alpha_t, R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg))),
         stiffness=config.stiffness, damping=config.damping, max_force=config.max_force,
         gripper_force_per_torque=config.gripper_force_per_torque,
-        max_gripper_force=config.max_gripper_force, period=scenario.robot.control_period))
+        max_gripper_force=config.max_gripper_force, period=scenario.robot.control_period,
+        min_lever=m.min_lever))
     gate, mapper = controller.pedal_gate, controller.rcm_mapper
     builder.Connect(gate.GetOutputPort("V_in_gated"), feedback.GetInputPort("V_in"))
     builder.Connect(gate.GetOutputPort("enabled"), feedback.GetInputPort("enabled"))
     builder.Connect(mapper.GetOutputPort("V_WC_C"), feedback.GetInputPort("V_WC_C"))
-    builder.Connect(admissible_port or controller.lumen_fixture.GetOutputPort("V_WC_C_admissible"),
-                    feedback.GetInputPort("V_WC_C_admissible"))
+    # The command goes on to the robot through the feedback's hold (see HapticFeedback).
+    admissible = admissible_port or controller.lumen_fixture.GetOutputPort("V_WC_C_admissible")
+    onward = controller.ee_twist_transform.GetInputPort("V_WC_C")
+    builder.Disconnect(admissible, onward)
+    builder.Connect(feedback.GetOutputPort("V_WC_C_held"), onward)
+    builder.Connect(admissible, feedback.GetInputPort("V_WC_C_admissible"))
     builder.Connect(mapper.GetOutputPort("X_WC"), feedback.GetInputPort("X_WC"))
     builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), feedback.GetInputPort("X_WF"))
-    ik = controller.cartesian_velocity_controller
-    builder.Connect(ik.GetOutputPort("twist_scaling"), feedback.GetInputPort("twist_scaling"))
-    builder.Connect(ik.GetOutputPort("limit"), feedback.GetInputPort("ik_limit"))
+    if robot_limits:
+        ik = controller.cartesian_velocity_controller
+        builder.Connect(ik.GetOutputPort("twist_scaling"), feedback.GetInputPort("twist_scaling"))
+        builder.Connect(ik.GetOutputPort("limit"), feedback.GetInputPort("ik_limit"))
     if station is not None and station.diagram.HasOutputPort("gripper.net_actuation"):
         builder.Connect(station.diagram.GetOutputPort("gripper.net_actuation"), feedback.GetInputPort("jaw_torque"))
     if isinstance(scenario.haptic, LcmHaptic) and lcm_buses is not None:
@@ -121,13 +138,14 @@ def add_feedback_publisher(builder, feedback, gate, lcm, channel: str, period: f
     builder.Connect(feedback.GetOutputPort("f_in"), sender.GetInputPort("f_in"))
     builder.Connect(feedback.GetOutputPort("gripper_force"), sender.GetInputPort("gripper_force"))
     builder.Connect(gate.GetOutputPort("enabled"), sender.GetInputPort("enabled"))
+    builder.Connect(feedback.GetOutputPort("stored_energy"), sender.GetInputPort("stored_energy"))
     builder.Connect(sender.get_output_port(0), publisher.get_input_port())
     return publisher
 
 
 def feedback_message_problem(message) -> Optional[str]:
     """Why a decoded lcmt_haptic_feedback is unacceptable, or None."""
-    values = list(message.force) + [message.gripper_force]
+    values = list(message.force) + [message.gripper_force, message.stored_energy]
     if not all(math.isfinite(x) for x in values):
         return "non-finite value"
     norm = math.sqrt(sum(x * x for x in message.force))
@@ -135,6 +153,8 @@ def feedback_message_problem(message) -> Optional[str]:
         return f"|force| = {norm:.3g} N > {MAX_FORCE} N"
     if abs(message.gripper_force) > MAX_GRIPPER_FORCE * (1 + 1e-9):
         return f"|gripper_force| = {abs(message.gripper_force):.3g} N > {MAX_GRIPPER_FORCE} N"
+    if message.stored_energy < 0.0:
+        return f"stored_energy {message.stored_energy:.3g} J < 0"
     return None
 
 
@@ -151,7 +171,7 @@ class FeedbackLink:
     """
 
     def __init__(self, lc, channel: str = FEEDBACK_CHANNEL, *, passivity: PassivityController | None = None,
-                 stale_after: float = STALE_AFTER, clock=None):
+                 stale_after: float = STALE_AFTER, reference_window: float = REFERENCE_WINDOW, clock=None):
         self.passivity = passivity if passivity is not None else PassivityController()
         self.stale_after = float(stale_after)
         self.rejected = 0
@@ -159,6 +179,8 @@ class FeedbackLink:
         self._clock = clock
         self._message = None
         self._arrived = -math.inf
+        self._stored = collections.deque()       # (arrival, stored_energy), the last reference_window
+        self.reference_window = float(reference_window)
         self.subscription = lc.subscribe(channel, self._handle) if lc is not None else None
 
     def _handle(self, channel, data):
@@ -178,6 +200,13 @@ class FeedbackLink:
         self.received += 1
         self._message = message
         self._arrived = math.inf if now is None else float(now)
+        self._stored.append((self._arrived, float(message.stored_energy)))
+        while self._stored and self._stored[0][0] < self._arrived - self.reference_window:
+            self._stored.popleft()
+
+    def stored_reference(self) -> float:
+        """The largest stored energy reported over the last ``reference_window`` (J)."""
+        return max((w for _, w in self._stored), default=0.0)
 
     def render(self, now: float, velocity, pedal_pressed: bool, dt: float | None = None):
         """(force (3,), gripper force, why) to render at ``now`` for handle ``velocity`` in {in};
@@ -192,7 +221,7 @@ class FeedbackLink:
         elif not message.engaged:
             why = "patient side not engaged"
         else:
-            step = self.passivity.step(message.force, velocity, dt)
+            step = self.passivity.step(message.force, velocity, dt, stored=self.stored_reference())
             return step.force, float(message.gripper_force), ""
         self.passivity.step(np.zeros(3), velocity, dt)    # nothing rendered: nothing flows
         return np.zeros(3), 0.0, why

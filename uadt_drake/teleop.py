@@ -269,6 +269,9 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
         if station.diagram.HasOutputPort(station_port):
             builder.Connect(station.diagram.GetOutputPort(station_port),
                             controller.pedal_gate.GetInputPort(gate_port))
+    if scenario.feedback is not None:
+        from uadt_drake.haptic_link import add_haptic_feedback
+        add_haptic_feedback(builder, scenario, controller, station, lcm_buses)
     safety_events = add_safety_event_log(builder, scenario, controller, station)
 
     loggers = {}

@@ -41,7 +41,17 @@ hand's excess displacement: what the hand moved that the tool did not follow.
 Pushing into a boundary grows it; moving the hand back (v_in against e_hat, with v_in the
 gated hand velocity) shrinks it by exactly the distance moved back, as a real wall would, so
 the spring stores and returns energy without making any (a lossless spring). It is zero
-whenever the pedals are released. The force on the hand, in {in}:
+whenever the pedals are released.
+
+Holding the tool while the hand comes back. Under rate control the tool would follow that
+motion back at once, although the hand is still "inside" the wall: the wall would then move
+in hand space by every withdrawal (a hand that trembles against it would push it back, and
+with it the force). So while e_in is not zero, the part of the admissible command that stands
+for the hand's motion back along e_hat (at most |e_in| / dt) is taken out of it, as the RCM
+mapper would have built it (``map_twist`` of that hand velocity, eq. 1-4, no drift
+correction), and the tool stays at the boundary until the hand is out of the wall. This only
+ever removes motion (``V_WC_C_held`` is scaled down if the removal would lengthen it), away
+from the boundary at that. The force on the hand, in {in}:
 
     f_in = -K e_in - B dv_in,   scaled down to |f_in| <= f_max             (N)
 
@@ -64,6 +74,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from uadt_drake.spatial import cross3
+from uadt_drake.systems.rcm_mapper import map_twist
 from uadt_drake.systems.cartesian_velocity_controller import (CARTESIAN_SPEED, JOINT_POSITION, JOINT_VELOCITY,
                                                               SINGULARITY)
 
@@ -89,9 +100,11 @@ class HapticFeedback(LeafSystem):
         - ik_limit (optional)
         - jaw_torque (optional)
         output_ports:
+        - V_WC_C_held
         - f_in
         - gripper_force
         - excess_in
+        - stored_energy
 
     - ``V_in`` (6): the gated hand twist in {in}, [w; v] (rad/s, m/s) (the pedal gate's output).
     - ``enabled`` (1): 1 while the pedals engage the arm; at 0 the force is zero and the spring
@@ -102,9 +115,14 @@ class HapticFeedback(LeafSystem):
     - ``twist_scaling`` (1, optional): differential IK's alpha; with ``ik_limit`` (1) naming one
       of FELT_LIMITS it scales the admissible command. Unconnected: 1.
     - ``jaw_torque`` (1, optional): the jaw motor torque (N·m). Unconnected: no gripper force.
+    - ``V_WC_C_held`` (6): the admissible command without the hand's motion back out of the
+      wall (see the module docstring), same point, frames and order; it goes on to the robot.
+      Equal to ``V_WC_C_admissible`` while e_in is zero.
     - ``f_in`` (3): force on the handle, in {in} (N), |f_in| <= max_force.
     - ``gripper_force`` (1): force on the Omega.7's gripper (N), positive opening.
     - ``excess_in`` (3): the spring's state e_in (m, in {in}).
+    - ``stored_energy`` (1): K |e_in|^2 / 2 (J), the passivity observer's reference
+      (uadt_drake/passivity.py).
 
     Parameters:
         alpha_t: the translational scaling of eq. 1 (> 0).
@@ -112,11 +130,12 @@ class HapticFeedback(LeafSystem):
         stiffness: K (N/m, >= 0). damping: B (N·s/m, >= 0). max_force: f_max (N, > 0).
         gripper_force_per_torque: k_g (N/(N·m), >= 0). max_gripper_force: fg_max (N, > 0).
         period: the control period (s).
+        min_lever: the RCM mapper's smallest lever (m), for the hold.
     """
 
     def __init__(self, *, alpha_t: float, R_C_in: RotationMatrix, stiffness: float, damping: float,
                  max_force: float, gripper_force_per_torque: float, max_gripper_force: float,
-                 period: float):
+                 period: float, min_lever: float = 0.01):
         super().__init__()
         for name, value in (("alpha_t", alpha_t), ("max_force", max_force),
                             ("max_gripper_force", max_gripper_force), ("period", period)):
@@ -143,10 +162,19 @@ class HapticFeedback(LeafSystem):
         self._jaw_torque = self.DeclareVectorInputPort(name="jaw_torque", size=1)
         self._e_index = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
+        self._R_C_in = R_C_in.matrix().copy()
+        self._min_lever = float(min_lever)
+        self.DeclareVectorOutputPort(name="V_WC_C_held", size=6, calc=self._calc_held)
         self.DeclareVectorOutputPort(name="f_in", size=3, calc=self._calc_f_in)
         self.DeclareVectorOutputPort(name="gripper_force", size=1, calc=self._calc_gripper_force,
                                      prerequisites_of_calc={self._jaw_torque.ticket()})
         self.DeclareStateOutputPort("excess_in", self._e_index)
+        self.DeclareVectorOutputPort(
+            name="stored_energy", size=1,
+            calc=lambda context, output: output.SetAtIndex(0, 0.5 * self.params.stiffness * float(
+                np.dot(context.get_discrete_state(self._e_index).get_value(),
+                       context.get_discrete_state(self._e_index).get_value()))),
+            prerequisites_of_calc={self.discrete_state_ticket(self._e_index)})
 
     def _removed_in(self, context) -> np.ndarray:
         alpha = 1.0
@@ -185,6 +213,29 @@ class HapticFeedback(LeafSystem):
             output.SetZero()
             return
         output.SetFromVector(feedback_force(e, dv_in, self.params))
+
+    def _calc_held(self, context, output: BasicVector):
+        e = context.get_discrete_state(self._e_index).get_value()
+        V_adm = self._V_adm.Eval(context)
+        if not e.any() or self._enabled.Eval(context)[0] != 1.0:
+            output.SetFromVector(V_adm)
+            return
+        v_in = np.asarray(self._V_in.Eval(context))[3:]
+        norm = math.sqrt(float(e.dot(e)))
+        back = float(v_in.dot(e)) / norm
+        if back >= 0.0:
+            output.SetFromVector(V_adm)
+            return
+        back = max(back, -norm / self.params.period)          # no more than what is left of e
+        X_WC = self._X_WC.Eval(context)
+        T_WF = self._X_WF.Eval(context).GetAsMatrix4()
+        R_CF = X_WC.rotation().matrix().T @ T_WF[:3, :3]
+        lever = max(float((T_WF[:3, 3] - X_WC.translation()).dot(T_WF[:3, 0])), self._min_lever)
+        hold = map_twist(np.concatenate([np.zeros(3), (back / norm) * e]), R_CF, lever, np.zeros(3),
+                         self.params.alpha_t, 1.0, self._R_C_in, 0.0)
+        V = np.asarray(V_adm) - hold
+        n_adm, n_held = float(np.linalg.norm(V_adm)), float(np.linalg.norm(V))
+        output.SetFromVector(V if n_held <= n_adm else V * (n_adm / n_held))
 
     def _calc_gripper_force(self, context, output: BasicVector):
         if not self._jaw_torque.HasValue(context):

@@ -13,11 +13,11 @@ class lcmt_haptic_feedback(object):
     (uadt_drake/systems/haptic_feedback.py) and rendered by the surgeon-side bridge.
     """
 
-    __slots__ = ["utime", "force", "gripper_force", "engaged"]
+    __slots__ = ["utime", "force", "gripper_force", "stored_energy", "engaged"]
 
-    __typenames__ = ["int64_t", "double", "double", "boolean"]
+    __typenames__ = ["int64_t", "double", "double", "double", "boolean"]
 
-    __dimensions__ = [None, [3], None, None]
+    __dimensions__ = [None, [3], None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -38,6 +38,12 @@ class lcmt_haptic_feedback(object):
         LCM Type: double
         """
 
+        self.stored_energy = 0.0
+        """
+        Energy held in the feedback spring now (J): the passivity observer's reference.
+        LCM Type: double
+        """
+
         self.engaged = False
         """
         True while the patient side's pedal gate engages the arm.
@@ -54,7 +60,7 @@ class lcmt_haptic_feedback(object):
     def _encode_one(self, buf):
         buf.write(struct.pack(">q", self.utime))
         buf.write(struct.pack('>3d', *self.force[:3]))
-        buf.write(struct.pack(">db", self.gripper_force, self.engaged))
+        buf.write(struct.pack(">ddb", self.gripper_force, self.stored_energy, self.engaged))
 
     @staticmethod
     def decode(data: bytes):
@@ -71,14 +77,14 @@ class lcmt_haptic_feedback(object):
         self = lcmt_haptic_feedback()
         self.utime = struct.unpack(">q", buf.read(8))[0]
         self.force = struct.unpack('>3d', buf.read(24))
-        self.gripper_force = struct.unpack(">d", buf.read(8))[0]
+        self.gripper_force, self.stored_energy = struct.unpack(">dd", buf.read(16))
         self.engaged = bool(struct.unpack('b', buf.read(1))[0])
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if lcmt_haptic_feedback in parents: return 0
-        tmphash = (0x9219c6c9da71415e) & 0xffffffffffffffff
+        tmphash = (0xc23d9fc5e40c938f) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None
