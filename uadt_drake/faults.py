@@ -487,13 +487,16 @@ def singularity() -> FaultResult:
          "no large joint velocity from the small command": bool(np.abs(v).max() <= 0.3 * 1.5)})
 
 
-def _fixture_row(name, description, hand, measure, bound, code_text) -> FaultResult:
+def _fixture_row(name, description, hand, measure, bound, code_text, configure=None) -> FaultResult:
     """The hand keeps pushing toward a boundary of the virtual fixture: the command is reduced
     to its admissible part, the approach to the boundary stops (below 1 mm/s; a part along
-    the boundary may go on) without passing it by more than 0.05 mm, and the RCM holds."""
+    the boundary may go on) without passing it by more than 0.05 mm, and the RCM holds.
+    ``configure(scenario)`` changes the rig's scenario first."""
     from uadt_drake.station import scene_pose
 
     rig = _Rig()
+    if configure is not None:
+        configure(rig.scenario)
     teleop = _build(rig)
     rig.surgeon.haptic_bad = (0.0, math.inf, lambda t: hand)
     rig.surgeon.pedals = lambda t: t >= 0.05          # held down throughout
@@ -540,6 +543,24 @@ def lumen_wall() -> FaultResult:
 def tip_depth() -> FaultResult:
     return _fixture_row("tip depth", "the hand keeps inserting past the deepest allowed depth",
                         [0, 0, 0, -0.08, 0, 0], _tip_depth, lambda sf: sf.tip_depth_range[1], "deepest depth")
+
+
+def view_corridor() -> FaultResult:
+    """The hand raises the tip (image up) until the shaft behind it meets the microscope's line
+    of sight (the view corridor, on with its defaults: the exoscope's axis, 1 deg)."""
+    from uadt_drake.scenario import ViewCorridor
+    from uadt_drake.systems.view_corridor import corridor_cone
+
+    cone = []
+
+    def configure(scenario):
+        scenario.view_corridor = ViewCorridor()
+        cone.append(corridor_cone(scenario))
+
+    def depth_into_corridor(X_WL, safety, p_WF, R_WF):
+        return -cone[0].nearest(p_WF, R_WF[:, 0])[0]
+    return _fixture_row("view corridor", "the hand pushes the shaft into the microscope's line of sight",
+                        [0, 0, 0, 0, 0, 0.03], depth_into_corridor, lambda sf: 0.0, "view corridor", configure)
 
 
 def _refused(name, description, argv, expect) -> FaultResult:
@@ -608,6 +629,7 @@ FAULTS = {
     "pedal_malformed": pedal_malformed,
     "lumen_wall": lumen_wall,
     "tip_depth": tip_depth,
+    "view_corridor": view_corridor,
     "joint_limit": joint_limit,
     "singularity": singularity,
     "bad_csv": bad_csv,

@@ -232,13 +232,16 @@ class ViewCorridor:
     (uadt_drake/systems/view_corridor.py): a cone with its apex at ``target``, around the
     axis from ``target`` to ``eye``. None for either point: the exoscope's view (its camera
     and target, uadt_drake.interactive.camera_poses)."""
-    half_angle_deg: float = 1.5
+    half_angle_deg: float = 1.0
     """Half-angle of the cone (deg)."""
     eye: typing.Optional[typing.List[float]] = None
     """The viewer's position in W (m); None: the exoscope camera."""
     target: typing.Optional[typing.List[float]] = None
     """Where the line of sight ends, the cone's apex, in W (m); None: the exoscope's target."""
-    margin: float = 0.001
+    tip_length: float = 0.03
+    """The shaft's last stretch before the tip, left out of the check: the tip works where the
+    line of sight ends (m)."""
+    margin: float = 0.0005
     """Distance from the cone where the slow-down starts (m)."""
 
 
@@ -374,6 +377,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "view_corridor.eye": (lambda v: v is None or len(v) == 3, "null (the exoscope) or a point [x, y, z] in m"),
     "view_corridor.target": (lambda v: v is None or len(v) == 3, "null (the exoscope) or a point [x, y, z] in m"),
     "view_corridor.margin": (_positive, "a margin > 0 m"),
+    "view_corridor.tip_length": (lambda x: 0 <= x < 0.2, "a length in [0, 0.2) m (on the 0.22 m shaft)"),
 }
 
 

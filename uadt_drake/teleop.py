@@ -269,10 +269,17 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
         if station.diagram.HasOutputPort(station_port):
             builder.Connect(station.diagram.GetOutputPort(station_port),
                             controller.pedal_gate.GetInputPort(gate_port))
+    corridor = None
+    if scenario.view_corridor is not None:
+        from uadt_drake.systems.view_corridor import add_view_corridor
+        corridor = add_view_corridor(builder, scenario, controller, meshcat)
     if scenario.feedback is not None:
         from uadt_drake.haptic_link import add_haptic_feedback
-        add_haptic_feedback(builder, scenario, controller, station, lcm_buses)
+        add_haptic_feedback(builder, scenario, controller, station, lcm_buses,
+                            admissible_port=corridor.GetOutputPort("V_WC_C_admissible") if corridor else None)
     safety_events = add_safety_event_log(builder, scenario, controller, station)
+    if corridor is not None:
+        builder.Connect(corridor.GetOutputPort("corridor_status"), safety_events.GetInputPort("corridor_status"))
 
     loggers = {}
     if log:

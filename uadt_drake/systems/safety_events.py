@@ -12,7 +12,8 @@ ROUTINE_LIMITS = (SMOOTHING, BRAKING)
 from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED
 
 FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
-                 3: "tip at the shallowest depth", 4: "tip at the deepest depth"}
+                 3: "tip at the shallowest depth", 4: "tip at the deepest depth",
+                 5: "shaft at the microscope's view corridor"}
 KINDS = ("watchdog", "fault", "limit", "fixture", "rejected_input", "recovery", "pedals")
 
 
@@ -33,6 +34,7 @@ class SafetyEventLog(LeafSystem):
         - safety_state
         - ik_limit
         - fixture_status (optional)
+        - corridor_status (optional)
         - haptic_status (optional)
         - pedal_status (optional)
         - gripper_status (optional)
@@ -40,6 +42,7 @@ class SafetyEventLog(LeafSystem):
     - ``safety_state`` (4): the pedal gate's [mode, ramp, fault code, dropped haptic samples].
     - ``ik_limit`` (1): the differential-IK ``limit`` code (LIMIT_NAMES).
     - ``fixture_status`` (3): the virtual fixture's [active constraint, margins].
+    - ``corridor_status`` (3): the view corridor's [code, margins] (uadt_drake/systems/view_corridor.py).
     - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
 
@@ -57,6 +60,7 @@ class SafetyEventLog(LeafSystem):
             "safety_state": self.DeclareVectorInputPort("safety_state", 4),
             "ik_limit": self.DeclareVectorInputPort("ik_limit", 1),
             "fixture_status": self.DeclareVectorInputPort("fixture_status", 3),
+            "corridor_status": self.DeclareVectorInputPort("corridor_status", 3),
             "haptic_status": self.DeclareVectorInputPort("haptic_status", 2),
             "pedal_status": self.DeclareVectorInputPort("pedal_status", 2),
             "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
@@ -115,11 +119,12 @@ class SafetyEventLog(LeafSystem):
             self._add(t, "limit", f"command limited: {LIMIT_NAMES[limit]}" if limit != NO_LIMIT
                       else f"limit released ({LIMIT_NAMES[self._limit_logged]})")
             self._limit_logged = limit
-        if now["fixture_status"] is not None:
-            f0, f1 = int(before["fixture_status"][0]), int(now["fixture_status"][0])
-            if f1 != f0:
-                self._add(t, "fixture", f"command reduced: {FIXTURE_NAMES[f1]}" if f1
-                          else f"fixture released ({FIXTURE_NAMES[f0]})")
+        for port in ("fixture_status", "corridor_status"):
+            if now[port] is not None:
+                f0, f1 = int(before[port][0]), int(now[port][0])
+                if f1 != f0:
+                    self._add(t, "fixture", f"command reduced: {FIXTURE_NAMES[f1]}" if f1
+                              else f"fixture released ({FIXTURE_NAMES[f0]})")
         for name, what in (("haptic_status", "haptic message rejected"), ("pedal_status", "pedal input malformed")):
             if now[name] is not None and now[name][1] > before[name][1]:
                 self._add(t, "rejected_input", f"{what} ({int(now[name][1])} so far)")
