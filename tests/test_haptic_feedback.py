@@ -339,3 +339,27 @@ def test_closed_loop_without_the_passivity_controller_at_100_ms_shows_why(delay_
     energy_at = lambda t: run.energy[np.searchsorted(run.t, t)]
     assert energy_at(3.4) < energy_at(2.0) - 0.005                   # energy keeps being made
     assert run.energy.min() < 3 * controlled.energy.min() - 0.005
+
+
+# --------------------------------------------------------------------------- browser console
+def test_console_shows_the_feedback_as_an_arrow_at_the_tip_and_a_read_out():
+    from pydrake.geometry import Meshcat
+    from pydrake.systems.analysis import Simulator
+
+    from uadt_drake.console.channel import ConsoleChannel
+    from uadt_drake.systems.feedback_display import ARROW_SCALE, FeedbackDisplay
+
+    meshcat, channel = Meshcat(), ConsoleChannel()
+    R_W_in = np.diag([-1.0, -1.0, 1.0])            # the default mapping with the view frame = W
+    display = FeedbackDisplay(meshcat, channel, R_W_in=R_W_in, max_force=3.0)
+    simulator = Simulator(display)
+    context = simulator.get_mutable_context()
+    display.GetInputPort("f_in").FixValue(context, [1.5, 0, 0])       # pushes the hand toward the surgeon
+    display.GetInputPort("gripper_force").FixValue(context, [0.5])
+    display.GetInputPort("X_WF").FixValue(context, AbstractValue.Make(RigidTransform([0.1, 0, 0])))
+    simulator.AdvanceTo(0.05)
+    status = channel.status()
+    assert status["feedback_N"] == pytest.approx(1.5) and status["feedback_max_N"] == 3.0
+    np.testing.assert_allclose(status["feedback_W"], [-1, 0, 0])       # out of the patient, in W
+    assert status["gripper_force_N"] == 0.5
+    assert meshcat.HasPath("console/feedback") and ARROW_SCALE * 1.5 == pytest.approx(0.015)

@@ -91,11 +91,13 @@ class FeedbackMessageSender(LeafSystem):
 
 
 def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, admissible_port=None,
-                        robot_limits: bool = True):
+                        robot_limits: bool = True, meshcat=None, console=None):
     """Adds HapticFeedback (named ``haptic_feedback``) fed by the controller chain, and, when
     the haptic device is ``!LcmHaptic``, its publisher. ``admissible_port``: the output carrying
     the twist that goes on to the robot (the fixture's, or the view corridor's);
-    ``robot_limits`` False leaves differential IK's scaling out (a robot stand-in without it)."""
+    ``robot_limits`` False leaves differential IK's scaling out (a robot stand-in without it);
+    with ``meshcat`` and the browser ``console``, the feedback is drawn and shown there
+    (uadt_drake/systems/feedback_display.py)."""
     from uadt_drake.drivers.lcm_haptic import LcmHaptic
 
     config = scenario.feedback
@@ -124,6 +126,13 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
         builder.Connect(ik.GetOutputPort("limit"), feedback.GetInputPort("ik_limit"))
     if station is not None and station.diagram.HasOutputPort("gripper.net_actuation"):
         builder.Connect(station.diagram.GetOutputPort("gripper.net_actuation"), feedback.GetInputPort("jaw_torque"))
+    if meshcat is not None and console is not None:
+        from uadt_drake.systems.feedback_display import FeedbackDisplay
+        display = builder.AddNamedSystem("feedback_display", FeedbackDisplay(
+            meshcat, console, R_W_in=controller.R_W_in, max_force=config.max_force))
+        builder.Connect(feedback.GetOutputPort("f_in"), display.GetInputPort("f_in"))
+        builder.Connect(feedback.GetOutputPort("gripper_force"), display.GetInputPort("gripper_force"))
+        builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))
     if isinstance(scenario.haptic, LcmHaptic) and lcm_buses is not None:
         add_feedback_publisher(builder, feedback, gate, lcm_buses.Find("haptic feedback", scenario.haptic.lcm_bus),
                                config.channel, config.publish_period)

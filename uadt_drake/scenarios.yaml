@@ -54,6 +54,8 @@ hardware:
     channel: can0
     node_id: 1
   mapping: *paper_mapping
+  # Force feedback to the surgeon-side bridge (uadt.lcmt_haptic_feedback on UADT_HAPTIC_FEEDBACK).
+  feedback: {}
 
 # Everything on the patient-side machine: the Omega.7 by USB, the pedals' Arduino by serial.
 hardware_local:
@@ -75,6 +77,22 @@ interactive:
   haptic: !BrowserHaptic {}
   pedals: !BrowserPedals {}
   mapping: *paper_mapping
+  # The feedback the Omega.7 would render, shown as an arrow at the tip and a bar (and a
+  # gamepad's rumble).
+  feedback: {}
+  safety:
+    haptic_timeout: 1.0
+    pedal_timeout: 1.0
+
+# The browser console with the view corridor on: the shaft is kept out of the exoscope's line
+# of sight (drawn as a translucent cone in the scene).
+interactive_corridor:
+  duration: 3600.0
+  haptic: !BrowserHaptic {}
+  pedals: !BrowserPedals {}
+  mapping: *paper_mapping
+  feedback: {}
+  view_corridor: {}
   safety:
     haptic_timeout: 1.0
     pedal_timeout: 1.0

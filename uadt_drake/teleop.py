@@ -276,7 +276,8 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     if scenario.feedback is not None:
         from uadt_drake.haptic_link import add_haptic_feedback
         add_haptic_feedback(builder, scenario, controller, station, lcm_buses,
-                            admissible_port=corridor.GetOutputPort("V_WC_C_admissible") if corridor else None)
+                            admissible_port=corridor.GetOutputPort("V_WC_C_admissible") if corridor else None,
+                            meshcat=meshcat, console=console)
     safety_events = add_safety_event_log(builder, scenario, controller, station)
     if corridor is not None:
         builder.Connect(corridor.GetOutputPort("corridor_status"), safety_events.GetInputPort("corridor_status"))

@@ -165,6 +165,24 @@
     $("rcm-error").textContent = s.rcm_latched ? `${(1000 * s.rcm_error_mm).toFixed(2)} µm` : "– (RCM not fixed yet)";
     $("jaw").textContent = `command ${Math.round(100 * s.gripper_opening)} % open, jaw ${Math.round(100 * s.jaw_opening)} %`;
     $("time").textContent = `${s.t.toFixed(1)} s` + (s.realtime_rate ? `, ${s.realtime_rate.toFixed(2)}× real time` : "");
+    if (s.feedback_N !== undefined) showFeedback(s.feedback_N / s.feedback_max_N, s.feedback_N, s.gripper_force_N);
+  }
+
+  // --- Haptic feedback (scenarios with feedback): a bar, and a gamepad's rumble where the
+  // browser offers a vibration actuator (Chrome's GamepadHapticActuator "dual-rumble"). ---
+  function showFeedback(share, force, gripper) {
+    share = Math.min(Math.max(share, 0), 1);
+    $("feedback-row").hidden = false;
+    $("feedback-bar").style.width = `${Math.round(100 * share)}%`;
+    $("feedback").textContent = `${force.toFixed(2)} N, gripper ${gripper.toFixed(2)} N`;
+    if (share < 0.02 || !navigator.getGamepads || document.hidden) return;
+    for (const pad of navigator.getGamepads()) {
+      const actuator = pad && pad.connected && pad.vibrationActuator;
+      if (actuator && actuator.playEffect) {
+        actuator.playEffect("dual-rumble", { startDelay: 0, duration: 120, weakMagnitude: share,
+                                             strongMagnitude: share }).catch(() => {});
+      }
+    }
   }
   post();
 })();
