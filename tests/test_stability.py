@@ -107,10 +107,10 @@ def test_teleoperated_is_steadier_than_freehand(setup, quick_trial):
 
 
 def test_run_stability_quick_writes_csv_and_png(tmp_path, capsys):
-    rows = run_stability(1, tmp_path, seed=0, quick=True)
+    rows = run_stability(1, tmp_path, seed=0, quick=True, feedback=True)   # --feedback: three conditions
     out = capsys.readouterr().out
-    assert "2/2" in out and "#" in out
-    assert len(rows) == 4 and {r["condition"] for r in rows} == {"freehand", "teleoperated"}
+    assert "3/3" in out and "#" in out
+    assert len(rows) == 6 and {r["condition"] for r in rows} == {"freehand", "teleoperated", "teleoperated_feedback"}
     with open(tmp_path / "stability_trials.csv") as f:
         read = list(csv.DictReader(f))
     assert list(read[0]) == ["participant", "condition", "sensor", "rms_acc_m_s2", "duration_s", "n_samples"]

@@ -11,7 +11,7 @@
     uadt-drake faults [NAME ...]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
     uadt-drake replay LOG [--out FILE]
-    uadt-drake experiment stability [--participants N] [--out DIR]
+    uadt-drake experiment stability [--participants N] [--out DIR] [--feedback]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
@@ -206,7 +206,7 @@ def _experiment(args) -> int:
 
     if args.participants < 1:
         raise ScenarioError(f"--participants must be >= 1, got {args.participants}")
-    rows = run_stability(args.participants, args.out, seed=args.seed, quick=args.quick)
+    rows = run_stability(args.participants, args.out, seed=args.seed, quick=args.quick, feedback=args.feedback)
     print(f"stability: {len(rows)} trial rows in {args.out}/stability_trials.csv, "
           f"boxplot {args.out}/stability_boxplot.png")
     return 0
@@ -273,6 +273,8 @@ def make_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", default="out/stability")
     experiment.add_argument("--seed", type=int, default=0)
     experiment.add_argument("--quick", action="store_true", help="two protrusions, short holds (for a try-out)")
+    experiment.add_argument("--feedback", action="store_true",
+                            help="a third condition: the hand on the Omega.7 with the haptic feedback on")
     experiment.set_defaults(func=_experiment)
     faults = sub.add_parser("faults", help="run the fault-injection suite and print its table")
     faults.add_argument("only", nargs="*", help="fault names (default: all)")

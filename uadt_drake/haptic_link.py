@@ -126,6 +126,8 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
         builder.Connect(ik.GetOutputPort("limit"), feedback.GetInputPort("ik_limit"))
     if station is not None and station.diagram.HasOutputPort("gripper.net_actuation"):
         builder.Connect(station.diagram.GetOutputPort("gripper.net_actuation"), feedback.GetInputPort("jaw_torque"))
+    if controller.haptic_source.HasInputPort("f_in"):       # a simulated hand feels the force
+        builder.Connect(feedback.GetOutputPort("f_in"), controller.haptic_source.GetInputPort("f_in"))
     if meshcat is not None and console is not None:
         from uadt_drake.systems.feedback_display import FeedbackDisplay
         display = builder.AddNamedSystem("feedback_display", FeedbackDisplay(

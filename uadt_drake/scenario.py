@@ -48,6 +48,21 @@ class ScriptedHaptic:
 
 
 @dc.dataclass
+class HandOnHaptic:
+    """The operator's hand holding the Omega.7 (uadt_drake/standins/hand.py): a haptic CSV says
+    how the hand means to move, the handle follows it through the grip (a spring-damper) and
+    the feedback force (``feedback``) pushes it back. A relative path is taken from the folder
+    of the file that names it."""
+    file: str = "sessions/demo.csv"
+    mass: float = 0.3
+    """Handle and hand (kg)."""
+    stiffness: float = 150.0
+    """The grip (N/m)."""
+    damping: float = 5.0
+    """The grip (N·s/m)."""
+
+
+@dc.dataclass
 class ZeroHaptic:
     """The haptic device held still, its gripper at ``gripper_opening`` (0 closed, 1 open)."""
     gripper_opening: float = 0.0
@@ -269,7 +284,7 @@ class Scenario:
     """LCM buses by name. Empty: one bus "default", in-process (memq://) when every device
     is simulated, UDP multicast with ttl=0 (nothing leaves this host) when any device talks
     LCM. Set it to reach another host."""
-    haptic: typing.Union[ScriptedHaptic, ZeroHaptic, LcmHaptic, Omega7, BrowserHaptic] = dc.field(
+    haptic: typing.Union[ScriptedHaptic, ZeroHaptic, LcmHaptic, Omega7, BrowserHaptic, HandOnHaptic] = dc.field(
         default_factory=ScriptedHaptic)
     pedals: typing.Union[ScriptedPedals, ConstantPedals, LcmPedals, SerialPedals, BrowserPedals] = dc.field(
         default_factory=ScriptedPedals)
@@ -317,6 +332,9 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "duration": (_positive, "a duration > 0 s"),
     "log_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s (100 Hz or faster)"),
     "haptic.gripper_opening": (lambda x: 0 <= x <= 1, "an opening in [0, 1]"),
+    "haptic.mass": (lambda x: 0 < x <= 5, "a mass in (0, 5] kg"),
+    "haptic.stiffness": (lambda x: 0 < x <= 5000, "a stiffness in (0, 5000] N/m"),
+    "haptic.damping": (lambda x: 0 <= x <= 100, "a damping in [0, 100] N·s/m"),
     "haptic.linear_speed": (lambda x: 0 < x <= 0.2, "a hand speed in (0, 0.2] m/s"),
     "haptic.angular_speed": (lambda x: 0 < x <= 3, "a roll rate in (0, 3] rad/s"),
     "haptic.gripper_speed": (lambda x: 0 < x <= 10, "a rate in (0, 10] openings/s"),
@@ -491,7 +509,7 @@ def _check_cross_fields(s: Scenario, where: str) -> None:
     if not s.gripper.jaw_open > s.gripper.jaw_closed:
         raise ScenarioError(f"{where}: field 'gripper.jaw_open' ({s.gripper.jaw_open}) must exceed "
                             f"'gripper.jaw_closed' ({s.gripper.jaw_closed})")
-    if isinstance(s.pedals, ScriptedPedals) and not isinstance(s.haptic, ScriptedHaptic):
+    if isinstance(s.pedals, ScriptedPedals) and not isinstance(s.haptic, (ScriptedHaptic, HandOnHaptic)):
         raise ScenarioError(f"{where}: field 'pedals' is !ScriptedPedals, which reads the scripted haptic "
                             "file, but 'haptic' is not !ScriptedHaptic; use !ConstantPedals")
     if not s.safety.singularity_stop > s.safety.singularity_slowdown:
@@ -508,7 +526,7 @@ def _check_cross_fields(s: Scenario, where: str) -> None:
         if not params.lcm_url.startswith(("udpm://", "memq://", "file://", "tcpq://")):
             raise ScenarioError(f"{where}: field 'lcm_buses.{name}.lcm_url' is {params.lcm_url!r}; "
                                 "allowed: udpm://, memq://, file:// or tcpq:// URLs")
-    if isinstance(s.haptic, ScriptedHaptic) and not s.resolve(s.haptic.file).is_file():
+    if isinstance(s.haptic, (ScriptedHaptic, HandOnHaptic)) and not s.resolve(s.haptic.file).is_file():
         raise ScenarioError(f"{where}: field 'haptic.file': {s.resolve(s.haptic.file)} does not exist")
 
 

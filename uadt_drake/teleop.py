@@ -26,7 +26,7 @@ from pydrake.systems.lcm import ApplyLcmBusConfig
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
 from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
-from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, Scenario, ScenarioError,
+from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
                                  ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
                                 make_simulated_station, panda_limits, scene_pose, solve_initial_posture)
@@ -113,6 +113,11 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
         source = ScriptedHapticSource(load_haptic_csv(scenario.resolve(haptic.file)))
     elif isinstance(haptic, ZeroHaptic):
         source = ZeroHapticSource(haptic.gripper_opening)
+    elif isinstance(haptic, HandOnHaptic):
+        from uadt_drake.standins.hand import HandOnHandleSource
+        source = HandOnHandleSource(load_haptic_csv(scenario.resolve(haptic.file)), mass=haptic.mass,
+                                    stiffness=haptic.stiffness, damping=haptic.damping,
+                                    period=scenario.robot.control_period)
     elif isinstance(haptic, LcmHaptic):
         return add_lcm_haptic_source(builder, lcm_buses.Find("haptic", haptic.lcm_bus), haptic.channel,
                                      "haptic_source", period_s=scenario.robot.control_period,

@@ -48,6 +48,9 @@ import numpy as np
 from uadt_drake.experiments.aurora import DEFAULT_OFFSETS_F, VirtualAurora, acceleration_rms
 
 CONDITIONS = ("freehand", "teleoperated")
+FEEDBACK_CONDITION = "teleoperated_feedback"
+"""With ``--feedback``: the hand holds the Omega.7 (a spring-damper grip on the handle,
+uadt_drake/standins/hand.py) and the haptic feedback pushes it (uadt_drake/systems/haptic_feedback.py)."""
 POLYPS = tuple(f"polyp_{i}" for i in range(1, 7))
 
 
@@ -197,16 +200,17 @@ class _Setup:
         self.targets_W = np.array([X_WL.multiply(p) for p in targets_L])
         self.targets_C = (self.targets_W - self.p_W0[None]) @ self.R_WC
 
-    def teleoperated_trajectory(self, plan: Plan, workdir: Path):
-        from uadt_drake.scenario import ScriptedHaptic, ScriptedPedals
+    def teleoperated_trajectory(self, plan: Plan, workdir: Path, feedback: bool = False):
+        from uadt_drake.scenario import Feedback, HandOnHaptic, ScriptedHaptic, ScriptedPedals
         from uadt_drake.session import simulate
         from uadt_drake.systems.haptic_source import write_haptic_csv
         from uadt_drake.teleop import build_teleop_diagram
 
         path = Path(workdir) / f"haptic_p{plan.participant.index}.csv"
         write_haptic_csv(path, haptic_script(plan, self.alpha_t, self.R_C_in))
-        scenario = dataclasses.replace(self.scenario, haptic=ScriptedHaptic(file=str(path.resolve())),
-                                       pedals=ScriptedPedals(), duration=plan.duration)
+        haptic = (HandOnHaptic if feedback else ScriptedHaptic)(file=str(path.resolve()))
+        scenario = dataclasses.replace(self.scenario, haptic=haptic, pedals=ScriptedPedals(), duration=plan.duration,
+                                       feedback=Feedback() if feedback else self.scenario.feedback)
         log = simulate(build_teleop_diagram(scenario), plan.duration).log
         return log["t"], log["p_WF"], log["R_WF"], log
 
@@ -222,30 +226,34 @@ def _bar(done: int, total: int, label: str, start: float, width: int = 30) -> No
 def run_stability(participants: int = 10, out_dir: str | Path = "stability", seed: int = 0, progress: bool = True, *,
                   n_targets: int = 6, timing: Timing = Timing(), offsets_F=DEFAULT_OFFSETS_F,
                   rate_hz: float = 40.0, noise_rms: float = 0.5e-3, method: str = "savgol",
-                  window_s: float = 0.5, scenario: str = "default", quick: bool = False) -> list[dict]:
+                  window_s: float = 0.5, scenario: str = "default", quick: bool = False,
+                  feedback: bool = False) -> list[dict]:
     """Runs the experiment; writes ``stability_trials.csv`` and ``stability_boxplot.png`` in
     ``out_dir`` once every trial is computed, and returns the per-trial rows
     (participant, condition, sensor, rms_acc_m_s2, duration_s, n_samples).
 
-    ``quick``: 2 protrusions and a 0.4 s hold (for tests)."""
+    ``quick``: 2 protrusions and a 0.4 s hold (for tests). ``feedback``: a third condition,
+    FEEDBACK_CONDITION."""
     if quick:
         n_targets = min(n_targets, 2)
         timing = dataclasses.replace(timing, hold_s=0.4)
     setup = _Setup(scenario, n_targets)
     rows: list[dict] = []
-    total = 2 * participants
+    conditions = CONDITIONS + ((FEEDBACK_CONDITION,) if feedback else ())
+    total = len(conditions) * participants
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as workdir:
         for i in range(participants):
             participant = Participant.make(i, seed)
             plan = operator_plan(participant, setup.targets_C, timing)
-            for c, condition in enumerate(CONDITIONS):
+            for c, condition in enumerate(conditions):
                 if progress:
-                    _bar(2 * i + c, total, f"participant {i + 1} {condition}", start)
+                    _bar(len(conditions) * i + c, total, f"participant {i + 1} {condition}", start)
                 if condition == "freehand":
                     t, p_WF, R_WF = freehand_trajectory(plan, setup.p_W0, setup.R_W0, setup.R_WC)
                 else:
-                    t, p_WF, R_WF, _ = setup.teleoperated_trajectory(plan, Path(workdir))
+                    t, p_WF, R_WF, _ = setup.teleoperated_trajectory(plan, Path(workdir),
+                                                                     feedback=condition == FEEDBACK_CONDITION)
                 aurora = VirtualAurora(offsets_F, rate_hz=rate_hz, noise_rms=noise_rms,
                                        seed=[seed, i, c])
                 t_s, p = aurora.sample(t, p_WF, R_WF)
@@ -275,7 +283,8 @@ def write_trials_csv(path: Path, rows: list[dict]) -> None:
 
 
 def plot_boxplot(path: Path, rows: list[dict]) -> None:
-    """Fig. 4(c): RMS ||a|| freehand vs teleoperated, one pair of boxes per sensor."""
+    """Fig. 4(c): RMS ||a|| per condition (freehand, teleoperated, and with the feedback when the
+    rows have it), one group of boxes per sensor."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -283,19 +292,21 @@ def plot_boxplot(path: Path, rows: list[dict]) -> None:
 
     sensors = sorted({r["sensor"] for r in rows})
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    colors = {"freehand": "tab:orange", "teleoperated": "tab:blue"}
+    colors = {"freehand": "tab:orange", "teleoperated": "tab:blue", FEEDBACK_CONDITION: "tab:green"}
+    present = [c for c in (*CONDITIONS, FEEDBACK_CONDITION) if any(r["condition"] == c for r in rows)]
+    step = len(present) + 1
     for k, s in enumerate(sensors):
-        for j, condition in enumerate(CONDITIONS):
+        for j, condition in enumerate(present):
             data = [r["rms_acc_m_s2"] for r in rows if r["sensor"] == s and r["condition"] == condition]
-            bp = ax.boxplot([data], positions=[3 * k + j], widths=0.7, patch_artist=True,
+            bp = ax.boxplot([data], positions=[step * k + j], widths=0.7, patch_artist=True,
                             medianprops=dict(color="black"))
             bp["boxes"][0].set_facecolor(colors[condition])
-    ax.set_xticks([3 * k + 0.5 for k in range(len(sensors))], [f"sensor {s}" for s in sensors])
+    ax.set_xticks([step * k + 0.5 * (len(present) - 1) for k in range(len(sensors))], [f"sensor {s}" for s in sensors])
     ax.set_ylabel("RMS ||a|| (m/s$^2$)")
-    ax.set_title("Handling stability: freehand vs teleoperated")
+    ax.set_title("Handling stability (Fig. 4(c))")
     from matplotlib.patches import Patch
 
-    ax.legend(handles=[Patch(color=colors[c], label=c) for c in CONDITIONS])
+    ax.legend(handles=[Patch(color=colors[c], label=c) for c in present])
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
