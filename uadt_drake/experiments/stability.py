@@ -20,6 +20,11 @@ tremor is present throughout.
   released during the grasp (the robot is immobilized), and run through the teleoperation
   Diagram; the tip trajectory comes from the simulated robot.
 
+- Teleoperated with feedback (``--feedback``, FEEDBACK_CONDITION): the same intended hand
+  motion, but the hand holds the handle through a spring-damper grip (``!HandOnHaptic``,
+  uadt_drake/standins/hand.py) and the haptic feedback (uadt_drake/systems/haptic_feedback.py)
+  pushes the handle back where the safety layer reduces the command.
+
 The grasp point of a protrusion is its centre, moved toward the laryngoscope axis if needed so
 that it lies within ``max_radial`` of it (inside the protrusion, r = 2 mm), so every target is
 reachable through the lumen.
