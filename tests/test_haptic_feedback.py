@@ -363,3 +363,42 @@ def test_console_shows_the_feedback_as_an_arrow_at_the_tip_and_a_read_out():
     np.testing.assert_allclose(status["feedback_W"], [-1, 0, 0])       # out of the patient, in W
     assert status["gripper_force_N"] == 0.5
     assert meshcat.HasPath("console/feedback") and ARROW_SCALE * 1.5 == pytest.approx(0.015)
+
+
+def test_bridge_renders_feedback_received_over_udp_multicast_lcm():
+    """The bridge on its wall clock, its Omega.7 a stand-in; this test plays the patient side
+    publishing lcmt_haptic_feedback over UDP multicast on loopback, then stops."""
+    import threading
+    import uuid
+
+    import lcm
+
+    url = "udpm://239.255.76.67:7667?ttl=0"
+    channel = f"F_{uuid.uuid4().hex[:8]}"
+    rendered = []
+
+    class RecordingOmega(SimulatedOmega7):
+        def setForceAndTorqueAndGripperForce(self, f, t, fg, ID=-1):
+            rendered.append((time.monotonic(), float(f[0]), float(fg)))
+            return super().setForceAndTorqueAndGripperForce(f, t, fg, ID)
+
+    dhd = RecordingOmega()
+    done = []
+    bridge = threading.Thread(target=lambda: done.append(run_surgeon_bridge(
+        lcm_url=url, haptic="omega", pedals="pressed", rate_hz=500, duration=1.5, log=None,
+        haptic_channel=f"H_{channel}", pedal_channel=f"P_{channel}", feedback_channel=channel,
+        passivity=False, dhd=dhd)))
+    bridge.start()
+    patient = lcm.LCM(url)
+    deadline = time.monotonic() + 0.6
+    while time.monotonic() < deadline:
+        patient.publish(channel, _message(force=(0.8, 0, 0), gripper=0.3))
+        time.sleep(0.002)
+    stopped_publishing = time.monotonic()
+    bridge.join(timeout=30)
+    assert done, "the bridge did not finish"
+    live = [r for r in rendered if r[1] == 0.8]
+    assert live and live[0][2] == 0.3                      # the message's force, on the device
+    # Stale 50 ms after the last arrival; 0.5 s leaves room for this VM's pauses (up to 0.14 s).
+    assert all(r[1] == 0.0 for r in rendered if r[0] > stopped_publishing + 0.5)
+    assert not dhd.force.any() and not dhd.force_enabled   # zeroed and disabled at the end
