@@ -402,3 +402,40 @@ def test_bridge_renders_feedback_received_over_udp_multicast_lcm():
     # Stale 50 ms after the last arrival; 0.5 s leaves room for this VM's pauses (up to 0.14 s).
     assert all(r[1] == 0.0 for r in rendered if r[0] > stopped_publishing + 0.5)
     assert not dhd.force.any() and not dhd.force_enabled   # zeroed and disabled at the end
+
+
+def test_full_diagram_pushes_the_hand_back_at_the_deepest_depth(tmp_path):
+    """The teleop Diagram on the simulated Panda with the feedback on and a hand on the handle
+    (!HandOnHaptic) that means to insert 22.5 mm (hand) when the tip-depth bound stops it at 20."""
+    from pydrake.systems.analysis import Simulator
+
+    from uadt_drake.scenario import PACKAGE_DIR, scenario_from_yaml
+    from uadt_drake.session import tip_poses
+    from uadt_drake.station import scene_pose
+    from uadt_drake.teleop import build_teleop_diagram
+
+    csv = tmp_path / "push.csv"
+    csv.write_text("t,vx,vy,vz,wx,wy,wz,gripper,pedal\n0.0,0,0,0,0,0,0,1,0\n0.05,0,0,0,0,0,0,1,1\n"
+                   "0.35,-0.03,0,0,0,0,0,1,1\n1.1,0,0,0,0,0,0,1,1\n")
+    scenario = scenario_from_yaml(f"haptic: !HandOnHaptic {{file: {csv}}}\npedals: !ScriptedPedals {{}}\n"
+                                  "feedback: {}\nsafety: {tip_depth_range: [0.10, 0.134]}\nduration: 1.6\n",
+                                  where="test", base_dir=PACKAGE_DIR)
+    teleop = build_teleop_diagram(scenario, log=False)
+    simulator = Simulator(teleop.diagram)
+    simulator.Initialize()
+    feedback = teleop.diagram.GetSubsystemByName("haptic_feedback")
+    X_WL = scene_pose(scenario.directives, "entrance")
+    forces, depths = [], []
+    for k in range(1, 17):
+        simulator.AdvanceTo(0.1 * k)
+        context = simulator.get_context()
+        forces.append(feedback.GetOutputPort("f_in").Eval(feedback.GetMyContextFromRoot(context)).copy())
+        q = teleop.station.diagram.GetOutputPort("panda.position_measured").Eval(
+            teleop.station.diagram.GetMyContextFromRoot(context))
+        p, _ = tip_poses(teleop, q[None])
+        depths.append(float((X_WL.inverse().multiply(p[0]))[0]))
+    forces = np.array(forces)
+    assert not forces[:4].any()                                    # free motion: no force
+    assert forces[-1][0] > 0.3 and abs(forces[-1][1:]).max() < 1e-3  # pushed back toward the surgeon
+    assert np.linalg.norm(forces, axis=1).max() <= 3.0
+    assert max(depths) <= 0.134 + 0.05e-3                          # the tip held at the bound
