@@ -124,11 +124,12 @@ class ViewCorridor(LeafSystem):
     def _calc(self, context, abstract_value):
         T_WF = self._X_WF.Eval(context).GetAsMatrix4()
         p_WF, x_F = T_WF[:3, 3], T_WF[:3, 0]
-        g, p, n = self.cone.nearest(p_WF, x_F)
+        g, _, _ = self.cone.nearest(p_WF, x_F, geometry=False)
         V = np.asarray(self._V.Eval(context), dtype=float)
         if g >= self.margin:
             abstract_value.set_value((V.copy(), np.array([NONE, g, math.nan])))
             return
+        g, p, n = self.cone.nearest(p_WF, x_F)
         X_WC = self._X_WC.Eval(context)
         R_LW = self._R_WL.T
         lumen = [c for c in constraint_geometry(R_LW @ (p_WF - self._p_WL), R_LW @ x_F, self._fixture)[:2]
@@ -143,10 +144,11 @@ class ViewCorridor(LeafSystem):
 
 class Cone:
     """The corridor's geometry in W (module docstring)."""
-    __slots__ = ("apex", "axis", "c", "s", "t0", "t1", "h_max")
+    __slots__ = ("apex", "axis", "c", "s", "t0", "t1", "h_max", "_apex", "_axis")
 
     def __init__(self, apex, axis, half_angle, t0, t1, h_max=math.inf):
-        self.apex, self.axis = apex, axis
+        self.apex, self.axis = np.asarray(apex, dtype=float), np.asarray(axis, dtype=float)
+        self._apex, self._axis = tuple(self.apex.tolist()), tuple(self.axis.tolist())
         self.c, self.s = math.cos(half_angle), math.sin(half_angle)
         self.t0, self.t1 = float(t0), float(t1)
         self.h_max = float(h_max)
@@ -157,15 +159,22 @@ class Cone:
         h = float(d.dot(self.axis))
         return self.c * math.sqrt(max(float(d.dot(d)) - h * h, 0.0)) - self.s * h
 
-    def nearest(self, p_WF, x_F):
+    def nearest(self, p_WF, x_F, geometry: bool = True):
         """(g, p, n): the smallest g over the checked stretch of the shaft, its point, and the
-        outward normal n = -grad g there (None on the axis)."""
-        u = self.axis
-        d0 = p_WF - self.apex
-        q = -np.asarray(x_F, dtype=float)
-        h0, hq = float(d0.dot(u)), float(q.dot(u))
-        d0p, qp = d0 - h0 * u, q - hq * u
-        A, B, C = float(qp.dot(qp)), float(d0p.dot(qp)), float(d0p.dot(d0p))
+        outward normal n = -grad g there (None on the axis); ``geometry`` False: (g, None, None).
+        Scalar arithmetic: it runs every control step."""
+        ux, uy, uz = self._axis
+        ax_, ay_, az_ = self._apex
+        px, py, pz = p_WF.tolist()
+        qx, qy, qz = (-float(x_F[0]), -float(x_F[1]), -float(x_F[2]))
+        dx, dy, dz = px - ax_, py - ay_, pz - az_
+        h0, hq = dx * ux + dy * uy + dz * uz, qx * ux + qy * uy + qz * uz
+        d0x, d0y, d0z = dx - h0 * ux, dy - h0 * uy, dz - h0 * uz          # perpendicular parts
+        qpx, qpy, qpz = qx - hq * ux, qy - hq * uy, qz - hq * uz
+        A = qpx * qpx + qpy * qpy + qpz * qpz
+        B = d0x * qpx + d0y * qpy + d0z * qpz
+        C = d0x * d0x + d0y * d0y + d0z * d0z
+        c, s = self.c, self.s
         t0, t1 = self.t0, self.t1
         if abs(hq) > 1e-12:                         # the cone ends at the eye: h <= h_max
             t_eye = (self.h_max - h0) / hq
@@ -174,25 +183,26 @@ class Cone:
             t1 = t0 - 1.0
         if t1 < t0:
             return math.inf, p_WF, None             # the whole stretch is beyond the eye
+        best_g, best_t, best_r = math.inf, t0, 0.0
         candidates = [t0, t1]
         if A > 1e-12:
             D = max(C * A - B * B, 0.0)
-            denominator = self.c * self.c * A - self.s * self.s * hq * hq
+            denominator = c * c * A - s * s * hq * hq
             if denominator > 0.0:
-                u_t = math.copysign(math.sqrt(self.s * self.s * hq * hq * D / denominator), hq)
+                u_t = math.copysign(math.sqrt(s * s * hq * hq * D / denominator), hq)
                 candidates.append(min(max((u_t - B) / A, t0), t1))
-        best = None
         for t in candidates:
             r = math.sqrt(max(A * t * t + 2 * B * t + C, 0.0))
-            g = self.c * r - self.s * (h0 + t * hq)
-            if best is None or g < best[0]:
-                best = (g, t, r)
-        g, t, r = best
-        p = p_WF + t * q
-        if r < 1e-12:
-            return g, p, None
-        e_r = (d0p + t * qp) / r
-        return g, p, self.s * u - self.c * e_r
+            g = c * r - s * (h0 + t * hq)
+            if g < best_g:
+                best_g, best_t, best_r = g, t, r
+        if not geometry:
+            return best_g, None, None
+        p = np.array([px + best_t * qx, py + best_t * qy, pz + best_t * qz])
+        if best_r < 1e-12:
+            return best_g, p, None
+        e_r = np.array([d0x + best_t * qpx, d0y + best_t * qpy, d0z + best_t * qpz]) / best_r
+        return best_g, p, s * self.axis - c * e_r
 
 
 def _row(code, g, p, n, p_WC, x_F, w, v, v_corr, margin, period):
