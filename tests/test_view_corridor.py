@@ -110,3 +110,18 @@ def test_bad_parameters_are_refused():
     with pytest.raises(ValueError, match="distinct"):
         ViewCorridor(p_W_target=[0, 0, 0], p_W_eye=[0, 0, 0], half_angle=0.02, tip_length=0.03, shaft_length=0.22,
                      margin=0.001, period=0.001, X_WL=RigidTransform(), fixture=FIXTURE)
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("view_corridor: {half_angle_deg: 45}", "field 'view_corridor.half_angle_deg' is 45; allowed: a half-angle in (0, 30) deg"),
+    ("view_corridor: {eye: [0, 1]}", "field 'view_corridor.eye' is [0, 1]; allowed: null (the exoscope) or a point"),
+    ("view_corridor: {colour: red}", "unknown field 'view_corridor.colour'"),
+    ("feedback: {max_force: 5.0}", "field 'feedback.max_force' is 5.0; allowed: a force cap in (0, 3] N"),
+    ("feedback: {max_gripper_force: 2.5}", "field 'feedback.max_gripper_force' is 2.5; allowed: a force cap in (0, 2] N"),
+])
+def test_bad_corridor_or_feedback_settings_name_the_field(text, expected):
+    from uadt_drake.scenario import PACKAGE_DIR, ScenarioError, scenario_from_yaml
+
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_yaml(text, where="test.yaml", base_dir=PACKAGE_DIR)
+    assert expected in str(info.value)

@@ -111,7 +111,7 @@ def build_patient_side(scenario, lcm, period: float):
     return builder.Build(), feedback
 
 
-def run_delay(delay: float, *, passivity: bool = True, duration: float = 3.0, period: float = 0.002,
+def run_delay(delay: float, *, passivity: bool = True, duration: float = 3.5, period: float = 0.002,
               lcm_url: str = DEFAULT_URL, wait_s: float = 2.0) -> DelayRun:
     """One closed-loop run (module docstring); ``delay`` one way, in s."""
     import lcm as lcm_module
@@ -215,16 +215,17 @@ CONDITIONS = ((0.0, True), (0.02, True), (0.1, True), (0.1, False))
 def main(argv=None) -> int:
     import argparse
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=3.0)
+    parser.add_argument("--duration", type=float, default=3.5)
     parser.add_argument("--lcm-url", default=DEFAULT_URL)
     args = parser.parse_args(argv)
-    print("delay_ms  passivity  speed_rms_1-1.5s  speed_rms_2.5-3s  x_span_2.5-3s_mm  E_min_mJ  max_force_N  wall_s  lost")
+    print("delay_ms  passivity  speed_rms_1-2s  speed_rms_last_0.5s  x_span_last_0.5s_mm  E_min_mJ  max_force_N  "
+          "wall_s  lost")
     for delay, passivity in CONDITIONS:
         start = time.monotonic()
         run = run_delay(delay, passivity=passivity, duration=args.duration, lcm_url=args.lcm_url)
         end = args.duration
-        print(f"{1000 * delay:8.0f}  {str(passivity):9s}  {run.speed_rms(1.0, 1.5):16.4f}  "
-              f"{run.speed_rms(end - 0.5, end):16.4f}  {1000 * run.position_span(end - 0.5, end):16.2f}  "
+        print(f"{1000 * delay:8.0f}  {str(passivity):9s}  {run.speed_rms(1.0, 2.0):14.4f}  "
+              f"{run.speed_rms(end - 0.5, end):19.4f}  {1000 * run.position_span(end - 0.5, end):19.2f}  "
               f"{1000 * float(run.energy.min()):8.2f}  {run.max_force:11.2f}  {time.monotonic() - start:6.1f}  {run.lost}")
     return 0
 
