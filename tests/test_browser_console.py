@@ -148,6 +148,36 @@ def test_a_gamepad_both_shoulder_buttons_and_the_left_stick_move_the_tip_up(sim,
     page.close()
 
 
+RUMBLING_GAMEPAD = FAKE_GAMEPAD + """
+window.rumbles = [];
+window.testPad.vibrationActuator = { playEffect: (type, effect) => {
+    window.rumbles.push([type, effect.strongMagnitude]); return Promise.resolve("complete"); } };
+"""
+
+
+def test_the_feedback_shows_as_an_arrow_a_bar_and_a_gamepad_rumble_at_the_wall(sim, browser):
+    _, url = sim
+    page = open_console(browser, url, RUMBLING_GAMEPAD)
+    wait_for(url, lambda s: s["gate"] == "idle" and s["input_age_s"] is not None, "an idle gate")
+    assert page.locator("#feedback-row").is_visible()                  # the scenario has feedback on
+    page.evaluate("for (const i of [4, 5]) window.testPad.buttons[i] = {value: 1, pressed: true}")
+    wait_for(url, lambda s: s["gate"] == "engaged", "LB + RB to engage")
+    page.evaluate("window.testPad.axes[1] = 1")                       # tip down, into the lumen wall
+    pushed = wait_for(url, lambda s: s["feedback_N"] > 0.3, "the wall to push back")
+    assert pushed["feedback_N"] <= pushed["feedback_max_N"] == 3.0
+    assert np.dot(pushed["feedback_W"], UP_W) > 0.5                  # back up, away from the wall
+    page.wait_for_function("window.rumbles.some(r => r[0] === 'dual-rumble' && r[1] > 0.05)",
+                           timeout=DEADLINE * 1000)
+    assert float(page.locator("#feedback-bar").evaluate("e => parseFloat(e.style.width)")) > 5
+    assert page.evaluate("window.consoleViewer.scene_tree.find(['drake', 'console', 'feedback'])"
+                         ".object.children.length") > 0
+    page.evaluate("window.testPad.axes[1] = -1")                      # back up, off the wall
+    wait_for(url, lambda s: s["feedback_N"] == 0.0, "the force to go when the hand comes away")
+    page.evaluate("window.testPad.axes[1] = 0; window.testPad.buttons[5] = {value: 0, pressed: false}")
+    wait_for(url, lambda s: s["gate"] == "idle", "the pedals released")
+    page.close()
+
+
 def test_a_page_closed_while_holding_stops_the_arm(sim, browser):
     """Closed with the keys down, the page says "nothing held" as it goes (a beacon, which the
     browser may drop); if it does not arrive, the silence watchdog releases within 0.75 s."""
