@@ -125,3 +125,19 @@ def test_bad_corridor_or_feedback_settings_name_the_field(text, expected):
     with pytest.raises(ScenarioError) as info:
         scenario_from_yaml(text, where="test.yaml", base_dir=PACKAGE_DIR)
     assert expected in str(info.value)
+
+
+def test_the_exoscope_scene_draws_the_corridor_and_the_log_records_it():
+    from pydrake.geometry import Meshcat
+
+    from uadt_drake.console.channel import ConsoleChannel
+    from uadt_drake.scenario import load_scenario
+    from uadt_drake.teleop import build_teleop_diagram
+
+    meshcat = Meshcat()
+    teleop = build_teleop_diagram(load_scenario("interactive_corridor"), meshcat=meshcat, console=ConsoleChannel(),
+                                  log=False)
+    assert meshcat.HasPath("view_corridor/cone")
+    log = teleop.diagram.GetSubsystemByName("safety_events")
+    context = log.GetMyContextFromRoot(teleop.diagram.CreateDefaultContext())
+    assert log.GetInputPort("corridor_status").HasValue(context)      # wired to the event log
