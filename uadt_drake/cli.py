@@ -13,7 +13,7 @@
     uadt-drake faults [NAME ...]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
     uadt-drake replay LOG [--out FILE] [--scenario NAME_OR_FILE]
-    uadt-drake experiment stability [--participants N] [--out DIR] [--seed N] [--quick]
+    uadt-drake experiment stability [--participants N] [--out DIR] [--seed N] [--quick] [--feedback]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
 """
 
@@ -321,7 +321,7 @@ def _experiment(args) -> int:
 
     if args.participants < 1:
         raise ScenarioError(f"--participants must be >= 1, got {args.participants}")
-    rows = run_stability(args.participants, args.out, seed=args.seed, quick=args.quick)
+    rows = run_stability(args.participants, args.out, seed=args.seed, quick=args.quick, feedback=args.feedback)
     print(f"stability: {len(rows)} trial rows in {args.out}/stability_trials.csv, "
           f"boxplot {args.out}/stability_boxplot.png")
     return 0
@@ -416,6 +416,8 @@ def make_parser() -> argparse.ArgumentParser:
                             help="folder for stability_trials.csv and stability_boxplot.png")
     experiment.add_argument("--seed", type=int, default=0, help="seed of the participants' tremor and speed")
     experiment.add_argument("--quick", action="store_true", help="two protrusions, short holds (for a try-out)")
+    experiment.add_argument("--feedback", action="store_true",
+                            help="a third condition: the hand on the Omega.7 with the haptic feedback on")
     experiment.set_defaults(func=_experiment)
     rows = _fault_rows()
     faults = sub.add_parser("faults", help="run the fault-injection suite and print its table",

@@ -51,6 +51,21 @@ class ScriptedHaptic:
 
 
 @dc.dataclass
+class HandOnHaptic:
+    """The operator's hand holding the Omega.7 (uadt_drake/standins/hand.py): a haptic CSV says
+    how the hand means to move, the handle follows it through the grip (a spring-damper) and
+    the feedback force (``feedback``) pushes it back. A relative path is taken from the folder
+    of the file that names it."""
+    file: str = "sessions/demo.csv"
+    mass: float = 0.3
+    """Handle and hand (kg)."""
+    stiffness: float = 150.0
+    """The grip (N/m)."""
+    damping: float = 5.0
+    """The grip (N·s/m)."""
+
+
+@dc.dataclass
 class ZeroHaptic:
     """The haptic device held still, its gripper at ``gripper_opening`` (0 closed, 1 open)."""
     gripper_opening: float = 0.0
@@ -212,6 +227,46 @@ class Safety:
 
 
 @dc.dataclass
+class Feedback:
+    """Haptic force feedback (uadt_drake/systems/haptic_feedback.py): what the safety layer
+    removes from the command, rendered on the Omega.7 as a spring-damper in {in}, and the
+    jaw's torque as a gripper force. Published on LCM when the haptic device is !LcmHaptic."""
+    stiffness: float = 300.0
+    """Spring toward the admissible motion, on the hand's excess displacement in {in} (N/m)."""
+    damping: float = 5.0
+    """Damper on the removed hand velocity in {in} (N·s/m)."""
+    max_force: float = 3.0
+    """Cap on the translational feedback force (N)."""
+    gripper_force_per_torque: float = 4.0
+    """Gripper force per jaw motor torque (N per N·m)."""
+    max_gripper_force: float = 2.0
+    """Cap on the gripper force (N)."""
+    channel: str = "UADT_HAPTIC_FEEDBACK"
+    """LCM channel of uadt.lcmt_haptic_feedback."""
+    publish_period: float = 0.001
+    """How often the feedback is published (s)."""
+
+
+@dc.dataclass
+class ViewCorridor:
+    """The microscope's line of sight through the laryngoscope, kept clear of the shaft
+    (uadt_drake/systems/view_corridor.py): a cone with its apex at ``target``, around the
+    axis from ``target`` to ``eye``. None for either point: the exoscope's view (its camera
+    and target, uadt_drake.interactive.camera_poses)."""
+    half_angle_deg: float = 1.0
+    """Half-angle of the cone (deg)."""
+    eye: typing.Optional[typing.List[float]] = None
+    """The viewer's position in W (m); None: the exoscope camera."""
+    target: typing.Optional[typing.List[float]] = None
+    """Where the line of sight ends, the cone's apex, in W (m); None: the exoscope's target."""
+    tip_length: float = 0.03
+    """The shaft's last stretch before the tip, left out of the check: the tip works where the
+    line of sight ends (m)."""
+    margin: float = 0.0005
+    """Distance from the cone where the slow-down starts (m)."""
+
+
+@dc.dataclass
 class InitialPosture:
     """How the starting posture is solved: the shaft through the laryngoscope entrance at
     the RCM location, along the laryngoscope's axis; IK picks the joints."""
@@ -235,7 +290,7 @@ class Scenario:
     """LCM buses by name. Empty: one bus "default", in-process (memq://) when every device
     is simulated, UDP multicast with ttl=0 (nothing leaves this host) when any device talks
     LCM. Set it to reach another host."""
-    haptic: typing.Union[ScriptedHaptic, ZeroHaptic, LcmHaptic, Omega7, BrowserHaptic] = dc.field(
+    haptic: typing.Union[ScriptedHaptic, ZeroHaptic, LcmHaptic, Omega7, BrowserHaptic, HandOnHaptic] = dc.field(
         default_factory=ScriptedHaptic)
     pedals: typing.Union[ScriptedPedals, ConstantPedals, LcmPedals, SerialPedals, BrowserPedals] = dc.field(
         default_factory=ScriptedPedals)
@@ -246,6 +301,10 @@ class Scenario:
     gripper: Gripper = dc.field(default_factory=Gripper)
     safety: Safety = dc.field(default_factory=Safety)
     initial_posture: InitialPosture = dc.field(default_factory=InitialPosture)
+    feedback: typing.Optional[Feedback] = None
+    """Haptic force feedback; None: off."""
+    view_corridor: typing.Optional[ViewCorridor] = None
+    """The view-corridor constraint; None: off."""
     base_dir: str = ""
     """Folder that relative file names in this scenario are taken from (set by the loader)."""
 
@@ -279,6 +338,9 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "duration": (_positive, "a duration > 0 s"),
     "log_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s (100 Hz or faster)"),
     "haptic.gripper_opening": (lambda x: 0 <= x <= 1, "an opening in [0, 1]"),
+    "haptic.mass": (lambda x: 0 < x <= 5, "a mass in (0, 5] kg"),
+    "haptic.stiffness": (lambda x: 0 < x <= 5000, "a stiffness in (0, 5000] N/m"),
+    "haptic.damping": (lambda x: 0 <= x <= 100, "a damping in [0, 100] N·s/m"),
     "haptic.linear_speed": (lambda x: 0 < x <= 0.2, "a hand speed in (0, 0.2] m/s"),
     "haptic.angular_speed": (lambda x: 0 < x <= 3, "a roll rate in (0, 3] rad/s"),
     "haptic.gripper_speed": (lambda x: 0 < x <= 10, "a rate in (0, 10] openings/s"),
@@ -330,6 +392,17 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "safety.tip_depth_range": (lambda v: len(v) == 2 and v[0] < v[1], "[min, max] depths in m, min < max"),
     "safety.fixture_margin": (_positive, "a margin > 0 m"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
+    "feedback.stiffness": (lambda x: 0 <= x <= 2000, "a stiffness in [0, 2000] N/m"),
+    "feedback.damping": (lambda x: 0 <= x <= 50, "a damping in [0, 50] N·s/m"),
+    "feedback.max_force": (lambda x: 0 < x <= 3, "a force cap in (0, 3] N"),
+    "feedback.gripper_force_per_torque": (_nonnegative, "a gain >= 0 N/(N·m)"),
+    "feedback.max_gripper_force": (lambda x: 0 < x <= 2, "a force cap in (0, 2] N"),
+    "feedback.publish_period": (lambda x: 0 < x <= 0.01, "a period in (0, 0.01] s"),
+    "view_corridor.half_angle_deg": (lambda x: 0 < x < 30, "a half-angle in (0, 30) deg"),
+    "view_corridor.eye": (lambda v: v is None or len(v) == 3, "null (the exoscope) or a point [x, y, z] in m"),
+    "view_corridor.target": (lambda v: v is None or len(v) == 3, "null (the exoscope) or a point [x, y, z] in m"),
+    "view_corridor.margin": (_positive, "a margin > 0 m"),
+    "view_corridor.tip_length": (lambda x: 0 <= x < 0.2, "a length in [0, 0.2) m (on the 0.22 m shaft)"),
 }
 
 
@@ -443,7 +516,7 @@ def _check_cross_fields(s: Scenario, where: str) -> None:
     if not s.gripper.jaw_open > s.gripper.jaw_closed:
         raise ScenarioError(f"{where}: field 'gripper.jaw_open' ({s.gripper.jaw_open}) must exceed "
                             f"'gripper.jaw_closed' ({s.gripper.jaw_closed})")
-    if isinstance(s.pedals, ScriptedPedals) and not isinstance(s.haptic, ScriptedHaptic):
+    if isinstance(s.pedals, ScriptedPedals) and not isinstance(s.haptic, (ScriptedHaptic, HandOnHaptic)):
         raise ScenarioError(f"{where}: field 'pedals' is !ScriptedPedals, which reads the scripted haptic "
                             "file, but 'haptic' is not !ScriptedHaptic; use !ConstantPedals")
     if not s.safety.singularity_stop > s.safety.singularity_slowdown:
@@ -460,7 +533,7 @@ def _check_cross_fields(s: Scenario, where: str) -> None:
         if not params.lcm_url.startswith(("udpm://", "memq://", "file://", "tcpq://")):
             raise ScenarioError(f"{where}: field 'lcm_buses.{name}.lcm_url' is {params.lcm_url!r}; "
                                 "allowed: udpm://, memq://, file:// or tcpq:// URLs")
-    if isinstance(s.haptic, ScriptedHaptic) and not s.resolve(s.haptic.file).is_file():
+    if isinstance(s.haptic, (ScriptedHaptic, HandOnHaptic)) and not s.resolve(s.haptic.file).is_file():
         raise ScenarioError(f"{where}: field 'haptic.file': {s.resolve(s.haptic.file)} does not exist")
 
 

@@ -26,7 +26,7 @@ from pydrake.systems.lcm import ApplyLcmBusConfig
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
 from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
-from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, Scenario, ScenarioError,
+from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
                                  ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
                                 make_simulated_station, panda_limits, scene_pose, solve_initial_posture)
@@ -114,6 +114,11 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
         source = ScriptedHapticSource(load_haptic_csv(scenario.resolve(haptic.file)))
     elif isinstance(haptic, ZeroHaptic):
         source = ZeroHapticSource(haptic.gripper_opening)
+    elif isinstance(haptic, HandOnHaptic):
+        from uadt_drake.standins.hand import HandOnHandleSource
+        source = HandOnHandleSource(load_haptic_csv(scenario.resolve(haptic.file)), mass=haptic.mass,
+                                    stiffness=haptic.stiffness, damping=haptic.damping,
+                                    period=scenario.robot.control_period)
     elif isinstance(haptic, LcmHaptic):
         return add_lcm_haptic_source(builder, lcm_buses.Find("haptic", haptic.lcm_bus), haptic.channel,
                                      "haptic_source", period_s=scenario.robot.control_period,
@@ -270,7 +275,18 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
         if station.diagram.HasOutputPort(station_port):
             builder.Connect(station.diagram.GetOutputPort(station_port),
                             controller.pedal_gate.GetInputPort(gate_port))
+    corridor = None
+    if scenario.view_corridor is not None:
+        from uadt_drake.systems.view_corridor import add_view_corridor
+        corridor = add_view_corridor(builder, scenario, controller, meshcat)
+    if scenario.feedback is not None:
+        from uadt_drake.haptic_link import add_haptic_feedback
+        add_haptic_feedback(builder, scenario, controller, station, lcm_buses,
+                            admissible_port=corridor.GetOutputPort("V_WC_C_admissible") if corridor else None,
+                            meshcat=meshcat, console=console)
     safety_events = add_safety_event_log(builder, scenario, controller, station)
+    if corridor is not None:
+        builder.Connect(corridor.GetOutputPort("corridor_status"), safety_events.GetInputPort("corridor_status"))
 
     loggers = {}
     if log:

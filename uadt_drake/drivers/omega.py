@@ -194,6 +194,7 @@ class OmegaDevice:
         if self.config.gripper_open == self.config.gripper_closed:
             raise ValueError("gripper_open must differ from gripper_closed")
         self._id = -1
+        self._forces_on = False
         if dhd is None:
             dhd, drd = load_sdk()
         elif drd is None:
@@ -243,6 +244,7 @@ class OmegaDevice:
             self.calibrated_here = True
         if d.enableForce(bool(self.config.zero_force), ID) < 0:
             raise OmegaUnavailable(f"dhd.enableForce failed: {d.errorGetLastStr()}")
+        self._forces_on = bool(self.config.zero_force)
 
     @property
     def is_open(self) -> bool:
@@ -276,6 +278,20 @@ class OmegaDevice:
         return OmegaSample(V_in=np.array([*self._w, *self._v], dtype=float),
                            gripper=self.normalize_gripper(value), buttons=buttons)
 
+    def render(self, force, gripper_force: float) -> None:
+        """Commands a force on the handle (3, N, in {in}), no torque (the Omega.7's wrist is
+        passive) and a gripper force (N); the force mode is enabled on the first call and
+        disabled, after a zero command, by close(). Raises OmegaReadError if a call fails."""
+        if not self.is_open:
+            raise OmegaReadError("device is closed")
+        d, ID = self._dhd, self._id
+        if not self._forces_on:
+            self._check(d.enableForce(True, ID), "enableForce")
+            self._forces_on = True
+        self._check(d.setForceAndTorqueAndGripperForce([float(x) for x in force], [0.0] * 3,
+                                                       float(gripper_force), ID),
+                    "setForceAndTorqueAndGripperForce")
+
     def normalize_gripper(self, value: float) -> float:
         """Gap (m) or angle magnitude (rad) -> 0 closed .. 1 open, clipped (NaN stays NaN)."""
         c = self.config
@@ -288,8 +304,11 @@ class OmegaDevice:
             ID, self._id = self._id, -1
             _OPEN_DEVICES.discard(self)
             try:
+                if self._forces_on:   # a zero command first, so nothing is left rendered
+                    self._dhd.setForceAndTorqueAndGripperForce([0.0] * 3, [0.0] * 3, 0.0, ID)
                 self._dhd.enableForce(False, ID)
             finally:
+                self._forces_on = False
                 self._drd.close(ID)
 
     def __enter__(self):
