@@ -3,9 +3,15 @@
 - controller_tick_us_median / _p99: one 1 kHz tick of the controller chain alone (haptic
   source, pedal gate, kinematics, RCM mapper, EE twist transform, differential IK, gripper
   controller), no plant, fed the joint positions recorded in the closed-loop run.
+- floor_us_median: what no implementation of the tick can skip, through Drake: the forward
+  kinematics of the tip and the flange and the flange Jacobian at the same recorded joint
+  positions; tick_over_floor = controller_tick_us_median / floor_us_median.
+- control_period_us, tick_p99_over_period: the tick's p99 against the control period.
 - sim_rtf: the closed-loop default scenario, simulated time / wall time.
 - plant_only_rtf: the same station (plant, joint controller, velocity interface) driven by
   the same run's recorded commands, without the teleoperation controller.
+- sim_over_plant_rtf = sim_rtf / plant_only_rtf (the share of the closed loop's wall time
+  that is the physics; 0.5 when the controller costs as much as the plant).
 - rcm_error_rms_mm / _max_mm: distance from the nominal RCM point to the shaft line over the
   default session; the same with k = 0 for contrast.
 """
@@ -17,18 +23,25 @@ import dataclasses
 import gc
 import json
 import platform
+import re
+import secrets
+import subprocess
+import sys
+import tempfile
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from uadt_drake.scenario import Scenario, load_scenario
+from uadt_drake.scenario import PACKAGE_DIR, Scenario, load_scenario
 from uadt_drake.session import simulate, summarize
-from uadt_drake.station import make_controller_plant, make_simulated_station
+from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant, make_simulated_station
 from uadt_drake.teleop import add_teleop_controller, build_teleop_diagram
 
 
@@ -49,6 +62,27 @@ def controller_tick_times(scenario: Scenario, t: np.ndarray, q: np.ndarray) -> n
     gc.collect()
     simulator.AdvanceTo(float(t[-1]))
     return np.diff(np.array(stamps))
+
+
+def floor_times(q: np.ndarray) -> np.ndarray:
+    """Wall time (s) of the per-tick kinematics no controller can skip, once per sample of
+    ``q``: set the joints, the tip and flange poses in W, the flange Jacobian (Drake calls
+    from Python, as a LeafSystem makes them)."""
+    plant = make_controller_plant()
+    context = plant.CreateDefaultContext()
+    frame_F, frame_E = plant.GetFrameByName(TIP_FRAME), plant.GetFrameByName(EE_FRAME)
+    world, origin = plant.world_frame(), np.zeros(3)
+    times = np.empty(len(q))
+    clock = time.perf_counter
+    gc.collect()
+    for i, q_i in enumerate(q):
+        start = clock()
+        plant.SetPositions(context, q_i)
+        frame_F.CalcPoseInWorld(context)
+        frame_E.CalcPoseInWorld(context)
+        plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E, origin, world, frame_E)
+        times[i] = clock() - start
+    return times
 
 
 def plant_only_run(scenario: Scenario, q0: np.ndarray, log: dict) -> tuple[float, np.ndarray]:
@@ -84,6 +118,7 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
     duration = float(log["t"][-1])
 
     ticks_us = controller_tick_times(scenario, log["t"], log["q"]) * 1e6
+    floor_us = float(np.median(floor_times(np.repeat(log["q"], 5, axis=0)) * 1e6))
 
     plant_wall, _ = plant_only_run(scenario, teleop.q0, log)
 
@@ -99,8 +134,13 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
         "controller_ticks": int(len(ticks_us)),
         "controller_tick_us_median": float(np.median(ticks_us)),
         "controller_tick_us_p99": float(np.percentile(ticks_us, 99)),
+        "floor_us_median": floor_us,
+        "tick_over_floor": float(np.median(ticks_us)) / floor_us,
+        "control_period_us": scenario.robot.control_period * 1e6,
+        "tick_p99_over_period": float(np.percentile(ticks_us, 99)) / (scenario.robot.control_period * 1e6),
         "sim_rtf": summary["realtime_factor"],
         "plant_only_rtf": duration / plant_wall,
+        "sim_over_plant_rtf": summary["realtime_factor"] * plant_wall / duration,
         "rcm_error_rms_mm": summary["rcm_error_rms_mm"],
         "rcm_error_max_mm": summary["rcm_error_max_mm"],
         "rcm_error_rms_mm_k0": no_k_summary["rcm_error_rms_mm"],
@@ -113,3 +153,52 @@ def write_json(results: dict, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(results, indent=2) + "\n")
     return path
+
+
+RUN_RATE = re.compile(r"^log .*: ([0-9.]+) s at ([0-9.]+)x real time", re.M)
+
+
+def run_against_sim_driver(duration: float = 10.0, *, timeout: float = 120.0) -> dict:
+    """`uadt-drake run` against `uadt-drake panda-sim-driver`, both as separate processes, as
+    a user runs them: the real-time rate the run reports on its log line, how long it ran and
+    what stopped it (a run the Panda's status watchdog cut short still reports its rate).
+
+    Only the stand-in's command line is relied on (``--lcm-url``, ``--command-channel``,
+    ``--status-channel``, ``--duration``; Ctrl-C/SIGTERM stops it), so a rewritten stand-in
+    works the same. The bus is a private multicast port on loopback (ttl=0) and the channels
+    carry a random tag, so other LCM traffic on the host cannot mix in."""
+    tag = uuid.uuid4().hex[:8]
+    url = f"udpm://239.255.76.67:{7700 + secrets.randbelow(200)}?ttl=0"
+    command, status = f"BENCH_PANDA_COMMAND_{tag}", f"BENCH_PANDA_STATUS_{tag}"
+    with tempfile.TemporaryDirectory() as folder:
+        scenario_file = Path(folder) / "bench_run.yaml"
+        scenario_file.write_text(
+            "duration: 12.0\n"
+            f"haptic: !ScriptedHaptic {{file: {(PACKAGE_DIR / 'sessions' / 'demo.csv').as_posix()}}}\n"
+            "pedals: !ScriptedPedals {}\n"
+            f"panda: !LcmPanda {{command_channel: {command}, status_channel: {status}}}\n"
+            f"lcm_buses: {{default: {{lcm_url: '{url}'}}}}\n"
+            "mapping: {alpha_t: 0.2, alpha_r: 0.5, R_C_in_rpy_deg: [0.0, 0.0, 180.0], rcm_distance: 0.13, k: 20.0}\n")
+        cli = [sys.executable, "-m", "uadt_drake.cli"]
+        driver = subprocess.Popen(cli + ["panda-sim-driver", "--lcm-url", url, "--command-channel", command,
+                                         "--status-channel", status, "--duration", str(duration + timeout)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            run = subprocess.run(cli + ["run", "--scenario", str(scenario_file), "--duration", str(duration),
+                                        "--log", str(Path(folder) / "run.npz")],
+                                 capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired as e:
+            raise TimeoutError(f"`uadt-drake run` against panda-sim-driver took over {timeout} s") from e
+        finally:
+            driver.terminate()
+            try:
+                driver.wait(10)
+            except subprocess.TimeoutExpired:
+                driver.kill()
+    match = RUN_RATE.search(run.stdout)
+    stopped = re.search(r"^stopped: (.*)$", run.stdout, re.M)
+    if match is None or stopped is None:
+        raise RuntimeError(f"`uadt-drake run` against panda-sim-driver did not report its rate "
+                           f"(exit {run.returncode}): {(run.stdout + run.stderr)[-600:]}")
+    return {"run_duration_s": float(match.group(1)), "run_rtf": float(match.group(2)),
+            "run_stopped_by": stopped.group(1), "run_exit_code": run.returncode}

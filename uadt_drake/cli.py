@@ -6,6 +6,7 @@
     uadt-drake diagram
     uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
     uadt-drake bench --console [--duration S] [--json FILE]
+    uadt-drake bench --run [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
@@ -115,6 +116,14 @@ def _bench(args) -> int:
             results = run_console_benchmark(20.0 if args.duration is None else args.duration)
         except (RuntimeError, TimeoutError) as e:
             print(f"uadt-drake bench --console: {e}", file=sys.stderr)
+            return 2
+    elif args.run:
+        from uadt_drake.bench import run_against_sim_driver
+
+        try:
+            results = run_against_sim_driver(10.0 if args.duration is None else args.duration)
+        except (RuntimeError, TimeoutError, OSError) as e:
+            print(f"uadt-drake bench --run: {e}", file=sys.stderr)
             return 2
     else:
         results = run_benchmark(args.scenario, args.duration)
@@ -284,6 +293,9 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--console", action="store_true",
                        help="instead: the browser console under headless Chromium (post round trip, input age, "
                             "real-time rate); needs Playwright and Chromium")
+    bench.add_argument("--run", action="store_true",
+                       help="instead: the real-time rate of `uadt-drake run` against `uadt-drake panda-sim-driver`, "
+                            "both as separate processes (default --duration 10)")
     bench.set_defaults(func=_bench)
     return parser
 
