@@ -371,3 +371,43 @@ def test_system_reports_braking():
     lam = max(0.0, 1.0 - np.min(0.5 * DT / np.abs(v_prev)))
     np.testing.assert_allclose(v, lam * v_prev, atol=1e-15)
     assert 0.0 < lam < 1.0
+
+
+# ------------------------------------------- (7) closed loop at every joint limit, braking
+@pytest.mark.parametrize("start, toward_steps", [(0.05, 200), (0.15, 400)])
+def test_closed_loop_never_passes_a_joint_limit_braking_included(start, toward_steps):
+    """The teleoperation's own limits (margin position limits, half the velocity,
+    acceleration and jerk limits, Cartesian and singularity caps), an ideal velocity-tracking
+    arm (q += v dt), started ``start`` rad inside each of the 14 position limits, driven hard
+    towards it and then reversed at once, so that the program is infeasible and the command
+    brakes, near the limit, for hundreds of steps: q never leaves the limits. (Before the brake
+    kept the position bounds, this passed them by up to 50 mrad.)"""
+    from uadt_drake.scenario import load_scenario
+    from uadt_drake.teleop import make_cartesian_velocity_controller
+
+    plant = make_controller_plant()
+    controller = make_cartesian_velocity_controller(load_scenario("default"), plant)
+    context = plant.CreateDefaultContext()
+    frame_E = plant.GetFrameByName("panda_link8")
+    lower, upper = controller.q_lower, controller.q_upper
+    rng = np.random.default_rng(1)
+    braked, worst = 0, 0.0
+    for joint in range(7):
+        for side in (-1.0, 1.0):
+            q = Q_HOME.copy()
+            q[joint] = (upper if side > 0 else lower)[joint] - side * start
+            v, a = np.zeros(7), np.zeros(7)
+            other = rng.normal(scale=0.5, size=6)
+            for step in range(toward_steps + 300):
+                plant.SetPositions(context, q)
+                J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E, np.zeros(3),
+                                                      plant.world_frame(), frame_E)
+                towards = J[:, joint] * side            # the twist that drives this joint to its limit
+                V = 2.0 * towards / np.linalg.norm(towards) + other
+                v_next, status, _, _ = controller.solve_detailed(q, v, V if step < toward_steps else -V, a)
+                braked += status == NO_SOLUTION
+                a, v = (v_next - v) / DT, v_next
+                q = q + v * DT
+                worst = max(worst, float(np.max(q - upper)), float(np.max(lower - q)))
+    assert braked > 500, "the reversals must exercise the braking path"
+    assert worst <= 1e-12, f"a joint passed its limit by {worst:.3g} rad"

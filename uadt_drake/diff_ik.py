@@ -30,16 +30,22 @@ from scipy.linalg import lapack
 _FEASIBILITY_TOLERANCE = 1e-9
 
 
+def position_velocity_bounds(q, dt, q_lower, q_upper, a_max) -> tuple[np.ndarray, np.ndarray]:
+    """The position part of velocity_bound_parts: (lo, hi) with lo <= 0 <= hi, so that q + v dt
+    stays within [q_lower, q_upper] and a joint can still stop at its limit under a_max."""
+    to_upper = np.maximum(q_upper - q, 0.0)
+    to_lower = np.maximum(q - q_lower, 0.0)
+    return (-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt),
+            np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt))
+
+
 def velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None, j_max=None) -> dict:
     """The boxes on the next joint velocity, by source: "position" (approaching a position
     limit, a joint may move only as fast as it can still stop at the limit under a_max:
     v <= sqrt(2 a_max d); it is never pushed back by this bound), "velocity",
     "acceleration" and (with ``a_prev`` and ``j_max``) "jerk". Each is (lo, hi)."""
-    to_upper = np.maximum(q_upper - q, 0.0)
-    to_lower = np.maximum(q - q_lower, 0.0)
     parts = {
-        "position": (-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt),
-                     np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt)),
+        "position": position_velocity_bounds(q, dt, q_lower, q_upper, a_max),
         "velocity": (-v_max, v_max),
         "acceleration": (v_prev - a_max * dt, v_prev + a_max * dt),
     }

@@ -185,13 +185,8 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
         tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
         margin=sf.fixture_margin, period=r.control_period))
     transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
-    diff_ik = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
-        controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
-        q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
-        v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
-        j_max=sf.jerk_limit_fraction * limits.j_max,
-        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
-        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop)))
+    diff_ik = builder.AddNamedSystem("cartesian_velocity_controller",
+                                     make_cartesian_velocity_controller(scenario, controller_plant))
     g = scenario.gripper
     gripper = builder.AddNamedSystem("gripper_controller", GripperController(
         period=g.update_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
@@ -215,6 +210,20 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     builder.Connect(haptic.GetOutputPort("gripper_opening"), gripper.GetInputPort("gripper_opening"))
     return TeleopController(haptic, pedals, gate, kinematics, mapper, transform, diff_ik, gripper,
                             R_W_in=(R_WC @ R_C_in).matrix(), lumen_fixture=fixture)
+
+
+def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: MultibodyPlant
+                                       ) -> CartesianVelocityController:
+    """Differential IK within the scenario's fractions of the Panda's limits."""
+    r, sf = scenario.robot, scenario.safety
+    limits = panda_limits(controller_plant)
+    return CartesianVelocityController(
+        controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
+        q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
+        v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
+        j_max=sf.jerk_limit_fraction * limits.j_max,
+        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
+        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop))
 
 
 class _OneBus:

@@ -21,7 +21,8 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
 from uadt_drake.diff_ik import (binding_bound, min_norm_velocity, null_space_decomposition,
-                                 solve_two_variable, velocity_bound_parts, velocity_bounds)
+                                 position_velocity_bounds, solve_two_variable, velocity_bound_parts,
+                                 velocity_bounds)
 
 SOLVED, NO_SOLUTION, STUCK = 0, 1, 2
 # What limited the command (the ``limit`` output). Acceleration/jerk smoothing and braking
@@ -66,7 +67,8 @@ class CartesianVelocityController(LeafSystem):
     q + v·dt inside the joint limits, |v| within the velocity limits and |v - v_prev|/dt
     within the acceleration limits. If no such velocity exists (a direction change faster
     than the acceleration limits allow), the previous command is braked at the acceleration
-    limit. There is no null-space centering, so a zero twist from rest gives v = 0.
+    limit, all joints together, within the same position bounds. There is no null-space
+    centering, so a zero twist from rest gives v = 0.
 
     Optional limits (the safety layer): joint jerk ``j_max`` (the acceleration changes by at
     most j_max·dt per step, braking included); Cartesian ``cartesian_speed_limits`` (m/s,
@@ -121,6 +123,15 @@ class CartesianVelocityController(LeafSystem):
                 prerequisites_of_calc={self.discrete_state_ticket(self._status_index)})
 
     @property
+    def q_lower(self) -> np.ndarray:
+        """The joint position limits this controller keeps (rad)."""
+        return self._q_lower.copy()
+
+    @property
+    def q_upper(self) -> np.ndarray:
+        return self._q_upper.copy()
+
+    @property
     def parameters(self) -> DifferentialInverseKinematicsParameters:
         """The limits, as Drake's DifferentialInverseKinematicsParameters."""
         return self._params
@@ -169,13 +180,13 @@ class CartesianVelocityController(LeafSystem):
         if decomposition is None:
             result = DoDifferentialInverseKinematics(q, v_prev, V_WE_E, J_WE_E, self._params)
             if result.status == DifferentialInverseKinematicsStatus.kNoSolutionFound:
-                return self._brake(v_prev, a_prev), NO_SOLUTION, 0.0, BRAKING
+                return self._brake(q, v_prev), NO_SOLUTION, 0.0, BRAKING
             status = STUCK if result.status == DifferentialInverseKinematicsStatus.kStuck else SOLVED
             return np.clip(result.joint_velocities, lo, hi), status, float("nan"), SINGULARITY
         v_star, null = decomposition
         solution = solve_two_variable(v_star, null, lo, hi, alpha_max=cap)
         if solution is None:
-            return self._brake(v_prev, a_prev), NO_SOLUTION, 0.0, BRAKING
+            return self._brake(q, v_prev), NO_SOLUTION, 0.0, BRAKING
         alpha, beta = solution
         v_next = np.clip(alpha * v_star + beta * null, lo, hi)
         if alpha >= cap - 1e-12 and cap < 1.0:
@@ -184,15 +195,21 @@ class CartesianVelocityController(LeafSystem):
             code = _BOUND_CODES.get(binding_bound(v_next, parts), SMOOTHING)
         return v_next, (STUCK if alpha < _STUCK_SCALING and np.any(V_WE_E) else SOLVED), alpha, code
 
-    def _brake(self, v_prev, a_prev=None):
-        """Toward rest within the acceleration limits, all joints scaled down together: the
-        end-effector keeps the direction it had (a pivot stays a pivot while it brakes)."""
+    def _brake(self, q, v_prev):
+        """Toward rest, all joints scaled down together: the end-effector keeps the direction
+        it had (a pivot stays a pivot while it brakes). The scale is the largest that the
+        joint position bounds allow (as on the normal path: q + v·dt within the limits, and
+        a joint near its limit no faster than it can still stop there) and at most the one
+        at which the slowest-braking joint slows by a_max·dt. A joint near its limit may so
+        brake harder than a_max: the position limit comes first."""
         speed = np.abs(v_prev)
         moving = speed > 1e-15
         if not moving.any():
             return np.zeros_like(v_prev)
-        shrink = float(np.min(self._a_max[moving] * self._period / speed[moving]))
-        return v_prev * max(0.0, 1.0 - shrink)
+        scale = 1.0 - float(np.min(self._a_max[moving] * self._period / speed[moving]))
+        lo, hi = position_velocity_bounds(q, self._period, self._q_lower, self._q_upper, self._a_max)
+        room = np.where(v_prev > 0.0, hi, lo)[moving] / v_prev[moving]     # >= 0: the box holds 0
+        return v_prev * max(0.0, min(scale, float(room.min())))
 
     def _update(self, context, discrete_state):
         v_prev = context.get_discrete_state(self._v_index).value()
