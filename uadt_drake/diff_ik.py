@@ -32,17 +32,24 @@ _FEASIBILITY_TOLERANCE = 1e-9
 
 def position_velocity_bounds(q, dt, q_lower, q_upper, a_max) -> tuple[np.ndarray, np.ndarray]:
     """The position part of velocity_bound_parts: (lo, hi) with lo <= 0 <= hi, so that q + v dt
-    stays within [q_lower, q_upper] and a joint can still stop at its limit under a_max."""
+    stays within [q_lower, q_upper] and a joint can still stop at its limit under a_max.
+
+    The stopping bound is the discrete one: b(d) = sqrt((a dt/2)^2 + 2 a d) - a dt/2 solves
+    b^2/(2a) + b dt/2 = d, the distance that steps v = b, b - a dt, ..., 0 cover, so a joint
+    on the bound that brakes at exactly a_max stays on it (b(d - b dt) = b - a dt); the
+    continuous sqrt(2 a d) would ask for slightly more than a_max at every step. Within
+    a_max dt^2 of the limit, d/dt is the smaller and stops the joint in one step."""
     to_upper = np.maximum(q_upper - q, 0.0)
     to_lower = np.maximum(q - q_lower, 0.0)
-    return (-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt),
-            np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt))
+    half = 0.5 * a_max * dt
+    return (-np.minimum(np.sqrt(half * half + 2.0 * a_max * to_lower) - half, to_lower / dt),
+            np.minimum(np.sqrt(half * half + 2.0 * a_max * to_upper) - half, to_upper / dt))
 
 
 def velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None, j_max=None) -> dict:
     """The boxes on the next joint velocity, by source: "position" (approaching a position
     limit, a joint may move only as fast as it can still stop at the limit under a_max:
-    v <= sqrt(2 a_max d); it is never pushed back by this bound), "velocity",
+    v <= b(d) of position_velocity_bounds; it is never pushed back by this bound), "velocity",
     "acceleration" and (with ``a_prev`` and ``j_max``) "jerk". Each is (lo, hi)."""
     parts = {
         "position": position_velocity_bounds(q, dt, q_lower, q_upper, a_max),
@@ -58,11 +65,10 @@ def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None,
                     j_max=None) -> tuple[np.ndarray, np.ndarray]:
     """Box on the next joint velocity: the intersection of velocity_bound_parts (written out:
     it runs every tick)."""
-    to_upper = np.maximum(q_upper - q, 0.0)
-    to_lower = np.maximum(q - q_lower, 0.0)
+    lo, hi = position_velocity_bounds(q, dt, q_lower, q_upper, a_max)
     a_dt = a_max * dt
-    hi = np.minimum(np.minimum(np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt), v_max), v_prev + a_dt)
-    lo = np.maximum(np.maximum(-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt), -v_max), v_prev - a_dt)
+    hi = np.minimum(np.minimum(hi, v_max), v_prev + a_dt)
+    lo = np.maximum(np.maximum(lo, -v_max), v_prev - a_dt)
     if j_max is not None and a_prev is not None:
         j_dt2 = j_max * (dt * dt)
         base = v_prev + a_prev * dt

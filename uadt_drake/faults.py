@@ -62,6 +62,8 @@ class FaultResult:
     stopped_at: float
     survived: bool
     checks: dict
+    figures: dict = dataclasses.field(default_factory=dict)
+    """Measured figures a row reports beside its checks (name -> value)."""
 
     def row(self) -> str:
         fmt = lambda x: "-" if x is None or not math.isfinite(x) else f"{x:.3f}"
@@ -410,11 +412,13 @@ def joint_limit() -> FaultResult:
     rcm = float(np.max(log["rcm_error"]))
     v_max = r.velocity_limit_fraction * limits.v_max
     # Joint 7 stops at its limit (margin kept, within the joint controller's 5 mrad tracking
-    # error); the roll may go on through the other joints, within their limits.
+    # error); the roll may go on through the other joints, within their limits. Braking to
+    # hold the limit may use up to the Panda's own acceleration limits (the arm lags its
+    # command, so the measured joint moves on after the command slowed).
     return _limit_result("joint limit", "a roll held until joint 7 reaches its limit", log["t"], log["v_cmd"],
                          log["q"], events, limits.q_lower + r.position_limit_margin,
                          limits.q_upper - r.position_limit_margin,
-                         r.acceleration_limit_fraction * limits.a_max, "joint position limit",
+                         limits.a_max, "joint position limit",
                          {"RCM error within 0.5 mm": rcm <= RCM_BOUND,
                           "joint speeds within their limits": bool(np.all(np.abs(log["v_cmd"]) <= v_max + 1e-9))},
                          joints=6, until=RELEASE_AT, tolerance=0.005)
@@ -542,6 +546,73 @@ def tip_depth() -> FaultResult:
                         [0, 0, 0, -0.08, 0, 0], _tip_depth, lambda sf: sf.tip_depth_range[1], "deepest depth")
 
 
+FAST_RELEASE_AT = 0.45
+"""The fast-hand rows release the pedals here (s): 0.1 s after the engage ramp, before the
+tip (at its speed limit) reaches a boundary of the workspace."""
+STOP_DISTANCE = 0.5e-3     # m, the tip's travel after a release
+
+
+def _fast_hand_row(name, description, hand) -> FaultResult:
+    """The hand as fast as the gate accepts (just under 1 m/s and 10 rad/s), pedals pressed
+    at 0.05 s and released at FAST_RELEASE_AT: the tip never goes faster than the scenario's
+    ``max_tip_speed`` nor rolls faster than ``max_roll_speed`` (10 % for the arm's tracking),
+    and after the release it travels at most 0.5 mm and comes to rest, with the RCM error
+    within 0.5 mm throughout. Measured on the simulated arm's tip (the log's 200 Hz)."""
+    from uadt_drake.session import shaft_roll
+
+    rig = _Rig()
+    teleop = _build(rig)
+    rig.surgeon.haptic_bad = (0.0, math.inf, hand)
+    rig.surgeon.pedals = lambda t: 0.05 <= t < FAST_RELEASE_AT
+    simulator = rig.run(teleop)
+    t, p, R, log = _tool_track(teleop, rig, simulator)
+    sf = rig.scenario.safety
+    dt = np.diff(t)
+    speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / dt]
+    roll = np.r_[0.0, np.abs(np.diff(np.unwrap(shaft_roll(R)))) / dt]
+    release = int(np.searchsorted(t, FAST_RELEASE_AT))
+    travel = np.linalg.norm(p[release:] - p[release], axis=1)
+    moving = np.flatnonzero(speed[release:] >= STOP_SPEED)
+    stopped = float(t[release + moving[-1] + 1]) if len(moving) and release + moving[-1] + 1 < len(t) else (
+        float(t[release]) if not len(moving) else math.nan)
+    rcm = float(np.max(rcm_error(log["p_W_rcm"], p, R)))
+    events = list(zip(log["events_t"], log["events_kind"], log["events_cause"]))
+    detected = next((et for et, kind, cause in events if kind == "limit" and "speed limit" in cause), math.nan)
+    checks = {
+        "moving fast before the release (over 5 mm/s)": bool(speed[(t > 0.3) & (t < FAST_RELEASE_AT)].max()
+                                                             > 5e-3),
+        "speed limit reported": bool(math.isfinite(detected)),
+        f"tip speed within {1e3 * sf.max_tip_speed:.0f} mm/s (+10 %)": bool(speed.max() <= 1.1 * sf.max_tip_speed),
+        f"roll within {sf.max_roll_speed:g} rad/s (+10 %)": bool(roll.max() <= 1.1 * sf.max_roll_speed),
+        "tip travel after the release within 0.5 mm": bool(travel.max() <= STOP_DISTANCE),
+        "came to rest after the release": bool(math.isfinite(stopped)),
+        "RCM error within 0.5 mm": rcm <= RCM_BOUND,
+    }
+    figures = {"tip speed max (mm/s)": 1e3 * float(speed.max()), "roll max (rad/s)": float(roll.max()),
+               "tip travel after the release (mm)": 1e3 * float(travel.max()), "RCM error max (mm)": 1e3 * rcm}
+    return FaultResult(name, description, FAST_RELEASE_AT, detected, stopped, all(checks.values()), checks, figures)
+
+
+_FAST_V = 0.99 * np.array([0.9, 0.3, -0.3]) / np.linalg.norm([0.9, 0.3, -0.3])   # mostly withdrawing
+_FAST_W = 9.9 * np.array([1.0, 0.0, 0.0])                                          # rolling
+
+
+def fast_hand() -> FaultResult:
+    return _fast_hand_row("fast hand", "the hand at 0.99 m/s (mostly withdrawing), steady, then released",
+                          lambda t: [0.0, 0.0, 0.0, *_FAST_V])
+
+
+def fast_rolling_hand() -> FaultResult:
+    return _fast_hand_row("fast rolling hand", "the hand at 0.99 m/s and 9.9 rad/s (rolling), steady, then released",
+                          lambda t: [*_FAST_W, *_FAST_V])
+
+
+def chattering_hand() -> FaultResult:
+    return _fast_hand_row("chattering hand", "the hand at 0.99 m/s and 9.9 rad/s, reversing every 50 ms",
+                          lambda t: [*(_FAST_W if int(t / 0.05) % 2 else -_FAST_W),
+                                     *(_FAST_V if int(t / 0.05) % 2 else -_FAST_V)])
+
+
 def _refused(name, description, argv, expect) -> FaultResult:
     """Bad input found before anything runs: the command refuses (exit 2), names the problem,
     writes no log; nothing was built, so nothing moved."""
@@ -608,6 +679,9 @@ FAULTS = {
     "pedal_malformed": pedal_malformed,
     "lumen_wall": lumen_wall,
     "tip_depth": tip_depth,
+    "fast_hand": fast_hand,
+    "fast_rolling_hand": fast_rolling_hand,
+    "chattering_hand": chattering_hand,
     "joint_limit": joint_limit,
     "singularity": singularity,
     "bad_csv": bad_csv,
@@ -623,6 +697,8 @@ def run_faults(names=None, out=print) -> list[FaultResult]:
         result = FAULTS[name]()
         results.append(result)
         out(result.row())
+        if result.figures:
+            out("    " + ", ".join(f"{key} {value:.3g}" for key, value in result.figures.items()))
         for check, ok in result.checks.items():
             if not ok:
                 out(f"    failed: {check}")

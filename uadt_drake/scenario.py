@@ -203,6 +203,13 @@ class Safety:
     """The tip stays within this depth range along the laryngoscope axis from its entrance (m)."""
     fixture_margin: float = 0.001
     """Distance from a boundary where the fixture starts to slow the approach (m)."""
+    max_tip_speed: float = 0.03
+    """Largest commanded speed of the forceps tip (m/s); a faster command is scaled down as a whole."""
+    max_roll_speed: float = 1.0
+    """Largest commanded roll of the forceps about its shaft (rad/s); scaled down as a whole."""
+    max_tip_stop_distance: float = 0.00025
+    """The command is slowed (as a whole) so that, braked, the tip stops within this distance (m);
+    the arm's tracking adds to it (0.5 mm in all, measured by the fault suite's fast-hand rows)."""
 
 
 @dc.dataclass
@@ -322,6 +329,9 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "safety.tip_workspace_radius": (_positive, "a radius > 0 m"),
     "safety.tip_depth_range": (lambda v: len(v) == 2 and v[0] < v[1], "[min, max] depths in m, min < max"),
     "safety.fixture_margin": (_positive, "a margin > 0 m"),
+    "safety.max_tip_speed": (lambda x: 0 < x <= 0.2, "a speed in (0, 0.2] m/s"),
+    "safety.max_roll_speed": (lambda x: 0 < x <= 5, "a speed in (0, 5] rad/s"),
+    "safety.max_tip_stop_distance": (lambda x: 0 < x <= 0.01, "a distance in (0, 0.01] m"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
 }
 

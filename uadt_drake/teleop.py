@@ -183,7 +183,8 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
         X_WL=scene_pose(scenario.directives, "entrance"), lumen_radius=sf.lumen_radius,
         shaft_radius=sf.shaft_radius, clearance=sf.lumen_clearance, lumen_length=sf.lumen_length,
         tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
-        margin=sf.fixture_margin, period=r.control_period))
+        margin=sf.fixture_margin, period=r.control_period, max_tip_speed=sf.max_tip_speed,
+        max_roll_speed=sf.max_roll_speed))
     transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
     diff_ik = builder.AddNamedSystem("cartesian_velocity_controller",
                                      make_cartesian_velocity_controller(scenario, controller_plant))
@@ -223,7 +224,11 @@ def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: Mul
         v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
         j_max=sf.jerk_limit_fraction * limits.j_max,
         cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
-        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop))
+        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop),
+        stop_distance=(controller_plant.GetFrameByName(TIP_FRAME).CalcPose(
+            controller_plant.CreateDefaultContext(), controller_plant.GetFrameByName(EE_FRAME)).translation(),
+            sf.max_tip_stop_distance),
+        brake_a_max=limits.a_max)
 
 
 class _OneBus:

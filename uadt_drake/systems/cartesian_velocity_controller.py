@@ -27,12 +27,13 @@ from uadt_drake.diff_ik import (binding_bound, min_norm_velocity, null_space_dec
 SOLVED, NO_SOLUTION, STUCK = 0, 1, 2
 # What limited the command (the ``limit`` output). Acceleration/jerk smoothing and braking
 # are routine (every engage, release and change of direction); the others are limits.
-NO_LIMIT, SMOOTHING, JOINT_POSITION, JOINT_VELOCITY, SINGULARITY, CARTESIAN_SPEED, BRAKING = range(7)
+NO_LIMIT, SMOOTHING, JOINT_POSITION, JOINT_VELOCITY, SINGULARITY, CARTESIAN_SPEED, BRAKING, STOP_DISTANCE = range(8)
 JOINT_LIMITS = JOINT_POSITION
 LIMIT_NAMES = {NO_LIMIT: "none", SMOOTHING: "acceleration/jerk smoothing", JOINT_POSITION: "joint position limit",
                JOINT_VELOCITY: "joint velocity limit", SINGULARITY: "near a singularity",
                CARTESIAN_SPEED: "Cartesian speed limit",
-               BRAKING: "braking (no admissible velocity in the commanded direction)"}
+               BRAKING: "braking (no admissible velocity in the commanded direction)",
+               STOP_DISTANCE: "tip stopping distance"}
 _BOUND_CODES = {"position": JOINT_POSITION, "velocity": JOINT_VELOCITY, "acceleration": SMOOTHING,
                 "jerk": SMOOTHING}
 _STUCK_SCALING = 0.01
@@ -76,11 +77,17 @@ class CartesianVelocityController(LeafSystem):
     condition number of J: above ``slow`` the twist is scaled down linearly to 0 at ``stop``,
     so near a singularity the arm slows and stops instead of answering a small command with
     a large joint velocity. Approaching a joint limit, a joint moves no faster than it can
-    still stop at the limit.
+    still stop at the limit. ``stop_distance`` = (p_EP_E, d): a point P fixed on E (the tool
+    tip) must be able to stop within d (m) of where it is, braking as ``_brake`` does (all
+    joints scaled together, the binding joint at a_max, so P decelerates uniformly over
+    T = max_j |v_j| / a_max_j and travels |v_P| T / 2): with v* the full command, alpha is
+    capped at sqrt(2 d / (|v*_P| T*)). A fast roll (a joint that takes long to stop) so
+    slows the whole twist, and a release stops the tip within d.
     """
 
     def __init__(self, plant, frame_E, *, period: float, q_lower, q_upper, v_max, a_max, j_max=None,
-                 cartesian_speed_limits=None, singularity_thresholds=None):
+                 cartesian_speed_limits=None, singularity_thresholds=None, stop_distance=None,
+                 brake_a_max=None):
         super().__init__()
         n = plant.num_velocities()
         self._plant = plant
@@ -92,8 +99,16 @@ class CartesianVelocityController(LeafSystem):
         self._v_max = np.asarray(v_max, dtype=float)
         self._a_max = np.asarray(a_max, dtype=float)
         self._j_max = None if j_max is None else np.asarray(j_max, dtype=float)
+        self._brake_a_max = self._a_max if brake_a_max is None else np.maximum(
+            np.asarray(brake_a_max, dtype=float), self._a_max)
         self._cartesian = cartesian_speed_limits            # (m/s, rad/s) or None
         self._singularity = singularity_thresholds          # (slow down, stop) or None
+        self._stop_distance = None                          # (p_EP_E as floats, d) or None
+        if stop_distance is not None:
+            p_EP_E, d = stop_distance
+            if not d > 0:
+                raise ValueError(f"CartesianVelocityController: the stop distance must be > 0 m, got {d}")
+            self._stop_distance = (tuple(float(x) for x in p_EP_E), float(d))
         params = DifferentialInverseKinematicsParameters(plant.num_positions(), n)
         params.set_time_step(self._period)
         params.set_joint_position_limits((self._q_lower, self._q_upper))
@@ -159,6 +174,20 @@ class CartesianVelocityController(LeafSystem):
                     cap, code = limit / speed, CARTESIAN_SPEED
         return cap, code
 
+    def _stop_cap(self, v_star, V_WE_E, cap, code) -> tuple[float, int]:
+        """``cap`` lowered so that the point P stops within the stop distance (see the class
+        docstring); T* from the full command v*."""
+        (px, py, pz), d = self._stop_distance
+        wx, wy, wz, vx, vy, vz = V_WE_E.tolist()
+        speed_P = math.sqrt((vx + wy * pz - wz * py) ** 2 + (vy + wz * px - wx * pz) ** 2
+                            + (vz + wx * py - wy * px) ** 2)                  # |v + w x p_EP|
+        T = float(np.max(np.abs(v_star) / self._a_max))
+        if speed_P * T > 0.0:
+            limit = math.sqrt(2.0 * d / (speed_P * T))
+            if limit < cap:
+                return limit, STOP_DISTANCE
+        return cap, code
+
     def solve_detailed(self, q, v_prev, V_WE_E, a_prev=None) -> tuple[np.ndarray, int, float, int]:
         """One differential-IK step: (v_next, status, alpha, limit code)."""
         self._plant.SetPositions(self._plant_context, q)
@@ -170,6 +199,8 @@ class CartesianVelocityController(LeafSystem):
         JJt = J_WE_E @ J_WE_E.T
         cap, cap_code = self._speed_cap(JJt, V_WE_E)
         v_star = min_norm_velocity(J_WE_E, V_WE_E, JJt)
+        if v_star is not None and self._stop_distance is not None:
+            cap, cap_code = self._stop_cap(v_star, V_WE_E, cap, cap_code)
         if v_star is not None:
             v_capped = v_star * cap
             if (v_capped >= lo).all() and (v_capped <= hi).all():
@@ -201,15 +232,20 @@ class CartesianVelocityController(LeafSystem):
         joint position bounds allow (as on the normal path: q + v·dt within the limits, and
         a joint near its limit no faster than it can still stop there) and at most the one
         at which the slowest-braking joint slows by a_max·dt. A joint near its limit may so
-        brake harder than a_max: the position limit comes first."""
+        brake harder than a_max: the position limit comes first, up to ``brake_a_max`` (the
+        arm's own acceleration limits; a_max by default), which no joint exceeds. (The bounds
+        are taken at the measured q: an arm that lags its command still moves on after the
+        command slowed, and the brake must then be harder than a_max to keep them.)"""
         speed = np.abs(v_prev)
         moving = speed > 1e-15
         if not moving.any():
             return np.zeros_like(v_prev)
-        scale = 1.0 - float(np.min(self._a_max[moving] * self._period / speed[moving]))
+        ratio = self._period / speed[moving]
+        scale = 1.0 - float(np.min(self._a_max[moving] * ratio))
         lo, hi = position_velocity_bounds(q, self._period, self._q_lower, self._q_upper, self._a_max)
         room = np.where(v_prev > 0.0, hi, lo)[moving] / v_prev[moving]     # >= 0: the box holds 0
-        return v_prev * max(0.0, min(scale, float(room.min())))
+        hardest = 1.0 - float(np.min(self._brake_a_max[moving] * ratio))   # no joint past brake_a_max
+        return v_prev * max(0.0, min(scale, max(float(room.min()), hardest)))
 
     def _update(self, context, discrete_state):
         v_prev = context.get_discrete_state(self._v_index).value()

@@ -94,7 +94,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uadt_drake.spatial import cross3
 
-NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP = 0, 1, 2, 3, 4
+NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP, TIP_SPEED, ROLL_SPEED = range(7)
 """The ``fixture_status[0]`` codes (uadt_drake.systems.safety_events.FIXTURE_NAMES)."""
 
 _MIN_AXIAL_COSINE = 0.1
@@ -134,10 +134,17 @@ class LumenFixture(LeafSystem):
       wall, 2 tip radial workspace, 3 tip too shallow, 4 tip too deep. lumen margin (m): the
       distance left between the shaft and the wall allowance (lumen_radius - shaft_radius -
       clearance) over the shaft's segment inside the tube, negative if violated. tip margin
-      (m): the smallest of the tip's radial and two depth margins.
+      (m): the smallest of the tip's radial and two depth margins. Codes 5 and 6: no
+      boundary reduced the command, the tip speed or the roll speed limit scaled it.
 
     The rule, its frames and what it does and does not guarantee are in the module
     docstring.
+
+    Surgical speed limits (``max_tip_speed``, m/s, and ``max_roll_speed``, rad/s; None: no
+    limit), applied last: the tip's velocity v_F = v + w x p_CF and the roll w.x_F, from the
+    admissible twist about C, p_CF the tip from C's origin and x_F the shaft axis (all in
+    C). Where either is over its limit the *whole* twist is scaled by the one factor that
+    brings both within, so a pivot stays a pivot and its direction is kept.
 
     Parameters:
         X_WL: RigidTransform of the laryngoscope frame L in W (origin at the entrance
@@ -154,8 +161,14 @@ class LumenFixture(LeafSystem):
 
     def __init__(self, *, X_WL: RigidTransform, lumen_radius: float, shaft_radius: float,
                  clearance: float, lumen_length: float, tip_radius: float,
-                 tip_depth_range, margin: float, period: float):
+                 tip_depth_range, margin: float, period: float, max_tip_speed: float | None = None,
+                 max_roll_speed: float | None = None):
         super().__init__()
+        for name, value in (("max_tip_speed", max_tip_speed), ("max_roll_speed", max_roll_speed)):
+            if value is not None and not value > 0:
+                raise ValueError(f"LumenFixture: {name} must be > 0 or None, got {value}")
+        self._max_tip_speed = None if max_tip_speed is None else float(max_tip_speed)
+        self._max_roll_speed = None if max_roll_speed is None else float(max_roll_speed)
         for name, value in (("lumen_radius", lumen_radius), ("shaft_radius", shaft_radius),
                             ("lumen_length", lumen_length), ("tip_radius", tip_radius),
                             ("margin", margin), ("period", period)):
@@ -211,15 +224,48 @@ class LumenFixture(LeafSystem):
         # The common case, every boundary farther than the margin: the command passes as it
         # is, and only the margins are needed (scalar arithmetic, no constraint geometry).
         margins = constraint_margins(p_LF, x_L, self.params)
+        limited = self._max_tip_speed is not None or self._max_roll_speed is not None
         if min(margins) >= self.params.margin:
-            abstract_value.set_value((np.array(self._V_port.Eval(context), dtype=float),
-                                      np.array([NONE, min(margins[0], margins[1]), min(margins[2:])])))
-            return
-        T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
-        R_LC = R_LW @ T_WC[:3, :3]
-        p_LC = R_LW @ (T_WC[:3, 3] - self._p_WL)
-        abstract_value.set_value(admissible_twist(
-            np.asarray(self._V_port.Eval(context)), R_LC, p_LC, p_LF, x_L, self.params))
+            result = (np.array(self._V_port.Eval(context), dtype=float),
+                      np.array([NONE, min(margins[0], margins[1]), min(margins[2:])]))
+            if not limited:
+                abstract_value.set_value(result)
+                return
+            T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+        else:
+            T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+            R_LC = R_LW @ T_WC[:3, :3]
+            p_LC = R_LW @ (T_WC[:3, 3] - self._p_WL)
+            result = admissible_twist(np.asarray(self._V_port.Eval(context)), R_LC, p_LC, p_LF, x_L, self.params)
+        if limited:
+            R_CW = T_WC[:3, :3].T
+            result = speed_limited(result, R_CW @ (T_WF[:3, 3] - T_WC[:3, 3]), R_CW @ T_WF[:3, 0],
+                                   self._max_tip_speed, self._max_roll_speed)
+        abstract_value.set_value(result)
+
+
+def speed_limited(result, p_CF, x_F, max_tip_speed, max_roll_speed):
+    """``result`` = (V_WC_C, status) with the whole twist scaled so that the tip speed
+    |v + w x p_CF| and the roll |w.x_F| (all in C) are within their limits (None: none);
+    the status code says which limit scaled it, if no boundary did."""
+    V, status = result
+    wx, wy, wz, vx, vy, vz = V.tolist()
+    rx, ry, rz = p_CF.tolist()
+    scale, code = 1.0, NONE
+    if max_tip_speed is not None:
+        tip = math.sqrt((vx + wy * rz - wz * ry) ** 2 + (vy + wz * rx - wx * rz) ** 2 + (vz + wx * ry - wy * rx) ** 2)
+        if tip > max_tip_speed:
+            scale, code = max_tip_speed / tip, TIP_SPEED
+    if max_roll_speed is not None:
+        ax, ay, az = x_F.tolist()
+        roll = abs(wx * ax + wy * ay + wz * az)
+        if roll * scale > max_roll_speed:
+            scale, code = max_roll_speed / roll, ROLL_SPEED
+    if code == NONE:
+        return result
+    if status[0] == NONE:
+        status = np.array([float(code), status[1], status[2]])
+    return V * scale, status
 
 
 class FixtureParams:

@@ -12,7 +12,10 @@ ROUTINE_LIMITS = (SMOOTHING, BRAKING)
 from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED
 
 FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
-                 3: "tip at the shallowest depth", 4: "tip at the deepest depth"}
+                 3: "tip at the shallowest depth", 4: "tip at the deepest depth",
+                 5: "tip speed limit", 6: "roll speed limit"}
+SPEED_LIMIT_CODES = (5, 6)
+"""fixture_status codes that are the surgical speed limits: logged as kind "limit"."""
 KINDS = ("watchdog", "fault", "limit", "fixture", "rejected_input", "recovery", "pedals")
 
 
@@ -118,8 +121,9 @@ class SafetyEventLog(LeafSystem):
         if now["fixture_status"] is not None:
             f0, f1 = int(before["fixture_status"][0]), int(now["fixture_status"][0])
             if f1 != f0:
-                self._add(t, "fixture", f"command reduced: {FIXTURE_NAMES[f1]}" if f1
-                          else f"fixture released ({FIXTURE_NAMES[f0]})")
+                kind = "limit" if (f1 or f0) in SPEED_LIMIT_CODES else "fixture"
+                self._add(t, kind, f"command reduced: {FIXTURE_NAMES[f1]}" if f1
+                          else f"{'limit' if kind == 'limit' else 'fixture'} released ({FIXTURE_NAMES[f0]})")
         for name, what in (("haptic_status", "haptic message rejected"), ("pedal_status", "pedal input malformed")):
             if now[name] is not None and now[name][1] > before[name][1]:
                 self._add(t, "rejected_input", f"{what} ({int(now[name][1])} so far)")
