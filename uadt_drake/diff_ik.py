@@ -63,18 +63,37 @@ def velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=N
 
 def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None,
                     j_max=None) -> tuple[np.ndarray, np.ndarray]:
-    """Box on the next joint velocity: the intersection of velocity_bound_parts (written out:
-    it runs every tick)."""
-    lo, hi = position_velocity_bounds(q, dt, q_lower, q_upper, a_max)
-    a_dt = a_max * dt
-    hi = np.minimum(np.minimum(hi, v_max), v_prev + a_dt)
-    lo = np.maximum(np.maximum(lo, -v_max), v_prev - a_dt)
-    if j_max is not None and a_prev is not None:
-        j_dt2 = j_max * (dt * dt)
-        base = v_prev + a_prev * dt
-        lo = np.maximum(lo, base - j_dt2)
-        hi = np.minimum(hi, base + j_dt2)
-    return lo, hi
+    """Box on the next joint velocity: the intersection of velocity_bound_parts."""
+    return VelocityBox(dt, q_lower, q_upper, v_max, a_max, j_max)(q, v_prev, a_prev)
+
+
+class VelocityBox:
+    """velocity_bounds with its constants precomputed, for the per-tick path: the upper
+    bounds and the negated lower bounds are stacked into one 14-vector, so each bound is
+    one numpy operation for all joints and both sides (~20 operations instead of ~35)."""
+
+    def __init__(self, dt, q_lower, q_upper, v_max, a_max, j_max=None):
+        a_max = np.asarray(a_max, dtype=float)
+        n = len(a_max)
+        self._dt = float(dt)
+        self._offset = np.concatenate([q_upper, -np.asarray(q_lower, dtype=float)])   # d = offset + sign q
+        self._sign = np.concatenate([-np.ones(n), np.ones(n)])
+        half = np.tile(0.5 * a_max * dt, 2)
+        self._half, self._half2, self._two_a = half, half * half, np.tile(2.0 * a_max, 2)
+        self._v_max = np.tile(np.asarray(v_max, dtype=float), 2)
+        self._a_dt = np.tile(a_max * dt, 2)
+        self._j_dt2 = None if j_max is None else np.tile(np.asarray(j_max, dtype=float) * (dt * dt), 2)
+        self._n = n
+
+    def __call__(self, q, v_prev, a_prev=None) -> tuple[np.ndarray, np.ndarray]:
+        d = np.maximum(self._offset + self._sign * np.concatenate((q, q)), 0.0)
+        b = np.minimum(np.sqrt(self._half2 + self._two_a * d) - self._half, d / self._dt)   # position
+        b = np.minimum(np.minimum(b, self._v_max), np.concatenate((v_prev, -v_prev)) + self._a_dt)
+        if self._j_dt2 is not None and a_prev is not None:
+            base = v_prev + a_prev * self._dt
+            b = np.minimum(b, np.concatenate((base, -base)) + self._j_dt2)
+        n = self._n
+        return -b[n:], b[:n]
 
 
 def binding_bound(v, parts, tolerance=1e-9) -> str | None:

@@ -208,6 +208,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     builder.Connect(mapper.GetOutputPort("X_WC"), transform.GetInputPort("X_WC"))
     builder.Connect(kinematics.GetOutputPort("X_WE"), transform.GetInputPort("X_WE"))
     builder.Connect(transform.GetOutputPort("V_WE_E"), diff_ik.GetInputPort("V_WE_E"))
+    builder.Connect(kinematics.GetOutputPort("J_WE_E"), diff_ik.GetInputPort("J_WE_E"))
     builder.Connect(haptic.GetOutputPort("gripper_opening"), gripper.GetInputPort("gripper_opening"))
     return TeleopController(haptic, pedals, gate, kinematics, mapper, transform, diff_ik, gripper,
                             R_W_in=(R_WC @ R_C_in).matrix(), lumen_fixture=fixture)

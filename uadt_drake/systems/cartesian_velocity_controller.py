@@ -18,11 +18,11 @@ from pydrake.multibody.inverse_kinematics import (
     DoDifferentialInverseKinematics,
 )
 from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from uadt_drake.diff_ik import (binding_bound, min_norm_velocity, null_space_decomposition,
-                                 position_velocity_bounds, solve_two_variable, velocity_bound_parts,
-                                 velocity_bounds)
+from uadt_drake.diff_ik import (VelocityBox, binding_bound, min_norm_velocity, null_space_decomposition,
+                                 position_velocity_bounds, solve_two_variable, velocity_bound_parts)
 
 SOLVED, NO_SOLUTION, STUCK = 0, 1, 2
 # What limited the command (the ``limit`` output). Acceleration/jerk smoothing and braking
@@ -48,6 +48,7 @@ class CartesianVelocityController(LeafSystem):
         input_ports:
         - V_WE_E
         - q
+        - J_WE_E (optional)
         output_ports:
         - v_commanded
         - diff_ik_status
@@ -57,6 +58,8 @@ class CartesianVelocityController(LeafSystem):
     - ``V_WE_E`` (6): desired spatial velocity of the end-effector E in W, expressed in E,
       [w; v] (rad/s, m/s).
     - ``q`` (7): measured joint positions (rad).
+    - ``J_WE_E`` (6 x 7 array, optional): E's Jacobian at ``q`` (ToolKinematics computes it
+      with the poses); unconnected, the controller computes it from ``q`` itself.
     - ``v_commanded`` (7): joint velocity command (rad/s), latched every ``period`` s.
     - ``diff_ik_status`` (1): 0 solved, 1 no solution (braking), 2 stuck (scaling < 1 %).
     - ``twist_scaling`` (1): alpha, the fraction of V_WE_E realized (1 when no limit binds).
@@ -101,6 +104,7 @@ class CartesianVelocityController(LeafSystem):
         self._j_max = None if j_max is None else np.asarray(j_max, dtype=float)
         self._brake_a_max = self._a_max if brake_a_max is None else np.maximum(
             np.asarray(brake_a_max, dtype=float), self._a_max)
+        self._box = VelocityBox(self._period, self._q_lower, self._q_upper, self._v_max, self._a_max, self._j_max)
         self._cartesian = cartesian_speed_limits            # (m/s, rad/s) or None
         self._singularity = singularity_thresholds          # (slow down, stop) or None
         self._stop_distance = None                          # (p_EP_E as floats, d) or None
@@ -123,6 +127,7 @@ class CartesianVelocityController(LeafSystem):
 
         self._V_port = self.DeclareVectorInputPort(name="V_WE_E", size=6)
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
+        self._J_port = self.DeclareAbstractInputPort(name="J_WE_E", model_value=AbstractValue.Make(np.zeros((6, n))))
         self._v_index = self.DeclareDiscreteState(n)
         self._a_index = self.DeclareDiscreteState(n)
         # [status, alpha, limit code]
@@ -188,14 +193,15 @@ class CartesianVelocityController(LeafSystem):
                 return limit, STOP_DISTANCE
         return cap, code
 
-    def solve_detailed(self, q, v_prev, V_WE_E, a_prev=None) -> tuple[np.ndarray, int, float, int]:
-        """One differential-IK step: (v_next, status, alpha, limit code)."""
-        self._plant.SetPositions(self._plant_context, q)
-        J_WE_E = self._plant.CalcJacobianSpatialVelocity(
-            self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
-            self._plant.world_frame(), self._frame_E)
-        lo, hi = velocity_bounds(q, v_prev, self._period, self._q_lower, self._q_upper,
-                                 self._v_max, self._a_max, a_prev, self._j_max)
+    def solve_detailed(self, q, v_prev, V_WE_E, a_prev=None, J_WE_E=None) -> tuple[np.ndarray, int, float, int]:
+        """One differential-IK step: (v_next, status, alpha, limit code); ``J_WE_E`` is E's
+        Jacobian at ``q`` (computed here when not given)."""
+        if J_WE_E is None:
+            self._plant.SetPositions(self._plant_context, q)
+            J_WE_E = self._plant.CalcJacobianSpatialVelocity(
+                self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
+                self._plant.world_frame(), self._frame_E)
+        lo, hi = self._box(q, v_prev, a_prev)
         JJt = J_WE_E @ J_WE_E.T
         cap, cap_code = self._speed_cap(JJt, V_WE_E)
         v_star = min_norm_velocity(J_WE_E, V_WE_E, JJt)
@@ -250,8 +256,9 @@ class CartesianVelocityController(LeafSystem):
     def _update(self, context, discrete_state):
         v_prev = context.get_discrete_state(self._v_index).value()
         a_prev = context.get_discrete_state(self._a_index).value()
+        J = self._J_port.Eval(context) if self._J_port.HasValue(context) else None
         v_next, status, alpha, code = self.solve_detailed(
-            self._q_port.Eval(context), v_prev, self._V_port.Eval(context), a_prev)
+            self._q_port.Eval(context), v_prev, self._V_port.Eval(context), a_prev, J)
         discrete_state.set_value(self._v_index, v_next)
         discrete_state.set_value(self._a_index, (v_next - v_prev) / self._period)
         discrete_state.set_value(self._status_index, [float(status), alpha, float(code)])

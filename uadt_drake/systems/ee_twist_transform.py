@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from uadt_drake.spatial import cross3
 
 
 class EeTwistTransform(LeafSystem):
@@ -46,18 +46,14 @@ class EeTwistTransform(LeafSystem):
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc_V_WE_E(self, context, output: BasicVector):
-        X_WC = self._X_WC_port.Eval(context)
-        X_WE = self._X_WE_port.Eval(context)
-        output.SetFromVector(shift_twist_to_ee(self._V_WC_C_port.Eval(context), X_WC, X_WE))
+        output.SetFromVector(shift_twist_to_ee(self._V_WC_C_port.Eval(context), self._X_WC_port.Eval(context),
+                                               self._X_WE_port.Eval(context)))
 
 
 def shift_twist_to_ee(V_WC_C, X_WC: RigidTransform, X_WE: RigidTransform) -> np.ndarray:
-    """Equation (6) on arrays: V_WC_C [w; v] about C's origin -> V_WE_E [w; v]."""
-    T_WC = X_WC.GetAsMatrix4()
-    T_WE = X_WE.GetAsMatrix4()
-    R_EW = T_WE[:3, :3].T
-    R_EC = R_EW @ T_WC[:3, :3]
-    t = R_EW @ (T_WC[:3, 3] - T_WE[:3, 3])      # p_EC_E
-    w_E = R_EC @ V_WC_C[:3]
-    v_E = R_EC @ V_WC_C[3:] + cross3(t, w_E)
-    return np.concatenate([w_E, v_E])
+    """Equation (6) through Drake's types: V_WC_C [w; v] about C's origin -> V_WE_E [w; v].
+
+    X_EC = X_WE⁻¹ X_WC; the twist re-expressed in E (R_EC), then shifted from C's origin to
+    E's by p_CE_E = -p_EC_E (SpatialVelocity.Shift: v_E = v_C + w x p_CE)."""
+    X_EC = X_WE.InvertAndCompose(X_WC)
+    return SpatialVelocity(V_WC_C).Rotate(X_EC.rotation()).Shift(-X_EC.translation()).get_coeffs()

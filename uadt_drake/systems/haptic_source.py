@@ -6,6 +6,7 @@ whether a scripted file, a zero source or (later) the real device drives it.
 
 from __future__ import annotations
 
+import bisect
 import csv
 import dataclasses
 import math
@@ -40,7 +41,16 @@ class HapticScript:
 
     def index_at(self, time: float) -> int:
         """Row in force at ``time`` (values hold until the next row); -1 before the first."""
-        return int(np.searchsorted(self.t, time, side="right")) - 1
+        return bisect.bisect_right(self._times, time) - 1
+
+    @property
+    def _times(self) -> list:
+        """``t`` as a list (bisect on it costs ~0.2 µs, np.searchsorted ~5 µs), made once."""
+        times = self.__dict__.get("_t_list")
+        if times is None:
+            times = self.t.tolist()
+            object.__setattr__(self, "_t_list", times)
+        return times
 
 
 def load_haptic_csv(path: str | Path) -> HapticScript:

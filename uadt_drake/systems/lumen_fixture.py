@@ -192,6 +192,8 @@ class LumenFixture(LeafSystem):
         T_WL = X_WL.GetAsMatrix4()
         self._R_LW = T_WL[:3, :3].T.copy()
         self._p_WL = T_WL[:3, 3].copy()
+        self._R_LW_rows = tuple(tuple(row) for row in self._R_LW.tolist())
+        self._p_WL_tuple = tuple(self._p_WL.tolist())
 
         self._V_port = self.DeclareVectorInputPort(name="V_WC_C", size=6)
         self._X_WC_port = self.DeclareAbstractInputPort(
@@ -217,12 +219,14 @@ class LumenFixture(LeafSystem):
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc_result(self, context, abstract_value):
-        T_WF = self._X_WF_port.Eval(context).GetAsMatrix4()
-        R_LW = self._R_LW
-        p_LF = R_LW @ (T_WF[:3, 3] - self._p_WL)
-        x_L = R_LW @ T_WF[:3, 0]
-        # The common case, every boundary farther than the margin: the command passes as it
-        # is, and only the margins are needed (scalar arithmetic, no constraint geometry).
+        # Scalars from one matrix read each: in the common case (far from every boundary)
+        # the step is a few scalar operations, no numpy and no constraint geometry.
+        (r00, _, _, px), (r10, _, _, py), (r20, _, _, pz), _ = self._X_WF_port.Eval(context).GetAsMatrix4().tolist()
+        (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = self._R_LW_rows
+        ox, oy, oz = self._p_WL_tuple
+        dx, dy, dz = px - ox, py - oy, pz - oz
+        p_LF = (l00 * dx + l01 * dy + l02 * dz, l10 * dx + l11 * dy + l12 * dz, l20 * dx + l21 * dy + l22 * dz)
+        x_L = (l00 * r00 + l01 * r10 + l02 * r20, l10 * r00 + l11 * r10 + l12 * r20, l20 * r00 + l21 * r10 + l22 * r20)
         margins = constraint_margins(p_LF, x_L, self.params)
         limited = self._max_tip_speed is not None or self._max_roll_speed is not None
         if min(margins) >= self.params.margin:
@@ -234,12 +238,17 @@ class LumenFixture(LeafSystem):
             T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
         else:
             T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
-            R_LC = R_LW @ T_WC[:3, :3]
-            p_LC = R_LW @ (T_WC[:3, 3] - self._p_WL)
-            result = admissible_twist(np.asarray(self._V_port.Eval(context)), R_LC, p_LC, p_LF, x_L, self.params)
+            R_LC = self._R_LW @ T_WC[:3, :3]
+            p_LC = self._R_LW @ (T_WC[:3, 3] - self._p_WL)
+            result = admissible_twist(np.asarray(self._V_port.Eval(context)), R_LC, p_LC, np.array(p_LF),
+                                      np.array(x_L), self.params)
         if limited:
-            R_CW = T_WC[:3, :3].T
-            result = speed_limited(result, R_CW @ (T_WF[:3, 3] - T_WC[:3, 3]), R_CW @ T_WF[:3, 0],
+            (c00, c01, c02, cx), (c10, c11, c12, cy), (c20, c21, c22, cz), _ = T_WC.tolist()
+            ex, ey, ez = px - cx, py - cy, pz - cz                       # p_CF, in W
+            result = speed_limited(result, (c00 * ex + c10 * ey + c20 * ez, c01 * ex + c11 * ey + c21 * ez,
+                                            c02 * ex + c12 * ey + c22 * ez),
+                                   (c00 * r00 + c10 * r10 + c20 * r20, c01 * r00 + c11 * r10 + c21 * r20,
+                                    c02 * r00 + c12 * r10 + c22 * r20),
                                    self._max_tip_speed, self._max_roll_speed)
         abstract_value.set_value(result)
 
@@ -250,14 +259,14 @@ def speed_limited(result, p_CF, x_F, max_tip_speed, max_roll_speed):
     the status code says which limit scaled it, if no boundary did."""
     V, status = result
     wx, wy, wz, vx, vy, vz = V.tolist()
-    rx, ry, rz = p_CF.tolist()
+    rx, ry, rz = p_CF
     scale, code = 1.0, NONE
     if max_tip_speed is not None:
         tip = math.sqrt((vx + wy * rz - wz * ry) ** 2 + (vy + wz * rx - wx * rz) ** 2 + (vz + wx * ry - wy * rx) ** 2)
         if tip > max_tip_speed:
             scale, code = max_tip_speed / tip, TIP_SPEED
     if max_roll_speed is not None:
-        ax, ay, az = x_F.tolist()
+        ax, ay, az = x_F
         roll = abs(wx * ax + wy * ay + wz * az)
         if roll * scale > max_roll_speed:
             scale, code = max_roll_speed / roll, ROLL_SPEED
@@ -285,9 +294,10 @@ class FixtureParams:
 
 
 def constraint_margins(p_LF, x_L, params: FixtureParams) -> tuple:
-    """The five margins of constraint_geometry (same order), on scalars only."""
-    x0, y0, z0 = p_LF.tolist()
-    cx, cy, cz = x_L.tolist()
+    """The five margins of constraint_geometry (same order), on scalars only (p_LF and x_L
+    as arrays or 3-tuples)."""
+    x0, y0, z0 = p_LF.tolist() if hasattr(p_LF, "tolist") else p_LF
+    cx, cy, cz = x_L.tolist() if hasattr(x_L, "tolist") else x_L
     rhos = []
     for depth in (params.lumen_length, 0.0):
         if x0 <= depth or cx < _MIN_AXIAL_COSINE:

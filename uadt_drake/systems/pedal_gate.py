@@ -84,6 +84,7 @@ class PedalGate(LeafSystem):
         self._robot_timeout = float(robot_timeout)
         self._max_v = float(max_linear_speed)
         self._max_w = float(max_angular_speed)
+        self._max_v2, self._max_w2 = self._max_v ** 2, self._max_w ** 2
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
         self._pedal_port = self.DeclareVectorInputPort(name="pedal", size=1)
         self._haptic_status = self.DeclareVectorInputPort(name="haptic_status", size=2)
@@ -134,10 +135,9 @@ class PedalGate(LeafSystem):
         return NO_FAULT
 
     def _sample_ok(self, V_in) -> bool:
-        if not np.isfinite(V_in).all():
-            return False
-        w, v = V_in[:3], V_in[3:]
-        return w.dot(w) <= self._max_w ** 2 and v.dot(v) <= self._max_v ** 2
+        """Finite and within the speed bounds (a NaN or inf fails the comparisons)."""
+        wx, wy, wz, vx, vy, vz = V_in.tolist()
+        return wx * wx + wy * wy + wz * wz <= self._max_w2 and vx * vx + vy * vy + vz * vz <= self._max_v2
 
     # Update --------------------------------------------------------------------------
     def _pedal_fresh(self, context) -> bool:

@@ -117,6 +117,8 @@ class RcmMapper(LeafSystem):
         self._R_WC = R_WC.matrix().copy()
         self._R_WC_rotation = RotationMatrix(self._R_WC)
         self._R_CW = self._R_WC.T
+        self._R_CW_rows = tuple(tuple(row) for row in self._R_CW.tolist())
+        self._R_C_in_rows = tuple(tuple(row) for row in self._R_C_in.tolist())
 
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
         self._X_WF_port = self.DeclareAbstractInputPort(
@@ -196,20 +198,22 @@ class RcmMapper(LeafSystem):
                              calc=self._calc_geometry)
 
     def _calc_geometry(self, context, abstract_value):
-        T_WF = self._X_WF_port.Eval(context).GetAsMatrix4()
-        p_W_rcm = context.get_discrete_state(self._p_W_rcm_index).value()
-        R_WF = T_WF[:3, :3]
-        p_WF = T_WF[:3, 3]
-        x_W = R_WF[:, 0]
-        s = float((p_W_rcm - p_WF).dot(x_W))
-        p_WC = p_WF + s * x_W
+        # Scalars from one matrix read (a handful of 3-vector operations: numpy's per-call
+        # cost would be most of the step).
+        (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz), _ = \
+            self._X_WF_port.Eval(context).GetAsMatrix4().tolist()
+        cx, cy, cz = context.get_discrete_state(self._p_W_rcm_index).value().tolist()
+        s = (cx - px) * r00 + (cy - py) * r10 + (cz - pz) * r20          # along x_F
+        dx, dy, dz = cx - px - s * r00, cy - py - s * r10, cz - pz - s * r20   # p_W_rcm - p_WC
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._R_CW_rows
         g = abstract_value.get_mutable_value()
-        g.R_CF = self._R_CW @ R_WF
-        g.p_WC = p_WC
+        g.R_CF = ((a00 * r00 + a01 * r10 + a02 * r20, a00 * r01 + a01 * r11 + a02 * r21, a00 * r02 + a01 * r12 + a02 * r22),
+                  (a10 * r00 + a11 * r10 + a12 * r20, a10 * r01 + a11 * r11 + a12 * r21, a10 * r02 + a11 * r12 + a12 * r22),
+                  (a20 * r00 + a21 * r10 + a22 * r20, a20 * r01 + a21 * r11 + a22 * r21, a20 * r02 + a21 * r12 + a22 * r22))
+        g.p_WC = (cx - dx, cy - dy, cz - dz)
         g.lever = max(-s, self.min_lever)
-        d_W = p_W_rcm - p_WC
-        g.Delta_F = R_WF.T @ d_W
-        g.rcm_error = math.sqrt(d_W.dot(d_W))
+        g.Delta_F = (r00 * dx + r10 * dy + r20 * dz, r01 * dx + r11 * dy + r21 * dz, r02 * dx + r12 * dy + r22 * dz)
+        g.rcm_error = math.sqrt(dx * dx + dy * dy + dz * dz)
 
     def _calc_V_WC_C(self, context, output: BasicVector):
         if self._enabled_port.Eval(context)[0] != 1.0 or \
@@ -219,7 +223,7 @@ class RcmMapper(LeafSystem):
         g = self._geometry_cache.Eval(context)
         V_in = self._V_in_port.Eval(context)
         output.SetFromVector(
-            map_twist(V_in, g.R_CF, g.lever, g.Delta_F, self.alpha_t, self.alpha_r, self._R_C_in, self.k))
+            map_twist(V_in, g.R_CF, g.lever, g.Delta_F, self.alpha_t, self.alpha_r, self._R_C_in_rows, self.k))
 
     def _calc_X_WC(self, context, abstract_value):
         g = self._geometry_cache.Eval(context)
@@ -230,33 +234,51 @@ class RcmMapper(LeafSystem):
 
 
 class _ShaftGeometry:
+    """Per step: R_CF (rows), p_WC, the lever, Delta_F and the RCM error, as Python floats."""
     __slots__ = ("R_CF", "p_WC", "lever", "Delta_F", "rcm_error")
 
     def __init__(self):
-        self.R_CF = np.eye(3)
-        self.p_WC = np.zeros(3)
+        self.R_CF = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        self.p_WC = (0.0, 0.0, 0.0)
         self.lever = 1.0
-        self.Delta_F = np.zeros(3)
+        self.Delta_F = (0.0, 0.0, 0.0)
         self.rcm_error = 0.0
 
 
+def _rows(R):
+    return R.tolist() if hasattr(R, "tolist") else R
+
+
 def map_twist(V_in, R_CF, lever, Delta_F, alpha_t, alpha_r, R_C_in, k) -> np.ndarray:
-    """Equations (1)-(5) on plain arrays; returns V_WC_C = [w_C; v_C].
+    """Equations (1)-(5); returns V_WC_C = [w_C; v_C].
 
     Args:
         V_in: (6,) [w_in; v_in] in {in}.
-        R_CF: (3, 3) orientation of the tip frame F in C.
+        R_CF: (3, 3) orientation of the tip frame F in C (an array or its rows).
         lever: l, distance from the RCM to the tip along the shaft (m), > 0.
         Delta_F: (3,) t^F_RCM - t^F_C, expressed in F (m).
-        alpha_t, alpha_r, R_C_in (3, 3), k: as in RcmMapper.
+        alpha_t, alpha_r, R_C_in (3, 3, an array or its rows), k: as in RcmMapper.
+
+    Written out on scalars: it runs every control step, where numpy's per-call cost on
+    3-vectors would be most of the time.
     """
-    w_in, v_in = V_in[:3], V_in[3:]
-    v_C = alpha_t * (R_C_in @ v_in)                                          # eq. (1a)
-    w_C = alpha_r * (R_C_in @ w_in)                                          # eq. (1b)
-    R_FC = R_CF.T
-    v_F = R_FC @ v_C                                                         # eq. (4)
-    v_Fx, v_Fy, v_Fz = v_F.tolist()
-    roll = float(R_FC[0].dot(w_C))
-    w_F = np.array([roll, -v_Fz / lever, v_Fy / lever])                      # eq. (3)
-    v_F_constrained = np.array([v_Fx, k * Delta_F[1], k * Delta_F[2]])       # eq. (5)
-    return np.concatenate([R_CF @ w_F, R_CF @ v_F_constrained])
+    wi0, wi1, wi2, vi0, vi1, vi2 = (V_in.tolist() if hasattr(V_in, "tolist") else V_in)
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _rows(R_C_in)
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _rows(R_CF)
+    _, d1, d2 = (Delta_F.tolist() if hasattr(Delta_F, "tolist") else Delta_F)
+    v0 = alpha_t * (m00 * vi0 + m01 * vi1 + m02 * vi2)                        # eq. (1a): v_C
+    v1 = alpha_t * (m10 * vi0 + m11 * vi1 + m12 * vi2)
+    v2 = alpha_t * (m20 * vi0 + m21 * vi1 + m22 * vi2)
+    w0 = alpha_r * (m00 * wi0 + m01 * wi1 + m02 * wi2)                        # eq. (1b): w_C
+    w1 = alpha_r * (m10 * wi0 + m11 * wi1 + m12 * wi2)
+    w2 = alpha_r * (m20 * wi0 + m21 * wi1 + m22 * wi2)
+    v_Fx = r00 * v0 + r10 * v1 + r20 * v2                                     # eq. (4): v_F = R_FC v_C
+    v_Fy = r01 * v0 + r11 * v1 + r21 * v2
+    v_Fz = r02 * v0 + r12 * v1 + r22 * v2
+    roll = r00 * w0 + r10 * w1 + r20 * w2                                     # (R_FC w_C)_x
+    w_Fy, w_Fz = -v_Fz / lever, v_Fy / lever                                  # eq. (3)
+    c1, c2 = k * d1, k * d2                                                   # eq. (5)
+    return np.array([r00 * roll + r01 * w_Fy + r02 * w_Fz, r10 * roll + r11 * w_Fy + r12 * w_Fz,
+                     r20 * roll + r21 * w_Fy + r22 * w_Fz,
+                     r00 * v_Fx + r01 * c1 + r02 * c2, r10 * v_Fx + r11 * c1 + r12 * c2,
+                     r20 * v_Fx + r21 * c1 + r22 * c2])

@@ -46,12 +46,14 @@ class SafetyEventLog(LeafSystem):
     - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
 
-    Every ``period`` s a publish event compares the inputs with the previous step and appends
-    a SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
+    Every ``period`` s an event compares the inputs with the previous step and appends a
+    SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
     or fixture becoming active or inactive, rejected input (counts that grew), the gate's
     recovery (pedals released after a latch, then a fresh press) and normal engage/release.
-    ``events()`` returns them. Recording is a side effect of a publish event; it never
-    changes what the Diagram computes.
+    ``events()`` returns them. Recording is a side effect of a periodic discrete-update event
+    (the system has no state to update; the event only reads, in the phase where the
+    controller's own updates read, so every value it compares is shared with them); it
+    never changes what the Diagram computes.
     """
 
     def __init__(self, *, period: float):
@@ -69,7 +71,12 @@ class SafetyEventLog(LeafSystem):
         self._debounce = max(1, int(round(0.01 / period)))
         self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
         self.DeclareInitializationPublishEvent(self._reset)
-        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._record)
+        # Read in the discrete-update phase, where the controller reads too: the fixture,
+        # gate and IK values it compares are then the ones the controller just computed
+        # (cached), not a second evaluation on the measurement before the plant's step.
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=period, offset_sec=0.0,
+            update=lambda context, discrete_state: self._record(context))
 
     def events(self) -> list[SafetyEvent]:
         return list(self._events)
