@@ -411,3 +411,20 @@ def test_closed_loop_never_passes_a_joint_limit_braking_included(start, toward_s
                 worst = max(worst, float(np.max(q - upper)), float(np.max(lower - q)))
     assert braked > 500, "the reversals must exercise the braking path"
     assert worst <= 1e-12, f"a joint passed its limit by {worst:.3g} rad"
+
+
+def test_stacked_velocity_box_is_the_intersection_of_its_parts():
+    """VelocityBox (the per-tick form, with its far-from-the-limits shortcut) against the
+    plain intersection of velocity_bound_parts, on random states in and out of the limits."""
+    from uadt_drake.diff_ik import VelocityBox, velocity_bound_parts
+
+    rng = np.random.default_rng(3)
+    q_lower, q_upper = -2.0 * np.ones(7), 2.0 * np.ones(7)
+    v_max, a_max, j_max = rng.uniform(1, 2.5, 7), rng.uniform(3, 10, 7), rng.uniform(1e3, 5e3, 7)
+    box = VelocityBox(DT, q_lower, q_upper, v_max, a_max, j_max)
+    for _ in range(2000):
+        q, v, a = rng.uniform(-2.05, 2.05, 7), rng.uniform(-2.5, 2.5, 7), rng.uniform(-10, 10, 7)
+        parts = velocity_bound_parts(q, v, DT, q_lower, q_upper, v_max, a_max, a, j_max)
+        lo, hi = box(q, v, a)
+        np.testing.assert_allclose(lo, np.maximum.reduce([p[0] for p in parts.values()]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(hi, np.minimum.reduce([p[1] for p in parts.values()]), rtol=0, atol=1e-12)

@@ -81,14 +81,21 @@ class VelocityBox:
         half = np.tile(0.5 * a_max * dt, 2)
         self._half, self._half2, self._two_a = half, half * half, np.tile(2.0 * a_max, 2)
         self._v_max = np.tile(np.asarray(v_max, dtype=float), 2)
+        # b(d) >= v_max and d / dt >= v_max from this distance on (b increases with d).
+        self._far = np.maximum(self._v_max * dt, self._v_max ** 2 / self._two_a + self._v_max * half / np.tile(a_max, 2))
         self._a_dt = np.tile(a_max * dt, 2)
         self._j_dt2 = None if j_max is None else np.tile(np.asarray(j_max, dtype=float) * (dt * dt), 2)
         self._n = n
 
     def __call__(self, q, v_prev, a_prev=None) -> tuple[np.ndarray, np.ndarray]:
-        d = np.maximum(self._offset + self._sign * np.concatenate((q, q)), 0.0)
-        b = np.minimum(np.sqrt(self._half2 + self._two_a * d) - self._half, d / self._dt)   # position
-        b = np.minimum(np.minimum(b, self._v_max), np.concatenate((v_prev, -v_prev)) + self._a_dt)
+        d = self._offset + self._sign * np.concatenate((q, q))
+        if (d >= self._far).all():            # every joint farther from its limits than the
+            b = self._v_max                   # position bound can reach below v_max
+        else:
+            d = np.maximum(d, 0.0)
+            b = np.minimum(np.minimum(np.sqrt(self._half2 + self._two_a * d) - self._half, d / self._dt),
+                           self._v_max)
+        b = np.minimum(b, np.concatenate((v_prev, -v_prev)) + self._a_dt)
         if self._j_dt2 is not None and a_prev is not None:
             base = v_prev + a_prev * self._dt
             b = np.minimum(b, np.concatenate((base, -base)) + self._j_dt2)

@@ -229,7 +229,7 @@ def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: Mul
         stop_distance=(controller_plant.GetFrameByName(TIP_FRAME).CalcPose(
             controller_plant.CreateDefaultContext(), controller_plant.GetFrameByName(EE_FRAME)).translation(),
             sf.max_tip_stop_distance),
-        brake_a_max=limits.a_max)
+        brake_a_max=limits.a_max, jacobian_input=True)
 
 
 class _OneBus:

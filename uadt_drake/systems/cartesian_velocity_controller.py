@@ -48,7 +48,7 @@ class CartesianVelocityController(LeafSystem):
         input_ports:
         - V_WE_E
         - q
-        - J_WE_E (optional)
+        - J_WE_E (with jacobian_input)
         output_ports:
         - v_commanded
         - diff_ik_status
@@ -58,8 +58,9 @@ class CartesianVelocityController(LeafSystem):
     - ``V_WE_E`` (6): desired spatial velocity of the end-effector E in W, expressed in E,
       [w; v] (rad/s, m/s).
     - ``q`` (7): measured joint positions (rad).
-    - ``J_WE_E`` (6 x 7 array, optional): E's Jacobian at ``q`` (ToolKinematics computes it
-      with the poses); unconnected, the controller computes it from ``q`` itself.
+    - ``J_WE_E`` (6 x 7 array, declared with ``jacobian_input=True``, then required): E's
+      Jacobian at ``q`` (ToolKinematics computes it with the poses); without it, the
+      controller computes it from ``q`` itself.
     - ``v_commanded`` (7): joint velocity command (rad/s), latched every ``period`` s.
     - ``diff_ik_status`` (1): 0 solved, 1 no solution (braking), 2 stuck (scaling < 1 %).
     - ``twist_scaling`` (1): alpha, the fraction of V_WE_E realized (1 when no limit binds).
@@ -90,7 +91,7 @@ class CartesianVelocityController(LeafSystem):
 
     def __init__(self, plant, frame_E, *, period: float, q_lower, q_upper, v_max, a_max, j_max=None,
                  cartesian_speed_limits=None, singularity_thresholds=None, stop_distance=None,
-                 brake_a_max=None):
+                 brake_a_max=None, jacobian_input=False):
         super().__init__()
         n = plant.num_velocities()
         self._plant = plant
@@ -104,6 +105,7 @@ class CartesianVelocityController(LeafSystem):
         self._j_max = None if j_max is None else np.asarray(j_max, dtype=float)
         self._brake_a_max = self._a_max if brake_a_max is None else np.maximum(
             np.asarray(brake_a_max, dtype=float), self._a_max)
+        self._inv_a_max = 1.0 / self._a_max
         self._box = VelocityBox(self._period, self._q_lower, self._q_upper, self._v_max, self._a_max, self._j_max)
         self._cartesian = cartesian_speed_limits            # (m/s, rad/s) or None
         self._singularity = singularity_thresholds          # (slow down, stop) or None
@@ -127,7 +129,8 @@ class CartesianVelocityController(LeafSystem):
 
         self._V_port = self.DeclareVectorInputPort(name="V_WE_E", size=6)
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
-        self._J_port = self.DeclareAbstractInputPort(name="J_WE_E", model_value=AbstractValue.Make(np.zeros((6, n))))
+        self._J_port = None if not jacobian_input else self.DeclareAbstractInputPort(
+            name="J_WE_E", model_value=AbstractValue.Make(np.zeros((6, n))))
         self._v_index = self.DeclareDiscreteState(n)
         self._a_index = self.DeclareDiscreteState(n)
         # [status, alpha, limit code]
@@ -186,7 +189,7 @@ class CartesianVelocityController(LeafSystem):
         wx, wy, wz, vx, vy, vz = V_WE_E.tolist()
         speed_P = math.sqrt((vx + wy * pz - wz * py) ** 2 + (vy + wz * px - wx * pz) ** 2
                             + (vz + wx * py - wy * px) ** 2)                  # |v + w x p_EP|
-        T = float(np.max(np.abs(v_star) / self._a_max))
+        T = max(map(abs, (v_star * self._inv_a_max).tolist()))
         if speed_P * T > 0.0:
             limit = math.sqrt(2.0 * d / (speed_P * T))
             if limit < cap:
@@ -256,7 +259,7 @@ class CartesianVelocityController(LeafSystem):
     def _update(self, context, discrete_state):
         v_prev = context.get_discrete_state(self._v_index).value()
         a_prev = context.get_discrete_state(self._a_index).value()
-        J = self._J_port.Eval(context) if self._J_port.HasValue(context) else None
+        J = self._J_port.Eval(context) if self._J_port is not None else None
         v_next, status, alpha, code = self.solve_detailed(
             self._q_port.Eval(context), v_prev, self._V_port.Eval(context), a_prev, J)
         discrete_state.set_value(self._v_index, v_next)
