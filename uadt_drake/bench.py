@@ -3,6 +3,8 @@
 - controller_tick_us_median / _p99: one 1 kHz tick of the controller chain alone (haptic
   source, pedal gate, kinematics, RCM mapper, EE twist transform, differential IK, gripper
   controller), no plant, fed the joint positions recorded in the closed-loop run.
+- controller_tick_cpu_us_median / _p99: the same ticks on the thread's CPU-time clock: what
+  the tick costs, without the time other processes take from it on a loaded machine.
 - floor_us_median: what no implementation of the tick can skip, through Drake: the forward
   kinematics of the tip and the flange and the flange Jacobian at the same recorded joint
   positions; tick_over_floor = controller_tick_us_median / floor_us_median.
@@ -45,9 +47,11 @@ from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant, make_
 from uadt_drake.teleop import add_teleop_controller, build_teleop_diagram
 
 
-def controller_tick_times(scenario: Scenario, t: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Wall time (s) of each controller tick, the controller chain alone under Drake's
-    Simulator, its measured joints replayed from samples ``q`` at times ``t``."""
+def controller_tick_times(scenario: Scenario, t: np.ndarray, q: np.ndarray, clock=time.perf_counter) -> np.ndarray:
+    """Time (s) of each controller tick on ``clock`` (wall time by default;
+    ``time.thread_time`` gives the CPU time, which a loaded machine's preemption does not
+    inflate), the controller chain alone under Drake's Simulator, its measured joints
+    replayed from samples ``q`` at times ``t``."""
     builder = DiagramBuilder()
     controller_plant = make_controller_plant()
     controller = add_teleop_controller(builder, scenario, controller_plant)
@@ -57,7 +61,7 @@ def controller_tick_times(scenario: Scenario, t: np.ndarray, q: np.ndarray) -> n
         builder.Connect(q_source.get_output_port(), system.GetInputPort("q"))
     simulator = Simulator(builder.Build())
     stamps = []
-    simulator.set_monitor(lambda context: stamps.append(time.perf_counter()))
+    simulator.set_monitor(lambda context: stamps.append(clock()))
     simulator.Initialize()
     gc.collect()
     simulator.AdvanceTo(float(t[-1]))
@@ -118,6 +122,7 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
     duration = float(log["t"][-1])
 
     ticks_us = controller_tick_times(scenario, log["t"], log["q"]) * 1e6
+    cpu_us = controller_tick_times(scenario, log["t"], log["q"], clock=time.thread_time) * 1e6
     floor_us = float(np.median(floor_times(np.repeat(log["q"], 5, axis=0)) * 1e6))
 
     plant_wall, _ = plant_only_run(scenario, teleop.q0, log)
@@ -134,6 +139,8 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
         "controller_ticks": int(len(ticks_us)),
         "controller_tick_us_median": float(np.median(ticks_us)),
         "controller_tick_us_p99": float(np.percentile(ticks_us, 99)),
+        "controller_tick_cpu_us_median": float(np.median(cpu_us)),
+        "controller_tick_cpu_us_p99": float(np.percentile(cpu_us, 99)),
         "floor_us_median": floor_us,
         "tick_over_floor": float(np.median(ticks_us)) / floor_us,
         "control_period_us": scenario.robot.control_period * 1e6,

@@ -97,12 +97,13 @@ class PedalGate(LeafSystem):
         # The smoothed twist (first order, time constant filter_time_constant), reset when not engaged.
         self._filtered = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._period, offset_sec=0.0, update=self._update)
-        # Whether the gate is open on the current inputs and state: computed once per step for
-        # both outputs.
+        # What the current inputs say (pressed, fault, sample ok, the haptic source's rejected
+        # count) and whether the gate is open on them: computed once per step, for both
+        # outputs and the update.
         self._open_cache = self.DeclareCacheEntry(
-            description="gate open", value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(False),
-                calc=lambda context, value: value.set_value(self._compute_open(context))),
+            description="inputs read and gate open", value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make((False, NO_FAULT, True, None, False)),
+                calc=lambda context, value: value.set_value(self._read_inputs(context))),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
         self.DeclareVectorOutputPort(name="V_in_gated", size=6, calc=self._calc_gated,
                                      prerequisites_of_calc={self._open_cache.ticket(), self.xd_ticket(),
@@ -145,17 +146,14 @@ class PedalGate(LeafSystem):
 
     def _update(self, context, discrete_state):
         mode, ramp, fault_code, rejected, armed, source_rejected = context.get_discrete_state(self._state).value()
-        pressed = self._pressed(context)
+        pressed, fault, sample_ok, now_rejected, _ = self._open_cache.Eval(context)
         # Only a pedal signal that is itself fresh can say "released": a silent link reads as
         # released too, but it must not count as the surgeon letting go.
         released = not pressed and self._pedal_fresh(context)
-        fault = self._fault(context)
         V_in = self._V_in_port.Eval(context)
-        sample_ok = self._sample_ok(V_in)
         if not sample_ok:
             rejected += 1.0
-        if self._haptic_status.HasValue(context):
-            now_rejected = self._haptic_status.Eval(context)[1]
+        if now_rejected is not None:
             if now_rejected > source_rejected:
                 sample_ok = False
             source_rejected = now_rejected
@@ -185,13 +183,19 @@ class PedalGate(LeafSystem):
             discrete_state.set_value(self._filtered, np.zeros(6))
 
     # Outputs -------------------------------------------------------------------------
-    def _compute_open(self, context) -> bool:
-        mode = context.get_discrete_state(self._state).GetAtIndex(0)
-        return (mode == ENGAGED and self._pressed(context) and self._fault(context) == NO_FAULT
-                and self._sample_ok(self._V_in_port.Eval(context)))
+    def _read_inputs(self, context) -> tuple:
+        """(pressed, fault, sample ok, the source's rejected count or None, gate open)."""
+        pressed = self._pressed(context)
+        fault = self._fault(context)
+        sample_ok = self._sample_ok(self._V_in_port.Eval(context))
+        source_rejected = (self._haptic_status.Eval(context)[1] if self._haptic_status.HasValue(context)
+                           else None)
+        is_open = (context.get_discrete_state(self._state).GetAtIndex(0) == ENGAGED and pressed
+                   and fault == NO_FAULT and sample_ok)
+        return pressed, fault, sample_ok, source_rejected, is_open
 
     def _open(self, context) -> bool:
-        return self._open_cache.Eval(context)
+        return self._open_cache.Eval(context)[4]
 
     def _calc_gated(self, context, output: BasicVector):
         if not self._open(context):
