@@ -51,7 +51,7 @@ LOGGED_PORTS = {
     "V_in": ("haptic_source", "V_in"),
     "gripper_opening": ("haptic_source", "gripper_opening"),
     "pedal": ("pedal_source", "pedal"),
-    "V_EE_cmd": ("ee_twist_transform", "V_WE_E"),
+    "V_EE_cmd": ("cartesian_velocity_controller", "V_WE_E_used"),   # what the IK solved for
     "v_cmd": ("cartesian_velocity_controller", "v_commanded"),
     "diff_ik_status": ("cartesian_velocity_controller", "diff_ik_status"),
     "gripper_cmd": ("gripper_controller", "jaw_position_desired"),

@@ -54,6 +54,7 @@ class CartesianVelocityController(LeafSystem):
         - diff_ik_status
         - twist_scaling
         - limit
+        - V_WE_E_used
 
     - ``V_WE_E`` (6): desired spatial velocity of the end-effector E in W, expressed in E,
       [w; v] (rad/s, m/s).
@@ -65,6 +66,8 @@ class CartesianVelocityController(LeafSystem):
     - ``diff_ik_status`` (1): 0 solved, 1 no solution (braking), 2 stuck (scaling < 1 %).
     - ``twist_scaling`` (1): alpha, the fraction of V_WE_E realized (1 when no limit binds).
     - ``limit`` (1): what limited the command (LIMIT_NAMES).
+    - ``V_WE_E_used`` (6): the V_WE_E the last update solved for (state: what the session
+      log records, so logging does not evaluate the controller chain again).
 
     Each period it solves Drake's differential-IK program: the joint velocity whose end-
     effector twist has the direction of V_WE_E and as much of its magnitude as the limits
@@ -133,11 +136,13 @@ class CartesianVelocityController(LeafSystem):
             name="J_WE_E", model_value=AbstractValue.Make(np.zeros((6, n))))
         self._v_index = self.DeclareDiscreteState(n)
         self._a_index = self.DeclareDiscreteState(n)
+        self._V_used_index = self.DeclareDiscreteState(6)
         # [status, alpha, limit code]
         self._status_index = self.DeclareDiscreteState(np.array([SOLVED, 1.0, NO_LIMIT]))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._period, offset_sec=0.0, update=self._update)
         self.DeclareStateOutputPort("v_commanded", self._v_index)
+        self.DeclareStateOutputPort("V_WE_E_used", self._V_used_index)
         for index, name in enumerate(("diff_ik_status", "twist_scaling", "limit")):
             self.DeclareVectorOutputPort(
                 name=name, size=1,
@@ -260,8 +265,9 @@ class CartesianVelocityController(LeafSystem):
         v_prev = context.get_discrete_state(self._v_index).value()
         a_prev = context.get_discrete_state(self._a_index).value()
         J = self._J_port.Eval(context) if self._J_port is not None else None
-        v_next, status, alpha, code = self.solve_detailed(
-            self._q_port.Eval(context), v_prev, self._V_port.Eval(context), a_prev, J)
+        V = self._V_port.Eval(context)
+        v_next, status, alpha, code = self.solve_detailed(self._q_port.Eval(context), v_prev, V, a_prev, J)
+        discrete_state.set_value(self._V_used_index, V)
         discrete_state.set_value(self._v_index, v_next)
         discrete_state.set_value(self._a_index, (v_next - v_prev) / self._period)
         discrete_state.set_value(self._status_index, [float(status), alpha, float(code)])
