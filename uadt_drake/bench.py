@@ -14,6 +14,9 @@
   the same run's recorded commands, without the teleoperation controller.
 - sim_over_plant_rtf = sim_rtf / plant_only_rtf (the share of the closed loop's wall time
   that is the physics; 0.5 when the controller costs as much as the plant).
+- sim_cpu_rtf, plant_only_cpu_rtf, sim_over_plant_cpu_rtf: the same on the thread's CPU
+  time (each run whole, set-up included): on a machine shared with other work the wall-clock
+  figures vary several-fold from run to run, these much less.
 - rcm_error_rms_mm / _max_mm: distance from the nominal RCM point to the shaft line over the
   default session; the same with k = 0 for contrast.
 """
@@ -116,7 +119,9 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
     if duration is not None:
         scenario.duration = duration
     teleop = build_teleop_diagram(scenario)
+    cpu_start = time.thread_time()
     result = simulate(teleop)
+    sim_cpu = time.thread_time() - cpu_start
     log = result.log
     summary = summarize(log, result.wall_time)
     duration = float(log["t"][-1])
@@ -125,7 +130,9 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
     cpu_us = controller_tick_times(scenario, log["t"], log["q"], clock=time.thread_time) * 1e6
     floor_us = float(np.median(floor_times(np.repeat(log["q"], 5, axis=0)) * 1e6))
 
+    cpu_start = time.thread_time()
     plant_wall, _ = plant_only_run(scenario, teleop.q0, log)
+    plant_cpu = time.thread_time() - cpu_start
 
     no_k = copy.deepcopy(scenario)
     no_k.mapping = dataclasses.replace(scenario.mapping, k=0.0)
@@ -148,6 +155,9 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
         "sim_rtf": summary["realtime_factor"],
         "plant_only_rtf": duration / plant_wall,
         "sim_over_plant_rtf": summary["realtime_factor"] * plant_wall / duration,
+        "sim_cpu_rtf": duration / sim_cpu,
+        "plant_only_cpu_rtf": duration / plant_cpu,
+        "sim_over_plant_cpu_rtf": plant_cpu / sim_cpu,
         "rcm_error_rms_mm": summary["rcm_error_rms_mm"],
         "rcm_error_max_mm": summary["rcm_error_max_mm"],
         "rcm_error_rms_mm_k0": no_k_summary["rcm_error_rms_mm"],
