@@ -608,9 +608,12 @@ def fast_rolling_hand() -> FaultResult:
 
 
 def chattering_hand() -> FaultResult:
-    return _fast_hand_row("chattering hand", "the hand at 0.99 m/s and 9.9 rad/s, reversing every 50 ms",
-                          lambda t: [*(_FAST_W if int(t / 0.05) % 2 else -_FAST_W),
-                                     *(_FAST_V if int(t / 0.05) % 2 else -_FAST_V)])
+    """Reversals every 150 ms: the slowest chatter that still reverses before the release,
+    so the release comes mid-swing (the worst of 5-200 ms here; faster chatter is mostly
+    smoothed away by the gate's 30 ms filter)."""
+    return _fast_hand_row("chattering hand", "the hand at 0.99 m/s and 9.9 rad/s, reversing every 150 ms",
+                          lambda t: [*(_FAST_W if int(t / 0.15) % 2 else -_FAST_W),
+                                     *(_FAST_V if int(t / 0.15) % 2 else -_FAST_V)])
 
 
 def _refused(name, description, argv, expect) -> FaultResult:
