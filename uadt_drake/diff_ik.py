@@ -30,16 +30,29 @@ from scipy.linalg import lapack
 _FEASIBILITY_TOLERANCE = 1e-9
 
 
+def position_velocity_bounds(q, dt, q_lower, q_upper, a_max) -> tuple[np.ndarray, np.ndarray]:
+    """The position part of velocity_bound_parts: (lo, hi) with lo <= 0 <= hi, so that q + v dt
+    stays within [q_lower, q_upper] and a joint can still stop at its limit under a_max.
+
+    The stopping bound is the discrete one: b(d) = sqrt((a dt/2)^2 + 2 a d) - a dt/2 solves
+    b^2/(2a) + b dt/2 = d, the distance that steps v = b, b - a dt, ..., 0 cover, so a joint
+    on the bound that brakes at exactly a_max stays on it (b(d - b dt) = b - a dt); the
+    continuous sqrt(2 a d) would ask for slightly more than a_max at every step. Within
+    a_max dt^2 of the limit, d/dt is the smaller and stops the joint in one step."""
+    to_upper = np.maximum(q_upper - q, 0.0)
+    to_lower = np.maximum(q - q_lower, 0.0)
+    half = 0.5 * a_max * dt
+    return (-np.minimum(np.sqrt(half * half + 2.0 * a_max * to_lower) - half, to_lower / dt),
+            np.minimum(np.sqrt(half * half + 2.0 * a_max * to_upper) - half, to_upper / dt))
+
+
 def velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None, j_max=None) -> dict:
     """The boxes on the next joint velocity, by source: "position" (approaching a position
     limit, a joint may move only as fast as it can still stop at the limit under a_max:
-    v <= sqrt(2 a_max d); it is never pushed back by this bound), "velocity",
+    v <= b(d) of position_velocity_bounds; it is never pushed back by this bound), "velocity",
     "acceleration" and (with ``a_prev`` and ``j_max``) "jerk". Each is (lo, hi)."""
-    to_upper = np.maximum(q_upper - q, 0.0)
-    to_lower = np.maximum(q - q_lower, 0.0)
     parts = {
-        "position": (-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt),
-                     np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt)),
+        "position": position_velocity_bounds(q, dt, q_lower, q_upper, a_max),
         "velocity": (-v_max, v_max),
         "acceleration": (v_prev - a_max * dt, v_prev + a_max * dt),
     }
@@ -50,19 +63,44 @@ def velocity_bound_parts(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=N
 
 def velocity_bounds(q, v_prev, dt, q_lower, q_upper, v_max, a_max, a_prev=None,
                     j_max=None) -> tuple[np.ndarray, np.ndarray]:
-    """Box on the next joint velocity: the intersection of velocity_bound_parts (written out:
-    it runs every tick)."""
-    to_upper = np.maximum(q_upper - q, 0.0)
-    to_lower = np.maximum(q - q_lower, 0.0)
-    a_dt = a_max * dt
-    hi = np.minimum(np.minimum(np.minimum(np.sqrt(2.0 * a_max * to_upper), to_upper / dt), v_max), v_prev + a_dt)
-    lo = np.maximum(np.maximum(-np.minimum(np.sqrt(2.0 * a_max * to_lower), to_lower / dt), -v_max), v_prev - a_dt)
-    if j_max is not None and a_prev is not None:
-        j_dt2 = j_max * (dt * dt)
-        base = v_prev + a_prev * dt
-        lo = np.maximum(lo, base - j_dt2)
-        hi = np.minimum(hi, base + j_dt2)
-    return lo, hi
+    """Box on the next joint velocity: the intersection of velocity_bound_parts."""
+    return VelocityBox(dt, q_lower, q_upper, v_max, a_max, j_max)(q, v_prev, a_prev)
+
+
+class VelocityBox:
+    """velocity_bounds with its constants precomputed, for the per-tick path: the upper
+    bounds and the negated lower bounds are stacked into one 14-vector, so each bound is
+    one numpy operation for all joints and both sides (~20 operations instead of ~35)."""
+
+    def __init__(self, dt, q_lower, q_upper, v_max, a_max, j_max=None):
+        a_max = np.asarray(a_max, dtype=float)
+        n = len(a_max)
+        self._dt = float(dt)
+        self._offset = np.concatenate([q_upper, -np.asarray(q_lower, dtype=float)])   # d = offset + sign q
+        self._sign = np.concatenate([-np.ones(n), np.ones(n)])
+        half = np.tile(0.5 * a_max * dt, 2)
+        self._half, self._half2, self._two_a = half, half * half, np.tile(2.0 * a_max, 2)
+        self._v_max = np.tile(np.asarray(v_max, dtype=float), 2)
+        # b(d) >= v_max and d / dt >= v_max from this distance on (b increases with d).
+        self._far = np.maximum(self._v_max * dt, self._v_max ** 2 / self._two_a + self._v_max * half / np.tile(a_max, 2))
+        self._a_dt = np.tile(a_max * dt, 2)
+        self._j_dt2 = None if j_max is None else np.tile(np.asarray(j_max, dtype=float) * (dt * dt), 2)
+        self._n = n
+
+    def __call__(self, q, v_prev, a_prev=None) -> tuple[np.ndarray, np.ndarray]:
+        d = self._offset + self._sign * np.concatenate((q, q))
+        if (d >= self._far).all():            # every joint farther from its limits than the
+            b = self._v_max                   # position bound can reach below v_max
+        else:
+            d = np.maximum(d, 0.0)
+            b = np.minimum(np.minimum(np.sqrt(self._half2 + self._two_a * d) - self._half, d / self._dt),
+                           self._v_max)
+        b = np.minimum(b, np.concatenate((v_prev, -v_prev)) + self._a_dt)
+        if self._j_dt2 is not None and a_prev is not None:
+            base = v_prev + a_prev * self._dt
+            b = np.minimum(b, np.concatenate((base, -base)) + self._j_dt2)
+        n = self._n
+        return -b[n:], b[:n]
 
 
 def binding_bound(v, parts, tolerance=1e-9) -> str | None:

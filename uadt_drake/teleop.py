@@ -51,7 +51,7 @@ LOGGED_PORTS = {
     "V_in": ("haptic_source", "V_in"),
     "gripper_opening": ("haptic_source", "gripper_opening"),
     "pedal": ("pedal_source", "pedal"),
-    "V_EE_cmd": ("ee_twist_transform", "V_WE_E"),
+    "V_EE_cmd": ("cartesian_velocity_controller", "V_WE_E_used"),   # what the IK solved for
     "v_cmd": ("cartesian_velocity_controller", "v_commanded"),
     "diff_ik_status": ("cartesian_velocity_controller", "diff_ik_status"),
     "gripper_cmd": ("gripper_controller", "jaw_position_desired"),
@@ -189,15 +189,11 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
         X_WL=scene_pose(scenario.directives, "entrance"), lumen_radius=sf.lumen_radius,
         shaft_radius=sf.shaft_radius, clearance=sf.lumen_clearance, lumen_length=sf.lumen_length,
         tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
-        margin=sf.fixture_margin, period=r.control_period))
+        margin=sf.fixture_margin, period=r.control_period, max_tip_speed=sf.max_tip_speed,
+        max_roll_speed=sf.max_roll_speed))
     transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
-    diff_ik = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
-        controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
-        q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
-        v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
-        j_max=sf.jerk_limit_fraction * limits.j_max,
-        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
-        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop)))
+    diff_ik = builder.AddNamedSystem("cartesian_velocity_controller",
+                                     make_cartesian_velocity_controller(scenario, controller_plant))
     g = scenario.gripper
     gripper = builder.AddNamedSystem("gripper_controller", GripperController(
         period=g.update_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
@@ -218,9 +214,28 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     builder.Connect(mapper.GetOutputPort("X_WC"), transform.GetInputPort("X_WC"))
     builder.Connect(kinematics.GetOutputPort("X_WE"), transform.GetInputPort("X_WE"))
     builder.Connect(transform.GetOutputPort("V_WE_E"), diff_ik.GetInputPort("V_WE_E"))
+    builder.Connect(kinematics.GetOutputPort("J_WE_E"), diff_ik.GetInputPort("J_WE_E"))
     builder.Connect(haptic.GetOutputPort("gripper_opening"), gripper.GetInputPort("gripper_opening"))
     return TeleopController(haptic, pedals, gate, kinematics, mapper, transform, diff_ik, gripper,
                             R_W_in=(R_WC @ R_C_in).matrix(), lumen_fixture=fixture)
+
+
+def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: MultibodyPlant
+                                       ) -> CartesianVelocityController:
+    """Differential IK within the scenario's fractions of the Panda's limits."""
+    r, sf = scenario.robot, scenario.safety
+    limits = panda_limits(controller_plant)
+    return CartesianVelocityController(
+        controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
+        q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
+        v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
+        j_max=sf.jerk_limit_fraction * limits.j_max,
+        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
+        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop),
+        stop_distance=(controller_plant.GetFrameByName(TIP_FRAME).CalcPose(
+            controller_plant.CreateDefaultContext(), controller_plant.GetFrameByName(EE_FRAME)).translation(),
+            sf.max_tip_stop_distance),
+        brake_a_max=limits.a_max, jacobian_input=True)
 
 
 class _OneBus:

@@ -18,20 +18,22 @@ from pydrake.multibody.inverse_kinematics import (
     DoDifferentialInverseKinematics,
 )
 from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from uadt_drake.diff_ik import (binding_bound, min_norm_velocity, null_space_decomposition,
-                                 solve_two_variable, velocity_bound_parts, velocity_bounds)
+from uadt_drake.diff_ik import (VelocityBox, binding_bound, min_norm_velocity, null_space_decomposition,
+                                 position_velocity_bounds, solve_two_variable, velocity_bound_parts)
 
 SOLVED, NO_SOLUTION, STUCK = 0, 1, 2
 # What limited the command (the ``limit`` output). Acceleration/jerk smoothing and braking
 # are routine (every engage, release and change of direction); the others are limits.
-NO_LIMIT, SMOOTHING, JOINT_POSITION, JOINT_VELOCITY, SINGULARITY, CARTESIAN_SPEED, BRAKING = range(7)
+NO_LIMIT, SMOOTHING, JOINT_POSITION, JOINT_VELOCITY, SINGULARITY, CARTESIAN_SPEED, BRAKING, STOP_DISTANCE = range(8)
 JOINT_LIMITS = JOINT_POSITION
 LIMIT_NAMES = {NO_LIMIT: "none", SMOOTHING: "acceleration/jerk smoothing", JOINT_POSITION: "joint position limit",
                JOINT_VELOCITY: "joint velocity limit", SINGULARITY: "near a singularity",
                CARTESIAN_SPEED: "Cartesian speed limit",
-               BRAKING: "braking (no admissible velocity in the commanded direction)"}
+               BRAKING: "braking (no admissible velocity in the commanded direction)",
+               STOP_DISTANCE: "tip stopping distance"}
 _BOUND_CODES = {"position": JOINT_POSITION, "velocity": JOINT_VELOCITY, "acceleration": SMOOTHING,
                 "jerk": SMOOTHING}
 _STUCK_SCALING = 0.01
@@ -46,19 +48,26 @@ class CartesianVelocityController(LeafSystem):
         input_ports:
         - V_WE_E
         - q
+        - J_WE_E (with jacobian_input)
         output_ports:
         - v_commanded
         - diff_ik_status
         - twist_scaling
         - limit
+        - V_WE_E_used
 
     - ``V_WE_E`` (6): desired spatial velocity of the end-effector E in W, expressed in E,
       [w; v] (rad/s, m/s).
     - ``q`` (7): measured joint positions (rad).
+    - ``J_WE_E`` (6 x 7 array, declared with ``jacobian_input=True``, then required): E's
+      Jacobian at ``q`` (ToolKinematics computes it with the poses); without it, the
+      controller computes it from ``q`` itself.
     - ``v_commanded`` (7): joint velocity command (rad/s), latched every ``period`` s.
     - ``diff_ik_status`` (1): 0 solved, 1 no solution (braking), 2 stuck (scaling < 1 %).
     - ``twist_scaling`` (1): alpha, the fraction of V_WE_E realized (1 when no limit binds).
     - ``limit`` (1): what limited the command (LIMIT_NAMES).
+    - ``V_WE_E_used`` (6): the V_WE_E the last update solved for (state: what the session
+      log records, so logging does not evaluate the controller chain again).
 
     Each period it solves Drake's differential-IK program: the joint velocity whose end-
     effector twist has the direction of V_WE_E and as much of its magnitude as the limits
@@ -66,7 +75,8 @@ class CartesianVelocityController(LeafSystem):
     q + v·dt inside the joint limits, |v| within the velocity limits and |v - v_prev|/dt
     within the acceleration limits. If no such velocity exists (a direction change faster
     than the acceleration limits allow), the previous command is braked at the acceleration
-    limit. There is no null-space centering, so a zero twist from rest gives v = 0.
+    limit, all joints together, within the same position bounds. There is no null-space
+    centering, so a zero twist from rest gives v = 0.
 
     Optional limits (the safety layer): joint jerk ``j_max`` (the acceleration changes by at
     most j_max·dt per step, braking included); Cartesian ``cartesian_speed_limits`` (m/s,
@@ -74,11 +84,17 @@ class CartesianVelocityController(LeafSystem):
     condition number of J: above ``slow`` the twist is scaled down linearly to 0 at ``stop``,
     so near a singularity the arm slows and stops instead of answering a small command with
     a large joint velocity. Approaching a joint limit, a joint moves no faster than it can
-    still stop at the limit.
+    still stop at the limit. ``stop_distance`` = (p_EP_E, d): a point P fixed on E (the tool
+    tip) must be able to stop within d (m) of where it is, braking as ``_brake`` does (all
+    joints scaled together, the binding joint at a_max, so P decelerates uniformly over
+    T = max_j |v_j| / a_max_j and travels |v_P| T / 2): with v* the full command, alpha is
+    capped at sqrt(2 d / (|v*_P| T*)). A fast roll (a joint that takes long to stop) so
+    slows the whole twist, and a release stops the tip within d.
     """
 
     def __init__(self, plant, frame_E, *, period: float, q_lower, q_upper, v_max, a_max, j_max=None,
-                 cartesian_speed_limits=None, singularity_thresholds=None):
+                 cartesian_speed_limits=None, singularity_thresholds=None, stop_distance=None,
+                 brake_a_max=None, jacobian_input=False):
         super().__init__()
         n = plant.num_velocities()
         self._plant = plant
@@ -90,8 +106,18 @@ class CartesianVelocityController(LeafSystem):
         self._v_max = np.asarray(v_max, dtype=float)
         self._a_max = np.asarray(a_max, dtype=float)
         self._j_max = None if j_max is None else np.asarray(j_max, dtype=float)
+        self._brake_a_max = self._a_max if brake_a_max is None else np.maximum(
+            np.asarray(brake_a_max, dtype=float), self._a_max)
+        self._inv_a_max = 1.0 / self._a_max
+        self._box = VelocityBox(self._period, self._q_lower, self._q_upper, self._v_max, self._a_max, self._j_max)
         self._cartesian = cartesian_speed_limits            # (m/s, rad/s) or None
         self._singularity = singularity_thresholds          # (slow down, stop) or None
+        self._stop_distance = None                          # (p_EP_E as floats, d) or None
+        if stop_distance is not None:
+            p_EP_E, d = stop_distance
+            if not d > 0:
+                raise ValueError(f"CartesianVelocityController: the stop distance must be > 0 m, got {d}")
+            self._stop_distance = (tuple(float(x) for x in p_EP_E), float(d))
         params = DifferentialInverseKinematicsParameters(plant.num_positions(), n)
         params.set_time_step(self._period)
         params.set_joint_position_limits((self._q_lower, self._q_upper))
@@ -106,19 +132,32 @@ class CartesianVelocityController(LeafSystem):
 
         self._V_port = self.DeclareVectorInputPort(name="V_WE_E", size=6)
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
+        self._J_port = None if not jacobian_input else self.DeclareAbstractInputPort(
+            name="J_WE_E", model_value=AbstractValue.Make(np.zeros((6, n))))
         self._v_index = self.DeclareDiscreteState(n)
         self._a_index = self.DeclareDiscreteState(n)
+        self._V_used_index = self.DeclareDiscreteState(6)
         # [status, alpha, limit code]
         self._status_index = self.DeclareDiscreteState(np.array([SOLVED, 1.0, NO_LIMIT]))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._period, offset_sec=0.0, update=self._update)
         self.DeclareStateOutputPort("v_commanded", self._v_index)
+        self.DeclareStateOutputPort("V_WE_E_used", self._V_used_index)
         for index, name in enumerate(("diff_ik_status", "twist_scaling", "limit")):
             self.DeclareVectorOutputPort(
                 name=name, size=1,
                 calc=lambda context, out, i=index: out.SetAtIndex(
                     0, context.get_discrete_state(self._status_index).GetAtIndex(i)),
                 prerequisites_of_calc={self.discrete_state_ticket(self._status_index)})
+
+    @property
+    def q_lower(self) -> np.ndarray:
+        """The joint position limits this controller keeps (rad)."""
+        return self._q_lower.copy()
+
+    @property
+    def q_upper(self) -> np.ndarray:
+        return self._q_upper.copy()
 
     @property
     def parameters(self) -> DifferentialInverseKinematicsParameters:
@@ -148,17 +187,34 @@ class CartesianVelocityController(LeafSystem):
                     cap, code = limit / speed, CARTESIAN_SPEED
         return cap, code
 
-    def solve_detailed(self, q, v_prev, V_WE_E, a_prev=None) -> tuple[np.ndarray, int, float, int]:
-        """One differential-IK step: (v_next, status, alpha, limit code)."""
-        self._plant.SetPositions(self._plant_context, q)
-        J_WE_E = self._plant.CalcJacobianSpatialVelocity(
-            self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
-            self._plant.world_frame(), self._frame_E)
-        lo, hi = velocity_bounds(q, v_prev, self._period, self._q_lower, self._q_upper,
-                                 self._v_max, self._a_max, a_prev, self._j_max)
+    def _stop_cap(self, v_star, V_WE_E, cap, code) -> tuple[float, int]:
+        """``cap`` lowered so that the point P stops within the stop distance (see the class
+        docstring); T* from the full command v*."""
+        (px, py, pz), d = self._stop_distance
+        wx, wy, wz, vx, vy, vz = V_WE_E.tolist()
+        speed_P = math.sqrt((vx + wy * pz - wz * py) ** 2 + (vy + wz * px - wx * pz) ** 2
+                            + (vz + wx * py - wy * px) ** 2)                  # |v + w x p_EP|
+        T = max(map(abs, (v_star * self._inv_a_max).tolist()))
+        if speed_P * T > 0.0:
+            limit = math.sqrt(2.0 * d / (speed_P * T))
+            if limit < cap:
+                return limit, STOP_DISTANCE
+        return cap, code
+
+    def solve_detailed(self, q, v_prev, V_WE_E, a_prev=None, J_WE_E=None) -> tuple[np.ndarray, int, float, int]:
+        """One differential-IK step: (v_next, status, alpha, limit code); ``J_WE_E`` is E's
+        Jacobian at ``q`` (computed here when not given)."""
+        if J_WE_E is None:
+            self._plant.SetPositions(self._plant_context, q)
+            J_WE_E = self._plant.CalcJacobianSpatialVelocity(
+                self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
+                self._plant.world_frame(), self._frame_E)
+        lo, hi = self._box(q, v_prev, a_prev)
         JJt = J_WE_E @ J_WE_E.T
         cap, cap_code = self._speed_cap(JJt, V_WE_E)
         v_star = min_norm_velocity(J_WE_E, V_WE_E, JJt)
+        if v_star is not None and self._stop_distance is not None:
+            cap, cap_code = self._stop_cap(v_star, V_WE_E, cap, cap_code)
         if v_star is not None:
             v_capped = v_star * cap
             if (v_capped >= lo).all() and (v_capped <= hi).all():
@@ -169,13 +225,13 @@ class CartesianVelocityController(LeafSystem):
         if decomposition is None:
             result = DoDifferentialInverseKinematics(q, v_prev, V_WE_E, J_WE_E, self._params)
             if result.status == DifferentialInverseKinematicsStatus.kNoSolutionFound:
-                return self._brake(v_prev, a_prev), NO_SOLUTION, 0.0, BRAKING
+                return self._brake(q, v_prev), NO_SOLUTION, 0.0, BRAKING
             status = STUCK if result.status == DifferentialInverseKinematicsStatus.kStuck else SOLVED
             return np.clip(result.joint_velocities, lo, hi), status, float("nan"), SINGULARITY
         v_star, null = decomposition
         solution = solve_two_variable(v_star, null, lo, hi, alpha_max=cap)
         if solution is None:
-            return self._brake(v_prev, a_prev), NO_SOLUTION, 0.0, BRAKING
+            return self._brake(q, v_prev), NO_SOLUTION, 0.0, BRAKING
         alpha, beta = solution
         v_next = np.clip(alpha * v_star + beta * null, lo, hi)
         if alpha >= cap - 1e-12 and cap < 1.0:
@@ -184,21 +240,34 @@ class CartesianVelocityController(LeafSystem):
             code = _BOUND_CODES.get(binding_bound(v_next, parts), SMOOTHING)
         return v_next, (STUCK if alpha < _STUCK_SCALING and np.any(V_WE_E) else SOLVED), alpha, code
 
-    def _brake(self, v_prev, a_prev=None):
-        """Toward rest within the acceleration limits, all joints scaled down together: the
-        end-effector keeps the direction it had (a pivot stays a pivot while it brakes)."""
+    def _brake(self, q, v_prev):
+        """Toward rest, all joints scaled down together: the end-effector keeps the direction
+        it had (a pivot stays a pivot while it brakes). The scale is the largest that the
+        joint position bounds allow (as on the normal path: q + v·dt within the limits, and
+        a joint near its limit no faster than it can still stop there) and at most the one
+        at which the slowest-braking joint slows by a_max·dt. A joint near its limit may so
+        brake harder than a_max: the position limit comes first, up to ``brake_a_max`` (the
+        arm's own acceleration limits; a_max by default), which no joint exceeds. (The bounds
+        are taken at the measured q: an arm that lags its command still moves on after the
+        command slowed, and the brake must then be harder than a_max to keep them.)"""
         speed = np.abs(v_prev)
         moving = speed > 1e-15
         if not moving.any():
             return np.zeros_like(v_prev)
-        shrink = float(np.min(self._a_max[moving] * self._period / speed[moving]))
-        return v_prev * max(0.0, 1.0 - shrink)
+        ratio = self._period / speed[moving]
+        scale = 1.0 - float(np.min(self._a_max[moving] * ratio))
+        lo, hi = position_velocity_bounds(q, self._period, self._q_lower, self._q_upper, self._a_max)
+        room = np.where(v_prev > 0.0, hi, lo)[moving] / v_prev[moving]     # >= 0: the box holds 0
+        hardest = 1.0 - float(np.min(self._brake_a_max[moving] * ratio))   # no joint past brake_a_max
+        return v_prev * max(0.0, min(scale, max(float(room.min()), hardest)))
 
     def _update(self, context, discrete_state):
         v_prev = context.get_discrete_state(self._v_index).value()
         a_prev = context.get_discrete_state(self._a_index).value()
-        v_next, status, alpha, code = self.solve_detailed(
-            self._q_port.Eval(context), v_prev, self._V_port.Eval(context), a_prev)
+        J = self._J_port.Eval(context) if self._J_port is not None else None
+        V = self._V_port.Eval(context)
+        v_next, status, alpha, code = self.solve_detailed(self._q_port.Eval(context), v_prev, V, a_prev, J)
+        discrete_state.set_value(self._V_used_index, V)
         discrete_state.set_value(self._v_index, v_next)
         discrete_state.set_value(self._a_index, (v_next - v_prev) / self._period)
         discrete_state.set_value(self._status_index, [float(status), alpha, float(code)])

@@ -94,7 +94,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uadt_drake.spatial import cross3
 
-NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP = 0, 1, 2, 3, 4
+NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP, TIP_SPEED, ROLL_SPEED = range(7)
 """The ``fixture_status[0]`` codes (uadt_drake.systems.safety_events.FIXTURE_NAMES)."""
 
 _MIN_AXIAL_COSINE = 0.1
@@ -134,10 +134,17 @@ class LumenFixture(LeafSystem):
       wall, 2 tip radial workspace, 3 tip too shallow, 4 tip too deep. lumen margin (m): the
       distance left between the shaft and the wall allowance (lumen_radius - shaft_radius -
       clearance) over the shaft's segment inside the tube, negative if violated. tip margin
-      (m): the smallest of the tip's radial and two depth margins.
+      (m): the smallest of the tip's radial and two depth margins. Codes 5 and 6: no
+      boundary reduced the command, the tip speed or the roll speed limit scaled it.
 
     The rule, its frames and what it does and does not guarantee are in the module
     docstring.
+
+    Surgical speed limits (``max_tip_speed``, m/s, and ``max_roll_speed``, rad/s; None: no
+    limit), applied last: the tip's velocity v_F = v + w x p_CF and the roll w.x_F, from the
+    admissible twist about C, p_CF the tip from C's origin and x_F the shaft axis (all in
+    C). Where either is over its limit the *whole* twist is scaled by the one factor that
+    brings both within, so a pivot stays a pivot and its direction is kept.
 
     Parameters:
         X_WL: RigidTransform of the laryngoscope frame L in W (origin at the entrance
@@ -154,8 +161,14 @@ class LumenFixture(LeafSystem):
 
     def __init__(self, *, X_WL: RigidTransform, lumen_radius: float, shaft_radius: float,
                  clearance: float, lumen_length: float, tip_radius: float,
-                 tip_depth_range, margin: float, period: float):
+                 tip_depth_range, margin: float, period: float, max_tip_speed: float | None = None,
+                 max_roll_speed: float | None = None):
         super().__init__()
+        for name, value in (("max_tip_speed", max_tip_speed), ("max_roll_speed", max_roll_speed)):
+            if value is not None and not value > 0:
+                raise ValueError(f"LumenFixture: {name} must be > 0 or None, got {value}")
+        self._max_tip_speed = None if max_tip_speed is None else float(max_tip_speed)
+        self._max_roll_speed = None if max_roll_speed is None else float(max_roll_speed)
         for name, value in (("lumen_radius", lumen_radius), ("shaft_radius", shaft_radius),
                             ("lumen_length", lumen_length), ("tip_radius", tip_radius),
                             ("margin", margin), ("period", period)):
@@ -179,6 +192,8 @@ class LumenFixture(LeafSystem):
         T_WL = X_WL.GetAsMatrix4()
         self._R_LW = T_WL[:3, :3].T.copy()
         self._p_WL = T_WL[:3, 3].copy()
+        self._R_LW_rows = tuple(tuple(row) for row in self._R_LW.tolist())
+        self._p_WL_tuple = tuple(self._p_WL.tolist())
 
         self._V_port = self.DeclareVectorInputPort(name="V_WC_C", size=6)
         self._X_WC_port = self.DeclareAbstractInputPort(
@@ -204,22 +219,62 @@ class LumenFixture(LeafSystem):
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc_result(self, context, abstract_value):
-        T_WF = self._X_WF_port.Eval(context).GetAsMatrix4()
-        R_LW = self._R_LW
-        p_LF = R_LW @ (T_WF[:3, 3] - self._p_WL)
-        x_L = R_LW @ T_WF[:3, 0]
-        # The common case, every boundary farther than the margin: the command passes as it
-        # is, and only the margins are needed (scalar arithmetic, no constraint geometry).
+        # Scalars from one matrix read each: in the common case (far from every boundary)
+        # the step is a few scalar operations, no numpy and no constraint geometry.
+        (r00, _, _, px), (r10, _, _, py), (r20, _, _, pz), _ = self._X_WF_port.Eval(context).GetAsMatrix4().tolist()
+        (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = self._R_LW_rows
+        ox, oy, oz = self._p_WL_tuple
+        dx, dy, dz = px - ox, py - oy, pz - oz
+        p_LF = (l00 * dx + l01 * dy + l02 * dz, l10 * dx + l11 * dy + l12 * dz, l20 * dx + l21 * dy + l22 * dz)
+        x_L = (l00 * r00 + l01 * r10 + l02 * r20, l10 * r00 + l11 * r10 + l12 * r20, l20 * r00 + l21 * r10 + l22 * r20)
         margins = constraint_margins(p_LF, x_L, self.params)
+        limited = self._max_tip_speed is not None or self._max_roll_speed is not None
         if min(margins) >= self.params.margin:
-            abstract_value.set_value((np.array(self._V_port.Eval(context), dtype=float),
-                                      np.array([NONE, min(margins[0], margins[1]), min(margins[2:])])))
-            return
-        T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
-        R_LC = R_LW @ T_WC[:3, :3]
-        p_LC = R_LW @ (T_WC[:3, 3] - self._p_WL)
-        abstract_value.set_value(admissible_twist(
-            np.asarray(self._V_port.Eval(context)), R_LC, p_LC, p_LF, x_L, self.params))
+            result = (np.array(self._V_port.Eval(context), dtype=float),
+                      np.array([NONE, min(margins[0], margins[1]), min(margins[2:])]))
+            if not limited:
+                abstract_value.set_value(result)
+                return
+            T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+        else:
+            T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+            R_LC = self._R_LW @ T_WC[:3, :3]
+            p_LC = self._R_LW @ (T_WC[:3, 3] - self._p_WL)
+            result = admissible_twist(np.asarray(self._V_port.Eval(context)), R_LC, p_LC, np.array(p_LF),
+                                      np.array(x_L), self.params)
+        if limited:
+            (c00, c01, c02, cx), (c10, c11, c12, cy), (c20, c21, c22, cz), _ = T_WC.tolist()
+            ex, ey, ez = px - cx, py - cy, pz - cz                       # p_CF, in W
+            result = speed_limited(result, (c00 * ex + c10 * ey + c20 * ez, c01 * ex + c11 * ey + c21 * ez,
+                                            c02 * ex + c12 * ey + c22 * ez),
+                                   (c00 * r00 + c10 * r10 + c20 * r20, c01 * r00 + c11 * r10 + c21 * r20,
+                                    c02 * r00 + c12 * r10 + c22 * r20),
+                                   self._max_tip_speed, self._max_roll_speed)
+        abstract_value.set_value(result)
+
+
+def speed_limited(result, p_CF, x_F, max_tip_speed, max_roll_speed):
+    """``result`` = (V_WC_C, status) with the whole twist scaled so that the tip speed
+    |v + w x p_CF| and the roll |w.x_F| (all in C) are within their limits (None: none);
+    the status code says which limit scaled it, if no boundary did."""
+    V, status = result
+    wx, wy, wz, vx, vy, vz = V.tolist()
+    rx, ry, rz = p_CF
+    scale, code = 1.0, NONE
+    if max_tip_speed is not None:
+        tip = math.sqrt((vx + wy * rz - wz * ry) ** 2 + (vy + wz * rx - wx * rz) ** 2 + (vz + wx * ry - wy * rx) ** 2)
+        if tip > max_tip_speed:
+            scale, code = max_tip_speed / tip, TIP_SPEED
+    if max_roll_speed is not None:
+        ax, ay, az = x_F
+        roll = abs(wx * ax + wy * ay + wz * az)
+        if roll * scale > max_roll_speed:
+            scale, code = max_roll_speed / roll, ROLL_SPEED
+    if code == NONE:
+        return result
+    if status[0] == NONE:
+        status = np.array([float(code), status[1], status[2]])
+    return V * scale, status
 
 
 class FixtureParams:
@@ -239,9 +294,10 @@ class FixtureParams:
 
 
 def constraint_margins(p_LF, x_L, params: FixtureParams) -> tuple:
-    """The five margins of constraint_geometry (same order), on scalars only."""
-    x0, y0, z0 = p_LF.tolist()
-    cx, cy, cz = x_L.tolist()
+    """The five margins of constraint_geometry (same order), on scalars only (p_LF and x_L
+    as arrays or 3-tuples)."""
+    x0, y0, z0 = p_LF.tolist() if hasattr(p_LF, "tolist") else p_LF
+    cx, cy, cz = x_L.tolist() if hasattr(x_L, "tolist") else x_L
     rhos = []
     for depth in (params.lumen_length, 0.0):
         if x0 <= depth or cx < _MIN_AXIAL_COSINE:

@@ -13,7 +13,9 @@ from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED
 
 FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
                  3: "tip at the shallowest depth", 4: "tip at the deepest depth",
-                 5: "shaft at the microscope's view corridor"}
+                 5: "tip speed limit", 6: "roll speed limit", 7: "shaft at the microscope's view corridor"}
+SPEED_LIMIT_CODES = (5, 6)
+"""fixture_status codes that are the surgical speed limits: logged as kind "limit"."""
 KINDS = ("watchdog", "fault", "limit", "fixture", "rejected_input", "recovery", "pedals")
 
 
@@ -46,12 +48,14 @@ class SafetyEventLog(LeafSystem):
     - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
 
-    Every ``period`` s a publish event compares the inputs with the previous step and appends
-    a SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
+    Every ``period`` s an event compares the inputs with the previous step and appends a
+    SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
     or fixture becoming active or inactive, rejected input (counts that grew), the gate's
     recovery (pedals released after a latch, then a fresh press) and normal engage/release.
-    ``events()`` returns them. Recording is a side effect of a publish event; it never
-    changes what the Diagram computes.
+    ``events()`` returns them. Recording is a side effect of a periodic discrete-update event
+    (the system has no state to update; the event only reads, in the phase where the
+    controller's own updates read, so every value it compares is shared with them); it
+    never changes what the Diagram computes.
     """
 
     def __init__(self, *, period: float):
@@ -70,7 +74,12 @@ class SafetyEventLog(LeafSystem):
         self._debounce = max(1, int(round(0.01 / period)))
         self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
         self.DeclareInitializationPublishEvent(self._reset)
-        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._record)
+        # Read in the discrete-update phase, where the controller reads too: the fixture,
+        # gate and IK values it compares are then the ones the controller just computed
+        # (cached), not a second evaluation on the measurement before the plant's step.
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=period, offset_sec=0.0,
+            update=lambda context, discrete_state: self._record(context))
 
     def events(self) -> list[SafetyEvent]:
         return list(self._events)
@@ -123,8 +132,9 @@ class SafetyEventLog(LeafSystem):
             if now[port] is not None:
                 f0, f1 = int(before[port][0]), int(now[port][0])
                 if f1 != f0:
-                    self._add(t, "fixture", f"command reduced: {FIXTURE_NAMES[f1]}" if f1
-                              else f"fixture released ({FIXTURE_NAMES[f0]})")
+                    kind = "limit" if (f1 or f0) in SPEED_LIMIT_CODES else "fixture"
+                    self._add(t, kind, f"command reduced: {FIXTURE_NAMES[f1]}" if f1
+                              else f"{'limit' if kind == 'limit' else 'fixture'} released ({FIXTURE_NAMES[f0]})")
         for name, what in (("haptic_status", "haptic message rejected"), ("pedal_status", "pedal input malformed")):
             if now[name] is not None and now[name][1] > before[name][1]:
                 self._add(t, "rejected_input", f"{what} ({int(now[name][1])} so far)")

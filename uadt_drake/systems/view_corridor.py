@@ -50,8 +50,8 @@ from uadt_drake.spatial import cross3
 from uadt_drake.systems.lumen_fixture import (FixtureParams, _nearest_admissible, _project, _satisfied,
                                               constraint_geometry)
 
-NONE, VIEW_CORRIDOR = 0, 5
-"""The ``corridor_status[0]`` codes (5 continues the lumen fixture's 0-4)."""
+NONE, VIEW_CORRIDOR = 0, 7
+"""The ``corridor_status[0]`` codes (7 continues the lumen fixture's 0-4 and the speed limits' 5-6)."""
 
 
 class ViewCorridor(LeafSystem):
@@ -71,7 +71,7 @@ class ViewCorridor(LeafSystem):
     - ``V_WC_C`` (6): the lumen fixture's admissible twist about C's origin, in C, [w; v].
     - ``X_WC``, ``X_WF`` (RigidTransform): {C} and the tip in W.
     - ``V_WC_C_admissible`` (6): the reduced twist, same point, frames and order.
-    - ``corridor_status`` (3): [code (0 passed, 5 reduced by the corridor), corridor margin g
+    - ``corridor_status`` (3): [code (0 passed, 7 reduced by the corridor), corridor margin g
       (m, the shaft's distance from the cone, negative inside), lumen margin (m)].
 
     Parameters:
