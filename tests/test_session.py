@@ -1,8 +1,15 @@
 """`uadt-drake sim`: a session writes the log the issue specifies, its plot and a summary."""
 
+import os
+import signal
+import subprocess
+import sys
+
 import numpy as np
+import pytest
 
 from uadt_drake.cli import main
+from uadt_drake.session import save_log, summarize
 
 from conftest import write_session
 
@@ -38,3 +45,78 @@ def test_sim_writes_the_log_plot_and_summary(tmp_path, capsys):
     assert np.abs(log["V_EE_cmd"][after]).max() > 1e-3
     assert log["jaw"][-1] > 0.5 * log["gripper_cmd"][-1] > 0
     assert float(log["alpha_t"]) == 0.2 and float(log["alpha_r"]) == 0.5
+
+
+def test_the_rcm_error_is_nan_until_the_rcm_latches_and_the_log_says_when(tmp_path, capsys):
+    haptic = write_session(tmp_path / "s.csv", [dict(t=0.0, vy=0.02, pedal=0), dict(t=0.2, vy=0.02, pedal=1)])
+    log_path = tmp_path / "log.npz"
+    assert main(["sim", "--haptic", str(haptic), "--duration", "0.4", "--log", str(log_path)]) == 0
+    log = np.load(log_path)
+    latched = log["rcm_latched"] == 1.0
+    assert not latched[log["t"] < 0.2].any() and latched[log["t"] > 0.25].all()
+    assert 0.2 <= float(log["rcm_latched_at"]) < 0.21
+    assert np.isnan(log["rcm_error"][~latched]).all() and np.isfinite(log["rcm_error"][latched]).all()
+    assert np.isfinite(log["p_W_rcm"]).all()
+    assert "RCM error: RMS" in capsys.readouterr().out
+
+
+def test_a_session_whose_rcm_never_latched_reports_no_rcm_error(tmp_path, capsys):
+    log_path = tmp_path / "log.npz"
+    assert main(["sim", "--scenario", "idle", "--duration", "0.2", "--log", str(log_path)]) == 0
+    out = capsys.readouterr().out
+    assert "RCM error: none" in out and "max" not in out.split("RCM error")[1].splitlines()[0]
+    log = np.load(log_path)
+    assert not log["rcm_latched"].any() and np.isnan(log["rcm_error"]).all() and np.isnan(log["p_W_rcm"]).all()
+    assert np.isnan(float(log["rcm_latched_at"]))
+    summary = summarize(dict(log), 1.0)
+    assert not summary["rcm_latched"] and np.isnan(summary["rcm_error_max_mm"])
+
+
+@pytest.mark.parametrize("where, message", [
+    ("{tmp}", "is a folder"),
+    ("{tmp}/a_file/log.npz", "a_file is a file, not a folder"),
+    ("/proc/uadt_drake_test/log.npz", "cannot write in /proc/uadt_drake_test"),
+])
+def test_a_log_that_cannot_be_written_stops_the_command_before_it_runs(tmp_path, capsys, where, message):
+    (tmp_path / "a_file").write_text("")
+    assert main(["sim", "--duration", "0.2", "--log", where.format(tmp=tmp_path)]) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err and "--log" in captured.err
+    assert "simulating" not in captured.out    # refused before anything was built
+
+
+def test_the_log_is_written_atomically(tmp_path):
+    path = tmp_path / "log.npz"
+    save_log({"t": np.arange(3.0)}, path)
+
+    class Unpicklable:
+        def __reduce__(self):
+            raise RuntimeError("cannot write this")
+
+    with pytest.raises(RuntimeError, match="cannot write this"):
+        save_log({"t": np.arange(5.0), "bad": np.array([Unpicklable()], dtype=object)}, path)
+    assert np.load(path)["t"].tolist() == [0.0, 1.0, 2.0]     # the old log, whole
+    assert [p.name for p in tmp_path.iterdir()] == ["log.npz"]  # no temporary file left
+
+
+@pytest.mark.parametrize("stop, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_sim_cleanly_and_keeps_the_log_of_what_was_simulated(tmp_path, stop, code):
+    log_path = tmp_path / "log.npz"
+    process = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from uadt_drake.cli import main; sys.exit(main())",
+         "sim", "--duration", "60", "--log", str(log_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        first = process.stdout.readline()
+        assert first.startswith("simulating 60 s"), first
+        process.send_signal(stop)
+        out, err = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == code, err
+    assert "Traceback" not in err and f"stopped by {stop.name}" in out
+    log = np.load(log_path)
+    assert 0 <= log["t"][-1] < 60 and len(log["t"]) == len(log["q"]) >= 1
+    assert log_path.with_suffix(".png").is_file()

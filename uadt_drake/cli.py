@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -30,9 +31,10 @@ def _sim(args) -> int:
         return _sim_interactive(args)
     if args.port or args.host != "localhost":
         raise ScenarioError("--host and --port are for the browser console: add --interactive")
-    from uadt_drake.session import run_session
+    from uadt_drake.session import STOP_SIGNALS, check_log_path, run_session
 
     args.scenario = args.scenario or "default"
+    check_log_path(args.log)  # a log that cannot be written stops here, before the run
     scenario = load_scenario(args.scenario)
     if args.haptic is not None:
         haptic = Path(args.haptic).resolve()
@@ -48,11 +50,19 @@ def _sim(args) -> int:
 
         meshcat = StartMeshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat)
+    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat, stop_on_signals=True,
+                             announce=lambda text: print(text, flush=True))
+    stopped_by = summary["stopped_by"]
+    if stopped_by is not None:
+        print(f"stopped by {signal.Signals(stopped_by).name} at {summary['duration_s']:.3f} s of simulated time; "
+              "the log holds what was simulated", flush=True)
     print(f"scenario {args.scenario}: simulated {summary['duration_s']:.2f} s "
           f"at {summary['realtime_factor']:.2f}x real time")
     print(f"  pedals pressed {summary['pedal_pressed_s']:.2f} s, tip travel {summary['tip_travel_mm']:.1f} mm")
-    print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
+    if summary["rcm_latched"]:
+        print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
+    else:
+        print("  RCM error: none (the RCM is fixed at the first engage, and the pedals never engaged)")
     print(f"  jaw {summary['jaw_range_rad'][0]:.3f} .. {summary['jaw_range_rad'][1]:.3f} rad, "
           f"max jaw torque {summary['jaw_torque_max_Nm']:.2g} N·m")
     events = summary["safety_event_list"]
@@ -63,6 +73,8 @@ def _sim(args) -> int:
     if len(events) > 20:
         print(f"    ... {len(events) - 20} more in the log")
     print(f"  log {summary['log']}, plot {summary['plot']}")
+    if stopped_by is not None:
+        return STOP_SIGNALS[stopped_by]
     if meshcat is not None:
         print(f"Meshcat recording published at {meshcat.web_url()}; press Enter to exit.", flush=True)
         try:

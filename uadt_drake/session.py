@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
+import os
+import signal
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
 
+from uadt_drake.scenario import ScenarioError
 from uadt_drake.station import TIP_FRAME
 from uadt_drake.systems.safety_events import KINDS, events_to_arrays
 from uadt_drake.teleop import TeleopDiagram, build_teleop_diagram
@@ -16,10 +23,21 @@ from uadt_drake.teleop import TeleopDiagram, build_teleop_diagram
 TWIST_LAYOUT = "wx,wy,wz,vx,vy,vz"
 
 
+STOP_SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143}
+"""The signals that stop a simulated session early, and the exit code each gives (128 + N)."""
+
+
+class LogPathError(ScenarioError):
+    """The session log cannot be written where it was asked to go; the message says why
+    (a ScenarioError, like every other bad argument of a run)."""
+
+
 @dataclasses.dataclass
 class SessionResult:
     log: dict
     wall_time: float
+    stopped_by: int | None = None
+    """The signal (``signal.SIGINT`` / ``SIGTERM``) that stopped the run early, else None."""
 
     @property
     def realtime_factor(self) -> float:
@@ -62,17 +80,39 @@ def tip_poses(teleop: TeleopDiagram, q: np.ndarray) -> tuple[np.ndarray, np.ndar
     return p_WF, R_WF
 
 
+@contextlib.contextmanager
+def stop_signals():
+    """While inside, SIGINT and SIGTERM do not raise: each is appended to the yielded list,
+    which ``simulate(stop=...)`` watches (the main thread only)."""
+    received = []
+    previous = {s: signal.signal(s, lambda number, _frame: received.append(number)) for s in STOP_SIGNALS}
+    try:
+        yield received
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def simulate(teleop: TeleopDiagram, duration: float | None = None, *,
-             realtime_rate: float = 0.0) -> SessionResult:
-    """Runs the Diagram for ``duration`` s (the scenario's by default) and collects the log."""
+             realtime_rate: float = 0.0, stop: list | None = None) -> SessionResult:
+    """Runs the Diagram for ``duration`` s (the scenario's by default) and collects the log.
+
+    ``stop`` (from ``stop_signals()``): once it holds a signal, the run ends at the next
+    simulator step; the log then holds what was simulated up to there and ``stopped_by``
+    names the signal."""
     duration = teleop.scenario.duration if duration is None else duration
     simulator = Simulator(teleop.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
+    if stop is not None:
+        # A Python signal handler runs when control passes through Python (a LeafSystem's
+        # callback, or this monitor, called after every step); the monitor then ends AdvanceTo.
+        simulator.set_monitor(lambda context: EventStatus.ReachedTermination(
+            teleop.diagram, f"stopped by {signal.Signals(stop[0]).name}") if stop else EventStatus.Succeeded())
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(duration)
     wall = time.perf_counter() - start
-    return SessionResult(collect_log(teleop, simulator.get_context()), wall)
+    return SessionResult(collect_log(teleop, simulator.get_context()), wall, stop[0] if stop else None)
 
 
 def collect_log(teleop: TeleopDiagram, context) -> dict:
@@ -83,7 +123,14 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
     q = data["q"]
     p_WF, R_WF = tip_poses(teleop, q)
     mapper = teleop.controller.rcm_mapper
-    p_W_rcm = mapper.nominal_rcm(mapper.GetMyContextFromRoot(context))
+    mapper_context = mapper.GetMyContextFromRoot(context)
+    # The RCM is fixed at the first engage; before that there is no RCM to be off from, so
+    # its error is NaN (not the distance to wherever the unlatched state points).
+    latched = data["rcm_latched"][:, 0] == 1.0 if "rcm_latched" in data else np.zeros(len(t), bool)
+    ever_latched = bool(mapper_context.get_discrete_state(mapper._latched_index).GetAtIndex(0) == 1.0)
+    p_W_rcm = mapper.nominal_rcm(mapper_context) if ever_latched else np.full(3, np.nan)
+    error = rcm_error(p_W_rcm, p_WF, R_WF) if ever_latched else np.full(len(t), np.nan)
+    error[~latched] = np.nan
     events = events_to_arrays(teleop.safety_events.events() if teleop.safety_events else [])
     return {
         **events,
@@ -93,7 +140,9 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
         "p_WF": p_WF,
         "R_WF": R_WF,
         "p_W_rcm": p_W_rcm,
-        "rcm_error": rcm_error(p_W_rcm, p_WF, R_WF),
+        "rcm_error": error,
+        "rcm_latched": latched.astype(np.float64),
+        "rcm_latched_at": np.float64(t[np.argmax(latched)] if latched.any() else np.nan),
         "V_in": data["V_in"],
         "pedal": data["pedal"][:, 0],
         "V_EE_cmd": data["V_EE_cmd"],
@@ -118,15 +167,16 @@ def summarize(log: dict, wall_time: float) -> dict:
     t = log["t"]
     moving = log["pedal"] > 0.5
     tip_travel = float(np.sum(np.linalg.norm(np.diff(log["p_WF"], axis=0), axis=1)))
-    e = log["rcm_error"]
+    e = log["rcm_error"][np.isfinite(log["rcm_error"])]    # NaN before the RCM latched
     return {
         "duration_s": float(t[-1] - t[0]),
         "samples": int(len(t)),
         "realtime_factor": float((t[-1] - t[0]) / wall_time) if wall_time > 0 else float("inf"),
         "pedal_pressed_s": float(np.sum(moving) * (t[1] - t[0])) if len(t) > 1 else 0.0,
         "tip_travel_mm": 1e3 * tip_travel,
-        "rcm_error_rms_mm": 1e3 * float(np.sqrt(np.mean(e ** 2))),
-        "rcm_error_max_mm": 1e3 * float(np.max(e)),
+        "rcm_latched": bool(len(e)),
+        "rcm_error_rms_mm": 1e3 * float(np.sqrt(np.mean(e ** 2))) if len(e) else math.nan,
+        "rcm_error_max_mm": 1e3 * float(np.max(e)) if len(e) else math.nan,
         "jaw_range_rad": [float(np.min(log["jaw"])), float(np.max(log["jaw"]))],
         "jaw_torque_max_Nm": float(np.nanmax(np.abs(log["jaw_torque"]))) if np.isfinite(log["jaw_torque"]).any() else float("nan"),
         "diff_ik_limited_samples": int(np.sum(log["diff_ik_status"] != 0)),
@@ -137,11 +187,51 @@ def summarize(log: dict, wall_time: float) -> dict:
     }
 
 
-def save_log(log: dict, path: str | Path) -> Path:
+def check_log_path(path: str | Path) -> Path:
+    """Raises LogPathError unless a log (and its plot beside it, ``.png``) can be written at
+    ``path``: not a folder, not under a file, in a folder that can be created and written.
+    Called before anything is built, so that a session is never run for nothing. Creates
+    the folder (the run would) and probes it with a temporary file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **log)
+    if path.name in ("", ".", ".."):
+        raise LogPathError(f"--log {str(path)!r}: needs a file name (e.g. out/session.npz)")
+    if path.is_dir():
+        raise LogPathError(f"--log {path}: is a folder; give a file name (e.g. {path / 'session.npz'})")
+    for target in (path, path.with_suffix(".png")):
+        if target.exists() and not os.access(target, os.W_OK):
+            raise LogPathError(f"--log {path}: {target} exists and is read-only")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".probe"):
+            pass
+    except (FileExistsError, NotADirectoryError) as e:
+        raise LogPathError(f"--log {path}: {e.filename or path.parent} is a file, not a folder") from None
+    except OSError as e:
+        raise LogPathError(f"--log {path}: cannot write in {path.parent}: {e.strerror or e}") from None
     return path
+
+
+def _write_atomically(path: Path, write) -> Path:
+    """``write(file)`` into a temporary file beside ``path``, then renames it to ``path``:
+    a reader never sees half a file, and an interrupted write leaves the old one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        raise
+    return path
+
+
+def save_log(log: dict, path: str | Path) -> Path:
+    """Writes ``log`` as a compressed ``.npz`` at ``path``, atomically."""
+    return _write_atomically(Path(path), lambda f: np.savez_compressed(f, **log))
 
 
 def plot_session(log: dict, path: str | Path) -> Path:
@@ -159,7 +249,7 @@ def plot_session(log: dict, path: str | Path) -> Path:
         axes[0].plot(t, p_C[:, i], label=label)
     axes[0].set_ylabel("tip displacement\nin the view (mm)")
     axes[0].legend(loc="upper left", fontsize=8)
-    axes[1].plot(t, log["rcm_error"] * 1e3, color="tab:red")
+    axes[1].plot(t, log["rcm_error"] * 1e3, color="tab:red")   # NaN (a gap) before the RCM latched
     axes[1].set_ylabel("RCM error (mm)")
     axes[2].step(t, log["pedal"], where="post", label="both pedals")
     axes[2].plot(t, np.linalg.norm(log["V_in"][:, 3:], axis=1) * 10, label="|v_in| (x10, m/s)")
@@ -174,24 +264,36 @@ def plot_session(log: dict, path: str | Path) -> Path:
     axes[4].legend(loc="upper left", fontsize=8)
     fig.suptitle("uadt_drake simulated teleoperation session")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    path = _write_atomically(Path(path), lambda f: fig.savefig(f, dpi=100, format="png"))
     plt.close(fig)
     return path
 
 
-def run_session(scenario, *, duration=None, log_path="out/session.npz", meshcat=None) -> tuple[dict, dict]:
-    """Builds, simulates, writes the log and its plot; returns (log, summary)."""
-    teleop = build_teleop_diagram(scenario, meshcat=meshcat)
-    if meshcat is not None:
-        meshcat.StartRecording()
-    result = simulate(teleop, duration, realtime_rate=1.0 if meshcat is not None else 0.0)
+def run_session(scenario, *, duration=None, log_path="out/session.npz", meshcat=None,
+                stop_on_signals=False, announce=lambda text: None) -> tuple[dict, dict]:
+    """Checks ``log_path``, builds, simulates, writes the log and its plot; returns (log,
+    summary). With ``stop_on_signals`` (main thread only), SIGINT or SIGTERM, from the build
+    on, end the run early and the log of what was simulated is written;
+    ``summary["stopped_by"]`` then names the signal. ``announce(text)`` hears when the
+    simulation starts."""
+    check_log_path(log_path)
+    with stop_signals() if stop_on_signals else contextlib.nullcontext() as stop:
+        teleop = build_teleop_diagram(scenario, meshcat=meshcat)
+        if meshcat is not None:
+            meshcat.StartRecording()
+        announce(f"simulating {teleop.scenario.duration if duration is None else duration:g} s"
+                 + (" (Ctrl-C or SIGTERM stops it and keeps the log)" if stop_on_signals else ""))
+        result = simulate(teleop, duration, realtime_rate=1.0 if meshcat is not None else 0.0, stop=stop)
+        return _finish_session(result, log_path, meshcat)
+
+
+def _finish_session(result, log_path, meshcat) -> tuple[dict, dict]:
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
     log_file = save_log(result.log, log_path)
     summary = summarize(result.log, result.wall_time)
     summary["log"] = str(log_file)
+    summary["stopped_by"] = result.stopped_by
     summary["plot"] = str(plot_session(result.log, log_file.with_suffix(".png")))
     return result.log, summary

@@ -58,6 +58,7 @@ LOGGED_PORTS = {
     "jaw": ("station", "gripper.position_measured"),
     "jaw_torque": ("station", "gripper.net_actuation"),
     "rcm_error": ("rcm_mapper", "rcm_error"),
+    "rcm_latched": ("rcm_mapper", "rcm_latched"),
 }
 
 

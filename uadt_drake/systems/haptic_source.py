@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -43,31 +44,96 @@ class HapticScript:
         return int(np.searchsorted(self.t, time, side="right")) - 1
 
 
+MAX_LINE_CHARACTERS = 131072
+"""The longest row a haptic CSV may have (characters; a row of nine numbers needs < 300).
+Python's csv module refuses a field longer than this too (csv.field_size_limit())."""
+
+_last_read: tuple = (None, None)   # (file identity, HapticScript): see load_haptic_csv
+
+
+def _file_identity(path: Path, stat) -> tuple:
+    return (str(path.resolve()), stat.st_dev, stat.st_ino, stat.st_size, stat.st_mtime_ns)
+
+
+def _decoded_lines(f, path: Path):
+    """The file's lines as text, one at a time (bounded memory); raises HapticScriptError
+    naming the row and byte of a line that is not UTF-8 or longer than MAX_LINE_CHARACTERS."""
+    row = 0
+    while True:
+        line = f.readline(MAX_LINE_CHARACTERS + 2)
+        if not line:
+            return
+        row += 1
+        if len(line) > MAX_LINE_CHARACTERS + 1 or (len(line) == MAX_LINE_CHARACTERS + 1 and not line.endswith(b"\n")):
+            raise HapticScriptError(f"{path}, row {row}: longer than {MAX_LINE_CHARACTERS} characters "
+                                    "(a haptic CSV row holds nine numbers)")
+        try:
+            yield line.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise HapticScriptError(f"{path}, row {row}, byte {e.start + 1}: not UTF-8 text "
+                                    f"({line[e.start:e.start + 1]!r}); a haptic CSV is plain text") from None
+
+
 def load_haptic_csv(path: str | Path) -> HapticScript:
     """Reads a haptic CSV with the header ``t,vx,vy,vz,wx,wy,wz,gripper,pedal``.
 
     Raises HapticScriptError naming the file, row (1-based, header = row 1) and column of
     the first problem: a wrong header, a non-numeric or non-finite value, time not
-    strictly increasing, a gripper opening outside [0, 1] or a pedal value other than 0/1.
+    strictly increasing, a gripper opening outside [0, 1] or a pedal value other than 0/1;
+    and the file for one that cannot be read, is not UTF-8 or has a row longer than
+    MAX_LINE_CHARACTERS.
+
+    The file is read once, as a stream, into compact arrays (72 bytes a row: a 2-million-row
+    session takes 144 MB); the last file read is kept, so that the command line's check, the
+    haptic source and the pedal source share one reading while the file is unchanged.
     """
+    global _last_read
     path = Path(path)
+    try:
+        stat = path.stat()
+    except OSError as e:
+        raise HapticScriptError(f"{path}: haptic CSV file not found" if isinstance(e, FileNotFoundError)
+                                else f"{path}: cannot read the haptic CSV: {e.strerror or e}") from None
     if not path.is_file():
-        raise HapticScriptError(f"{path}: haptic CSV file not found")
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
+        raise HapticScriptError(f"{path}: not a file; expected a haptic CSV")
+    identity = _file_identity(path, stat)
+    if _last_read[0] == identity:
+        return _last_read[1]
+    try:
+        with path.open("rb") as f:
+            script = _read_haptic_rows(csv.reader(_decoded_lines(f, path)), path)
+    except OSError as e:
+        raise HapticScriptError(f"{path}: cannot read the haptic CSV: {e.strerror or e}") from None
+    _last_read = (identity, script)
+    return script
+
+
+def _read_haptic_rows(reader, path: Path) -> HapticScript:
+    try:
+        header = next(reader, None)
+    except csv.Error as e:
+        raise HapticScriptError(f"{path}, row 1: not CSV ({e})") from None
+    if header is None:
         raise HapticScriptError(f"{path}: empty file; expected the header {','.join(HAPTIC_CSV_COLUMNS)}")
-    header = tuple(h.strip() for h in rows[0])
+    header = tuple(h.strip() for h in header)
     if header != HAPTIC_CSV_COLUMNS:
         wrong = next((i for i, (a, b) in enumerate(zip(header, HAPTIC_CSV_COLUMNS)) if a != b),
                      min(len(header), len(HAPTIC_CSV_COLUMNS)))
-        found = repr(header[wrong]) if wrong < len(header) else "nothing"
+        found = _show(header[wrong]) if wrong < len(header) else "nothing"
         expected = repr(HAPTIC_CSV_COLUMNS[wrong]) if wrong < len(HAPTIC_CSV_COLUMNS) else "no more columns"
         raise HapticScriptError(
             f"{path}, row 1, column {wrong + 1}: header has {found} where {expected} belongs; "
             f"expected {','.join(HAPTIC_CSV_COLUMNS)!r}")
-    data = []
-    for row_number, row in enumerate(rows[1:], start=2):
+    times, twists, grippers, pedals = array("d"), array("d"), array("d"), array("d")
+    previous_t = None
+    while True:
+        try:
+            row = next(reader, None)
+        except csv.Error as e:
+            raise HapticScriptError(f"{path}, row {reader.line_num}: not CSV ({e})") from None
+        if row is None:
+            break
+        row_number = reader.line_num
         if not row or all(not cell.strip() for cell in row):
             continue
         if len(row) < len(HAPTIC_CSV_COLUMNS):
@@ -84,14 +150,14 @@ def load_haptic_csv(path: str | Path) -> HapticScript:
                 value = float(cell)
             except ValueError:
                 raise HapticScriptError(
-                    f"{path}, row {row_number}, column {column!r}: {cell!r} is not a number") from None
+                    f"{path}, row {row_number}, column {column!r}: {_show(cell)} is not a number") from None
             if not math.isfinite(value):
                 raise HapticScriptError(
-                    f"{path}, row {row_number}, column {column!r}: {cell!r} is not finite")
+                    f"{path}, row {row_number}, column {column!r}: {_show(cell)} is not finite")
             values.append(value)
         t, gripper, pedal = values[0], values[7], values[8]
-        if t < 0 or (data and t <= data[-1][0]):
-            previous = f" (previous row has t={data[-1][0]})" if data else ""
+        if t < 0 or (previous_t is not None and t <= previous_t):
+            previous = f" (previous row has t={previous_t})" if previous_t is not None else ""
             raise HapticScriptError(
                 f"{path}, row {row_number}, column 't': {t} must be >= 0 and strictly increasing{previous}")
         if not 0.0 <= gripper <= 1.0:
@@ -100,12 +166,21 @@ def load_haptic_csv(path: str | Path) -> HapticScript:
         if pedal not in (0.0, 1.0):
             raise HapticScriptError(
                 f"{path}, row {row_number}, column 'pedal': {pedal} must be 0 or 1")
-        data.append(values)
-    if not data:
+        previous_t = t
+        times.append(t)
+        twists.extend(values[4:7])   # [w; v]: Drake's SpatialVelocity order
+        twists.extend(values[1:4])
+        grippers.append(gripper)
+        pedals.append(pedal)
+    if not times:
         raise HapticScriptError(f"{path}: no data rows after the header")
-    a = np.array(data)
-    v_in, w_in = a[:, 1:4], a[:, 4:7]
-    return HapticScript(t=a[:, 0], V_in=np.hstack([w_in, v_in]), gripper=a[:, 7], pedal=a[:, 8])
+    return HapticScript(t=np.frombuffer(times), V_in=np.frombuffer(twists).reshape(-1, 6),
+                        gripper=np.frombuffer(grippers), pedal=np.frombuffer(pedals))
+
+
+def _show(cell: str) -> str:
+    """A cell for a message: quoted, and cut short if it is long."""
+    return repr(cell) if len(cell) <= 40 else repr(cell[:40]) + f"... ({len(cell)} characters)"
 
 
 def write_haptic_csv(path: str | Path, script: HapticScript) -> None:
