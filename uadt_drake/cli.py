@@ -37,7 +37,7 @@ def _sim(args) -> int:
     check_log_path(args.log)  # a log that cannot be written stops here, before the run
     scenario = load_scenario(args.scenario)
     if args.haptic is not None:
-        haptic = Path(args.haptic).resolve()
+        haptic = Path(args.haptic).absolute()  # a message names the file as given
         load_haptic_csv(haptic)  # a bad file stops here, before anything is built
         scenario.haptic = ScriptedHaptic(file=str(haptic))
     if args.duration is not None:

@@ -12,6 +12,7 @@ it allows, before anything is built or moves.
 import collections.abc
 import dataclasses as dc
 import math
+import reprlib
 import typing
 from pathlib import Path
 
@@ -326,6 +327,25 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
 }
 
 
+MAX_SCENARIO_BYTES = 1_000_000
+"""The largest scenario file read (a scenario takes a few kB)."""
+MAX_YAML_VALUES = 10_000
+"""The most values a scenario's YAML may hold once its aliases are expanded (a scenario has
+about 150); bounds what an alias bomb (an alias of aliases of aliases...) can cost."""
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring, _REPR.maxother, _REPR.maxlist, _REPR.maxdict, _REPR.maxlevel = 60, 60, 8, 8, 2
+
+
+def _show(value) -> str:
+    """``value`` for a message: its repr, cut short (a huge value is not repeated back)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10 ** 30:
+        return f"a {len(str(abs(value)))}-digit integer"
+    text = _REPR.repr(value)
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
 def _type_name(tp) -> str:
     if typing.get_origin(tp) is typing.Union:
         return " or ".join(_type_name(a) for a in typing.get_args(tp))
@@ -363,7 +383,7 @@ def _check(value, tp, path: str, where: str) -> None:
             raise ScenarioError(f"{where}: field '{path}' must be a mapping of names to settings")
         for key, sub in value.items():
             if not isinstance(key, str):
-                raise ScenarioError(f"{where}: field '{path}' has a non-string key {key!r}")
+                raise ScenarioError(f"{where}: field '{path}' has a non-string key {_show(key)}")
             _check(sub, typing.get_args(tp)[1], f"{path}.{key}", where)
         return
     if hasattr(tp, "__fields__") and not dc.is_dataclass(tp):   # Drake's bound config structs
@@ -392,27 +412,37 @@ def _check(value, tp, path: str, where: str) -> None:
         return
     if origin in (list, typing.List):
         if not isinstance(value, list):
-            raise ScenarioError(f"{where}: field '{path}' must be {_type_name(tp)}, got {value!r}")
+            raise ScenarioError(f"{where}: field '{path}' must be {_type_name(tp)}, got {_show(value)}")
         for i, item in enumerate(value):
             _check(item, typing.get_args(tp)[0], f"{path}[{i}]", where)
         _check_rule(value, path, where)
         return
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ScenarioError(f"{where}: field '{path}' must be a finite number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+            raise ScenarioError(f"{where}: field '{path}' must be a finite number, got {_show(value)}")
+    elif tp is int:
+        if isinstance(value, bool) or not isinstance(value, int) or not -2 ** 63 <= value < 2 ** 63:
+            raise ScenarioError(f"{where}: field '{path}' must be an integer (64-bit), got {_show(value)}")
     elif tp is bool:
         if not isinstance(value, bool):
-            raise ScenarioError(f"{where}: field '{path}' must be true or false, got {value!r}")
+            raise ScenarioError(f"{where}: field '{path}' must be true or false, got {_show(value)}")
     elif tp is str:
         if not isinstance(value, str):
-            raise ScenarioError(f"{where}: field '{path}' must be a string, got {value!r}")
+            raise ScenarioError(f"{where}: field '{path}' must be a string, got {_show(value)}")
     _check_rule(value, path, where)
+
+
+def _finite(x) -> bool:
+    try:
+        return math.isfinite(x)
+    except OverflowError:   # an integer too large for a float
+        return False
 
 
 def _check_rule(value, path: str, where: str) -> None:
     rule = _VALUE_RULES.get(path.split("[")[0])
     if rule and "[" not in path and not rule[0](value):
-        raise ScenarioError(f"{where}: field '{path}' is {value!r}; allowed: {rule[1]}")
+        raise ScenarioError(f"{where}: field '{path}' is {_show(value)}; allowed: {rule[1]}")
 
 
 class _TaggedDict(dict):
@@ -457,12 +487,53 @@ def _check_cross_fields(s: Scenario, where: str) -> None:
         raise ScenarioError(f"{where}: field 'haptic.file': {s.resolve(s.haptic.file)} does not exist")
 
 
+def _cut(text: str, most: int = 400) -> str:
+    return text if len(text) <= most else text[:most] + "..."
+
+
+def _check_expanded_size(root, where: str) -> None:
+    """Raises ScenarioError if the YAML node graph ``root`` (aliases are shared nodes) holds
+    more than MAX_YAML_VALUES values once expanded; counted without expanding."""
+    sizes: dict[int, int] = {}
+    uses: dict[int, int] = {}
+    nodes: dict[int, object] = {}
+
+    def size(node) -> int:
+        key = id(node)
+        uses[key] = uses.get(key, 0) + 1
+        if key in sizes:
+            return sizes[key]
+        nodes[key] = node
+        sizes[key] = 1   # a cycle counts once (PyYAML refuses recursive aliases later)
+        if isinstance(node, yaml.SequenceNode):
+            total = 1 + sum(size(child) for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total = 1 + sum(size(k) + size(v) for k, v in node.value)
+        else:
+            total = 1
+        sizes[key] = total
+        return total
+
+    if root is not None and size(root) > MAX_YAML_VALUES:
+        shared = max((k for k in uses if uses[k] > 1), key=lambda k: sizes[k] * uses[k], default=None)
+        at = (f" (the anchor at line {nodes[shared].start_mark.line + 1}, of {sizes[shared]} values, is "
+              f"referenced {uses[shared]} times)") if shared else ""
+        raise ScenarioError(f"{where}: the YAML holds more than {MAX_YAML_VALUES} values once its aliases are "
+                            f"expanded{at}; a scenario has a few hundred at most")
+
+
 def scenario_from_yaml(text: str, *, where: str, base_dir: Path, child_name: typing.Optional[str] = None) -> Scenario:
     """Checks and loads one scenario from YAML text (``child_name``: a named one in it)."""
     try:
+        _check_expanded_size(yaml.compose(text, Loader=_raw_loader()), where)
         raw = yaml.load(text, Loader=_raw_loader())
     except yaml.YAMLError as e:
-        raise ScenarioError(f"{where}: not valid YAML: {e}") from None
+        raise ScenarioError(f"{where}: not valid YAML: {_cut(str(e))}") from None
+    except RecursionError:
+        raise ScenarioError(f"{where}: YAML nested too deeply for a scenario") from None
+    if raw is None:
+        raise ScenarioError(f"{where}: empty; a scenario is a mapping of fields, e.g. 'duration: 12.0' "
+                            "('{}' for every default)")
     if child_name is not None:
         if not isinstance(raw, dict) or child_name not in raw:
             names = ", ".join(raw) if isinstance(raw, dict) else "none"
@@ -470,7 +541,10 @@ def scenario_from_yaml(text: str, *, where: str, base_dir: Path, child_name: typ
         raw = raw[child_name]
         where = f"{where}, scenario {child_name!r}"
     _check(raw, Scenario, "", where)
-    scenario = yaml_load_typed(schema=Scenario, data=text, child_name=child_name)
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text, child_name=child_name)
+    except (RuntimeError, ValueError, TypeError) as e:   # what the field checks above did not foresee
+        raise ScenarioError(f"{where}: {_cut(str(e))}") from None
     scenario.base_dir = str(base_dir)
     _check_cross_fields(scenario, where)
     return scenario
@@ -480,14 +554,34 @@ def scenario_names(path: Path = SCENARIOS_FILE) -> list[str]:
     return [n for n in yaml.load(path.read_text(), Loader=_raw_loader()) if not n.startswith(".")]
 
 
+def read_scenario_text(path: Path) -> str:
+    """The text of a scenario file; raises ScenarioError naming the file (and the line and
+    column of a byte that is not UTF-8) when it cannot be read, is too large or is not text."""
+    try:
+        with path.open("rb") as f:
+            data = f.read(MAX_SCENARIO_BYTES + 1)
+    except OSError as e:
+        raise ScenarioError(f"scenario file {path}: cannot read it: {e.strerror or e}") from None
+    if len(data) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"scenario file {path}: larger than {MAX_SCENARIO_BYTES} bytes; a scenario takes a few kB")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        column = e.start - (data.rfind(b"\n", 0, e.start) + 1) + 1
+        raise ScenarioError(f"scenario file {path}, line {line}, column {column}: not UTF-8 text "
+                            f"(byte {data[e.start:e.start + 1]!r})") from None
+
+
 def load_scenario(name_or_file: str) -> Scenario:
     """``NAME`` (in uadt_drake/scenarios.yaml), ``FILE.yaml`` or ``FILE.yaml:NAME``."""
     path_text, _, child = name_or_file.partition(":")
     path = Path(path_text)
     if path.suffix in (".yaml", ".yml"):
         if not path.is_file():
-            raise ScenarioError(f"scenario file {path} not found")
-        return scenario_from_yaml(path.read_text(), where=str(path), base_dir=path.resolve().parent,
+            raise ScenarioError(f"scenario file {path} not found" if not path.exists()
+                                else f"scenario file {path} is not a file")
+        return scenario_from_yaml(read_scenario_text(path), where=str(path), base_dir=path.resolve().parent,
                                   child_name=child or None)
     return scenario_from_yaml(SCENARIOS_FILE.read_text(), where=str(SCENARIOS_FILE),
                               base_dir=PACKAGE_DIR, child_name=name_or_file)

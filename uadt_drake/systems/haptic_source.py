@@ -127,13 +127,13 @@ def _read_haptic_rows(reader, path: Path) -> HapticScript:
     times, twists, grippers, pedals = array("d"), array("d"), array("d"), array("d")
     previous_t = None
     while True:
+        row_number = reader.line_num + 1   # where the row starts (a quoted field may span lines)
         try:
             row = next(reader, None)
         except csv.Error as e:
-            raise HapticScriptError(f"{path}, row {reader.line_num}: not CSV ({e})") from None
+            raise HapticScriptError(f"{path}, row {row_number}: not CSV ({e})") from None
         if row is None:
             break
-        row_number = reader.line_num
         if not row or all(not cell.strip() for cell in row):
             continue
         if len(row) < len(HAPTIC_CSV_COLUMNS):
