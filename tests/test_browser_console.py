@@ -4,6 +4,7 @@ The read-backs come from the running simulation (``GET /state``)."""
 
 import json
 import signal
+import urllib.parse
 import urllib.request
 
 import numpy as np
@@ -224,8 +225,10 @@ def _answers(url):
 
 
 def _ports(url):
+    """(the console's port, Meshcat's port, the console's path: /TOKEN/)."""
     with urllib.request.urlopen(url + "config", timeout=10) as response:
-        return int(url.rstrip("/").rsplit(":", 1)[1]), json.load(response)["meshcat_port"]
+        parts = urllib.parse.urlsplit(url)
+        return parts.port, json.load(response)["meshcat_port"], parts.path
 
 
 def test_by_default_only_this_machine_can_open_the_console(sim):
@@ -233,16 +236,16 @@ def test_by_default_only_this_machine_can_open_the_console(sim):
     localhost refuses it, one bound to every interface answers it (as another machine's
     request would be)."""
     _, url = sim
-    console, meshcat = _ports(url)
-    assert _answers(f"http://127.0.0.1:{console}/") and _answers(f"http://127.0.0.1:{meshcat}/")
-    assert not _answers(f"http://127.0.0.2:{console}/")
+    console, meshcat, path = _ports(url)
+    assert _answers(f"http://127.0.0.1:{console}{path}") and _answers(f"http://127.0.0.1:{meshcat}/")
+    assert not _answers(f"http://127.0.0.2:{console}{path}")
     assert not _answers(f"http://127.0.0.2:{meshcat}/")
 
 
 def test_host_0000_serves_the_console_to_another_address(browser):
     with interactive_simulation("--host", "0.0.0.0", "--duration", "600") as (process, url):
-        console, meshcat = _ports(url)
-        elsewhere = f"http://127.0.0.2:{console}/"
+        console, meshcat, path = _ports(url)
+        elsewhere = f"http://127.0.0.2:{console}{path}"
         assert _answers(f"http://127.0.0.2:{meshcat}/")
         page = open_console(browser, elsewhere)   # its Meshcat socket goes to the same address
         press_hold(page)

@@ -2,12 +2,13 @@
 
 import http.client
 import json
+import urllib.parse
 
 import pytest
 from pydrake.common import FindResourceOrThrow
 
 from uadt_drake.console.channel import ConsoleChannel
-from uadt_drake.console.server import MAX_POST_BYTES, ConsoleServer, ConsoleStartError
+from uadt_drake.console.server import MAX_JSON_DEPTH, MAX_POST_BYTES, ConsoleServer, ConsoleStartError
 
 
 @pytest.fixture(scope="module")
@@ -18,10 +19,16 @@ def served():
         yield server, channel
 
 
-def request(server, method, path, body=None, headers=None):
-    host, port = server.url.split("//")[1].rstrip("/").split(":")
-    connection = http.client.HTTPConnection(host, int(port), timeout=10)
-    connection.request(method, path, body=body, headers=headers or {})
+JSON = {"Content-Type": "application/json"}
+
+
+def request(server, method, path, body=None, headers=None, *, token=True):
+    """``path`` under the console's token (``token=False``: as given)."""
+    url = urllib.parse.urlsplit(server.url)
+    connection = http.client.HTTPConnection(url.hostname, url.port, timeout=10)
+    if headers is None:
+        headers = JSON if method == "POST" else {}
+    connection.request(method, url.path.rstrip("/") + path if token else path, body=body, headers=headers)
     response = connection.getresponse()
     data = response.read()
     connection.close()
@@ -66,10 +73,13 @@ def test_a_post_reaches_the_channel_and_is_answered_with_the_read_outs(served):
     (b"{not json", "not JSON"),
     (b'{"keys": ["ArrowUp"], "hold": "yes"}', "'hold'"),
     (b"\xff\xfe", "not JSON"),
+    (b"[" * 4000, f"nests deeper than {MAX_JSON_DEPTH}"),    # 4 kB: the depth is checked before parsing
+    (b"[" * 2000 + b"]" * 2000, f"nests deeper than {MAX_JSON_DEPTH}"),
+    (b'{"keys": ' + b"[" * 9 + b"]" * 9 + b"}", f"nests deeper than {MAX_JSON_DEPTH}"),
 ])
 def test_a_bad_post_is_refused_with_its_reason_and_moves_nothing(served, body, message):
     server, channel = served
-    request(server, "POST", "/input", json.dumps({"keys": [], "hold": False}))
+    assert request(server, "POST", "/input", json.dumps({"keys": [], "hold": False}))[0] == 200
     before, _, rejected = channel.latest()
     status, _, answer = request(server, "POST", "/input", body)
     assert status == 400 and message in json.loads(answer)["error"]
@@ -89,13 +99,78 @@ def test_a_second_page_is_refused_while_the_first_is_in_control():
 def test_an_oversized_post_is_refused_unread(served):
     server, _ = served
     status, _, answer = request(server, "POST", "/input", b"x" * (MAX_POST_BYTES + 1))
-    assert status == 400 and "Content-Length" in json.loads(answer)["error"]
+    assert status == 413 and "Content-Length" in json.loads(answer)["error"]
+
+
+HELD = json.dumps({"keys": ["KeyZ", "KeyX", "ArrowRight"], "hold": True, "gamepad": None})
+
+
+@pytest.mark.parametrize("path, headers, status, message", [
+    # What a foreign page's fetch(url, {mode: "no-cors", method: "POST", body}) sends: text/plain.
+    ("/input", {"Content-Type": "text/plain;charset=UTF-8"}, 415, "application/json"),
+    ("/input", {"Content-Type": "application/x-www-form-urlencoded"}, 415, "application/json"),
+    ("/input", {}, 415, "application/json"),
+    # The right type from another origin (the browser would have been refused its preflight).
+    ("/input", {**JSON, "Origin": "http://evil.example"}, 403, "origin"),
+    ("/input", {**JSON, "Origin": "null"}, 403, "origin"),
+    ("/input", {**JSON, "Sec-Fetch-Site": "cross-site"}, 403, "another site"),
+    # A page on a name that resolves here (DNS rebinding): same origin to the browser, wrong Host.
+    ("/input", {**JSON, "Host": "evil.example", "Origin": "http://evil.example"}, 403, "does not name this console"),
+    ("/input", {**JSON, "Host": "localhost:1"}, 403, "does not name this console"),
+])
+def test_a_post_from_anywhere_but_the_consoles_page_is_refused_and_never_reaches_the_channel(
+        served, path, headers, status, message):
+    server, channel = served
+    request(server, "POST", "/input", json.dumps({"keys": [], "hold": False}))
+    _, _, rejected = channel.latest()
+    code, _, answer = request(server, "POST", path, HELD, headers)
+    assert code == status and message in json.loads(answer)["error"]
+    value, _, rejected_after = channel.latest()
+    assert not value.hold and value.keys == frozenset() and rejected_after == rejected
+
+
+@pytest.mark.parametrize("path", ["/input", "/wrongtoken/input", "/" + "x" * 22 + "/input"])
+def test_a_post_without_the_runs_token_is_refused(served, path):
+    server, channel = served
+    code, _, answer = request(server, "POST", path, HELD, JSON, token=False)
+    assert code == 403 and "token" in json.loads(answer)["error"]
+    assert not channel.latest()[0].hold
+    assert request(server, "GET", "/state", token=False)[0] == 403
+    assert request(server, "GET", "/", token=False)[0] == 403
+
+
+def test_the_token_is_new_every_run_and_in_the_printed_url(served):
+    server, _ = served
+    other = ConsoleServer(ConsoleChannel(), meshcat_port=7000, meshcat_js=FindResourceOrThrow("drake/geometry/meshcat.js"))
+    assert len(server.token) >= 22 and other.token != server.token
+    assert urllib.parse.urlsplit(server.url).path == f"/{server.token}/"
+
+
+def test_a_cors_preflight_is_never_granted(served):
+    server, _ = served
+    code, _, _ = request(server, "OPTIONS", "/input", None, {"Origin": "http://evil.example",
+                                                             "Access-Control-Request-Method": "POST",
+                                                             "Access-Control-Request-Headers": "content-type"})
+    assert code == 403
+
+
+def test_a_post_without_a_length_is_refused(served):
+    server, _ = served
+    url = urllib.parse.urlsplit(server.url)
+    connection = http.client.HTTPConnection(url.hostname, url.port, timeout=10)
+    connection.putrequest("POST", url.path + "input")
+    connection.putheader("Content-Type", "application/json")
+    connection.putheader("Transfer-Encoding", "chunked")
+    connection.endheaders()
+    connection.send(b"2\r\n{}\r\n0\r\n\r\n")
+    assert connection.getresponse().status == 411
+    connection.close()
 
 
 def test_a_taken_port_is_reported():
     channel = ConsoleChannel()
     js = FindResourceOrThrow("drake/geometry/meshcat.js")
     with ConsoleServer(channel, meshcat_port=7000, meshcat_js=js) as first:
-        port = int(first.url.rstrip("/").rsplit(":", 1)[1])
+        port = urllib.parse.urlsplit(first.url).port
         with pytest.raises(ConsoleStartError, match="could not listen on"):
             ConsoleServer(channel, meshcat_port=7000, meshcat_js=js, port=port).start()

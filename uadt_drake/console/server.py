@@ -8,15 +8,36 @@ only when it changes (so a closed tab would leave a held button held). A surgeon
 controls are *hold to move*: the page therefore posts what is held, on every change and
 at least every ``POST_PERIOD_MS``, and the Diagram treats a silent page as released.
 
-Routes: ``GET /`` the page; ``GET /config`` the Meshcat port and the key bindings;
-``POST /input`` what is held (see ``parse_console_input``), answered with the read-outs;
-``GET /state`` the read-outs (for scripts and tests).
+Routes, each under ``/TOKEN/`` (see below): ``GET /`` the page; ``GET /config`` the Meshcat
+port and the key bindings; ``POST /input`` what is held (see ``parse_console_input``),
+answered with the read-outs; ``GET /state`` the read-outs (for scripts and tests).
+
+Who may drive it. Any web page the surgeon's browser opens can send requests to a server
+on localhost; a page that could post "both pedals held" would move the arm. So:
+- every route lives under a per-run token, ``/TOKEN/``, 128 random bits made when the
+  server starts and printed only in the console's URL: a page the server did not serve
+  does not know it (the same-origin policy keeps it from reading the console's page);
+- a post must say ``Content-Type: application/json``: a cross-origin page may send that
+  only after a CORS preflight, which this server never grants (``OPTIONS`` is refused,
+  and no answer carries ``Access-Control-Allow-Origin``); a ``no-cors`` post, which can only
+  be ``text/plain`` or a form, is refused unread (415);
+- ``Host`` must name this server (the loopback names when it listens on localhost; an
+  address or this machine's name when it listens beyond), and a post's ``Origin`` (and
+  ``Sec-Fetch-Site``, when the browser sends it) must be that same origin: a page on another
+  name that resolves here (DNS rebinding) is refused (403);
+- a post is at most ``MAX_POST_BYTES`` (413 beyond, 411 without a length) and its JSON at
+  most ``MAX_JSON_DEPTH`` deep (400; parsed only after that check, so no deep recursion).
+Posts refused for where they come from never reach the channel. A malformed post from the
+page itself (right token, origin and type) is counted and stops the motion.
 """
 
 from __future__ import annotations
 
+import hmac
+import ipaddress
 import json
 import multiprocessing
+import secrets
 import signal
 import socket
 from http import HTTPStatus
@@ -28,6 +49,9 @@ from uadt_drake.console.protocol import ACTION_HELP, GAMEPAD_HELP, KEY_BINDINGS,
 
 POST_PERIOD_MS = 50
 MAX_POST_BYTES = 4096
+MAX_JSON_DEPTH = 8
+"""Nesting a post may have (a post nests 3 deep: {"gamepad": {"axes": [...]}})."""
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
 START_TIMEOUT = 60.0
 _STATIC = {"/": ("console.html", "text/html; charset=utf-8"),
            "/console.js": ("console.js", "text/javascript; charset=utf-8"),
@@ -45,7 +69,7 @@ ANY_ADDRESS = ("0.0.0.0", "")
 def display_host(host: str) -> str:
     """The host to put in a URL for a server listening on ``host``: ``localhost`` for the
     loopback, this machine's name for every interface, else ``host`` itself."""
-    if host in ("127.0.0.1", "::1", "localhost"):
+    if host in LOOPBACK_NAMES:
         return "localhost"
     if host in ANY_ADDRESS:
         return socket.gethostname()
@@ -70,6 +94,7 @@ class ConsoleServer:
     def __init__(self, channel: ConsoleChannel, *, meshcat_port: int, meshcat_js: str,
                  host: str = "localhost", port: int = 0):
         self.channel = channel
+        self.token = secrets.token_urlsafe(16)
         config = {"meshcat_port": meshcat_port, "post_period_ms": POST_PERIOD_MS,
                   "keys": [{"code": code, "action": action, "help": ACTION_HELP[action]}
                            for code, action in KEY_BINDINGS.items()],
@@ -77,7 +102,8 @@ class ConsoleServer:
         ctx = multiprocessing.get_context("spawn")
         self._ready, child_end = ctx.Pipe(duplex=False)
         self._process = ctx.Process(target=_serve, name="uadt-console-server", daemon=True,
-                                    args=(channel, json.dumps(config).encode(), meshcat_js, host, port, child_end))
+                                    args=(channel, json.dumps(config).encode(), meshcat_js, host, port, self.token,
+                                          child_end))
         self._address = None
 
     @property
@@ -86,8 +112,9 @@ class ConsoleServer:
 
     @property
     def url(self) -> str:
+        """The console's URL, with the run's token: the only way in."""
         host, port = self._address
-        return f"http://{display_host(host)}:{port}/"
+        return f"http://{display_host(host)}:{port}/{self.token}/"
 
     def start(self) -> "ConsoleServer":
         self._process.start()
@@ -116,7 +143,8 @@ class ConsoleServer:
         self.close()
 
 
-def _serve(channel: ConsoleChannel, config: bytes, meshcat_js: str, host: str, port: int, ready) -> None:
+def _serve(channel: ConsoleChannel, config: bytes, meshcat_js: str, host: str, port: int, token: str,
+           ready) -> None:
     """The server process: Ctrl-C is the simulation's to handle; it ends this process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -125,10 +153,11 @@ def _serve(channel: ConsoleChannel, config: bytes, meshcat_js: str, host: str, p
         with open(meshcat_js, "rb") as f:
             files["/meshcat.js"] = (f.read(), "text/javascript; charset=utf-8")
         files["/config"] = (config, "application/json")
-        httpd = ThreadingHTTPServer((host, port), _make_handler(channel, files))
+        httpd = ThreadingHTTPServer((host, port), None)
     except OSError as exc:
         ready.send(f"{host}:{port}: {exc}")
         return
+    httpd.RequestHandlerClass = _make_handler(channel, files, token, _HostCheck(host, httpd.server_address[1]))
     httpd.daemon_threads = True
     ready.send(httpd.server_address[:2])
     httpd.serve_forever()
@@ -142,12 +171,96 @@ def readouts(channel: ConsoleChannel) -> dict:
             "pedal_left": left, "pedal_right": right, "keys": sorted(value.keys), "rejected_posts": rejected}
 
 
-def _make_handler(channel: ConsoleChannel, files: dict):
+class _HostCheck:
+    """Which ``Host`` values name a server listening on ``host:port``: on the loopback, the
+    loopback names with that port; beyond it, any IP address (a DNS-rebinding page reaches a
+    server only through a name) and this machine's own names, with any port (a container's
+    port may be published as another)."""
+
+    def __init__(self, host: str, port: int):
+        self.loopback_only = host in LOOPBACK_NAMES
+        self.port = port
+        self.names = {"localhost"} | ({socket.gethostname().lower(), socket.getfqdn().lower()}
+                                      if not self.loopback_only else set())
+
+    def __call__(self, value: str | None) -> bool:
+        if not value:
+            return False
+        name, _, port = value.rpartition(":") if not value.endswith("]") else (value, "", "")
+        if not name or (port and not port.isdigit()):
+            name, port = value, ""
+        name = name.strip("[]").lower()
+        try:
+            is_address = bool(ipaddress.ip_address(name))
+        except ValueError:
+            is_address = False
+        if self.loopback_only:
+            return name in LOOPBACK_NAMES and port == str(self.port)
+        return is_address or name in self.names
+
+
+def json_depth_exceeds(body: bytes, most: int) -> bool:
+    """Whether JSON text ``body`` nests arrays/objects more than ``most`` deep (brackets in
+    strings not counted); linear, no recursion."""
+    depth, in_string, escaped = 0, False, False
+    for byte in body:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif byte == 0x5C:       # backslash
+                escaped = True
+            elif byte == 0x22:       # quote
+                in_string = False
+        elif byte == 0x22:
+            in_string = True
+        elif byte in (0x5B, 0x7B):   # [ {
+            depth += 1
+            if depth > most:
+                return True
+        elif byte in (0x5D, 0x7D):
+            depth -= 1
+    return False
+
+
+def _make_handler(channel: ConsoleChannel, files: dict, token: str, host_ok):
+    prefix = f"/{token}/".encode()
+
     class Handler(BaseHTTPRequestHandler):
         protocol_version = "HTTP/1.1"
 
         def log_request(self, code="-", size="-"):  # the console's polling would flood the terminal
             pass
+
+        def _route(self) -> str | None:
+            """The route under the token, or None after refusing the request (bad Host, no
+            or wrong token)."""
+            if not host_ok(self.headers.get("Host")):
+                self._refuse(HTTPStatus.FORBIDDEN, f"Host {self.headers.get('Host')!r} does not name this console")
+                return None
+            path = self.path.split("?", 1)[0].encode("utf-8", "replace")
+            if not (len(path) >= len(prefix) and hmac.compare_digest(path[:len(prefix)], prefix)):
+                self._refuse(HTTPStatus.FORBIDDEN, "open the console at the URL that `uadt-drake sim --interactive` "
+                                                   "printed: it carries this run's token")
+                return None
+            return "/" + path[len(prefix):].decode("utf-8", "replace")
+
+        def _refuse(self, code: int, message: str) -> None:
+            """Answers without reading the body, and closes the connection."""
+            self.close_connection = True
+            self._json(code, {"error": message})
+
+        def _same_origin(self) -> bool:
+            origin, site = self.headers.get("Origin"), self.headers.get("Sec-Fetch-Site")
+            if site is not None and site not in ("same-origin", "none"):
+                self._refuse(HTTPStatus.FORBIDDEN, f"a post from another site ({site}) is refused")
+                return False
+            if origin is not None and origin.lower() != f"http://{self.headers.get('Host', '')}".lower():
+                self._refuse(HTTPStatus.FORBIDDEN, f"a post from origin {origin[:100]!r} is refused")
+                return False
+            return True
+
+        def do_OPTIONS(self):  # a CORS preflight: never granted
+            self._refuse(HTTPStatus.FORBIDDEN, "cross-origin requests are refused")
 
         def _send(self, code: int, body: bytes, kind: str) -> None:
             self.send_response(code)
@@ -161,7 +274,9 @@ def _make_handler(channel: ConsoleChannel, files: dict):
             self._send(code, json.dumps(value).encode(), "application/json")
 
         def do_GET(self):
-            path = self.path.split("?", 1)[0]
+            path = self._route()
+            if path is None:
+                return
             if path == "/state":
                 self._json(HTTPStatus.OK, readouts(channel))
             elif path in files:
@@ -170,24 +285,38 @@ def _make_handler(channel: ConsoleChannel, files: dict):
                 self._json(HTTPStatus.NOT_FOUND, {"error": f"no such page: {path}"})
 
         def do_POST(self):
-            if self.path != "/input":
-                self._json(HTTPStatus.NOT_FOUND, {"error": f"no such endpoint: {self.path}"})
+            path = self._route()
+            if path is None or not self._same_origin():
+                return
+            if path != "/input":
+                self._refuse(HTTPStatus.NOT_FOUND, f"no such endpoint: {path}")
+                return
+            kind = self.headers.get("Content-Type", "").split(";", 1)[0].strip().lower()
+            if kind != "application/json":
+                self._refuse(HTTPStatus.UNSUPPORTED_MEDIA_TYPE,
+                             f"console input must be Content-Type: application/json, not {kind[:60]!r}")
+                return
+            if self.headers.get("Content-Length") is None:
+                self._refuse(HTTPStatus.LENGTH_REQUIRED, "console input needs a Content-Length")
                 return
             try:
-                length = int(self.headers.get("Content-Length", ""))
+                length = int(self.headers.get("Content-Length"))
             except ValueError:
                 length = -1
             if not 0 <= length <= MAX_POST_BYTES:
-                self.close_connection = True
-                self._json(HTTPStatus.BAD_REQUEST, {"error": f"console input needs a Content-Length of at most "
-                                                             f"{MAX_POST_BYTES} bytes"})
+                self._refuse(HTTPStatus.REQUEST_ENTITY_TOO_LARGE,
+                             f"console input needs a Content-Length of at most {MAX_POST_BYTES} bytes")
                 return
             body = self.rfile.read(length)
+            if json_depth_exceeds(body, MAX_JSON_DEPTH):
+                channel.reject()
+                self._json(HTTPStatus.BAD_REQUEST, {"error": f"console input nests deeper than {MAX_JSON_DEPTH}"})
+                return
             try:
                 payload = json.loads(body)
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
                 channel.reject()
-                self._json(HTTPStatus.BAD_REQUEST, {"error": f"console input is not JSON ({exc})"})
+                self._json(HTTPStatus.BAD_REQUEST, {"error": f"console input is not JSON ({str(exc)[:200]})"})
                 return
             try:
                 channel.submit(payload)

@@ -1,6 +1,7 @@
 // The uadt_drake browser console: Drake's Meshcat viewer, plus the surgeon's controls.
 //
-// The page posts what is held (key codes, the hold button, the first gamepad) to /input on
+// The page posts what is held (key codes, the hold button, the first gamepad) to input (a
+// path relative to the page's, which carries the run's token: see server.py) on
 // every change and at least every config.post_period_ms; the simulation reads a silent page
 // as released. The answer to each post carries the read-outs shown in the panel.
 "use strict";
@@ -86,7 +87,11 @@
   window.addEventListener("pagehide", () => {
     held.clear();
     hold = false;
-    navigator.sendBeacon("input", JSON.stringify({ page: pageId, seq: ++seq, keys: [], hold: false, gamepad: null }));
+    // A keepalive fetch outlives the page, as a beacon would, and (unlike a beacon) can say
+    // that it is JSON, which the server requires.
+    fetch("input", { method: "POST", keepalive: true, headers: { "Content-Type": "application/json" },
+                     body: JSON.stringify({ page: pageId, seq: ++seq, keys: [], hold: false, gamepad: null }) })
+      .catch(() => {});
   });
   function setHold(on) {
     if (hold === on) return;
