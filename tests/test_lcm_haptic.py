@@ -583,3 +583,73 @@ def test_an_undecodable_datagram_is_rejected_not_fatal():
     publish(rig.lcm, "H", haptic_message(2, TWIST_B, 0.5))
     rig.wait_until(lambda: rig.gripper() == 0.5, "valid again")
     np.testing.assert_array_equal(rig.V_in(), TWIST_B)
+
+
+def _one_at_a_time(rig, channel, messages, sequence_of):
+    """Publishes each message and steps until the receiver has looked at it."""
+    for message in messages:
+        seen = rig.simulator.get_context().get_time()
+        publish(rig.lcm, channel, message)
+        rig.step(0.002)
+        assert rig.simulator.get_context().get_time() > seen
+    return sequence_of()
+
+
+def _sequence(rig, receiver):
+    return receiver.GetOutputPort("sequence_status").Eval(receiver.GetMyContextFromRoot(rig.simulator.get_context()))
+
+
+def test_a_delayed_or_replayed_message_never_reads_as_fresh():
+    rig = Rig("memq://", "H", "P")
+    _one_at_a_time(rig, "P", [pedal_message(10, True, True), pedal_message(20, False, True)], lambda: None)
+    assert rig.pedal() == 0.0
+    # The "pressed" of utime 15 overtaken on the way, and a replay of the first message.
+    sequence = _one_at_a_time(rig, "P", [pedal_message(15, True, True), pedal_message(10, True, True)],
+                              lambda: _sequence(rig, rig.pedals))
+    assert rig.pedal() == 0.0 and sequence[3] == 2 and rig.pedal_status()[1] == 0   # dropped, not "rejected"
+    _one_at_a_time(rig, "H", [haptic_message(10, TWIST_A, 0.5), haptic_message(20, TWIST_B, 0.5)], lambda: None)
+    sequence = _one_at_a_time(rig, "H", [haptic_message(10, TWIST_A, 0.5), haptic_message(20, TWIST_A, 0.5)],
+                              lambda: _sequence(rig, rig.haptic))
+    np.testing.assert_array_equal(rig.V_in(), TWIST_B)
+    assert sequence[3] == 2 and rig.haptic_status()[1] == 0
+    # A fresh message is taken again.
+    _one_at_a_time(rig, "P", [pedal_message(21, True, True)], lambda: None)
+    assert rig.pedal() == 1.0
+
+
+def test_after_the_senders_clock_steps_back_the_receiver_takes_the_new_time_line():
+    from uadt_drake.drivers.lcm_haptic import RESYNC_MESSAGES
+
+    rig = Rig("memq://", "H", "P")
+    _one_at_a_time(rig, "P", [pedal_message(10 ** 12, False, True)], lambda: None)
+    behind = [pedal_message(1000 + k, True, True) for k in range(RESYNC_MESSAGES)]
+    _one_at_a_time(rig, "P", behind[:-1], lambda: None)
+    assert rig.pedal() == 0.0 and _sequence(rig, rig.pedals)[3] == RESYNC_MESSAGES - 1
+    _one_at_a_time(rig, "P", behind[-1:], lambda: None)
+    assert rig.pedal() == 1.0                       # the new time line, after RESYNC_MESSAGES in a row
+    _one_at_a_time(rig, "P", [pedal_message(1000, False, True)], lambda: None)
+    assert rig.pedal() == 1.0                       # and order holds on it
+
+
+def test_a_frozen_haptic_stream_with_fresh_timestamps_is_flagged():
+    lcm = DrakeLcm("memq://")
+    builder = DiagramBuilder()
+    builder.AddSystem(LcmInterfaceSystem(lcm))
+    haptic = add_lcm_haptic_source(builder, lcm, "H", frozen_timeout_s=0.05)
+    rig = Rig.__new__(Rig)
+    rig.lcm, rig.haptic, rig.diagram = lcm, haptic, builder.Build()
+    rig.simulator = Simulator(rig.diagram)
+    rig.simulator.Initialize()
+    rig._hc = haptic.GetMyContextFromRoot(rig.simulator.get_context())
+    # Held still at exactly zero: a hand at rest, not a frozen stream.
+    _one_at_a_time(rig, "H", [haptic_message(1 + k, np.zeros(6), 0.5) for k in range(60)], lambda: None)
+    assert rig.haptic_status()[1] == 0 and _sequence(rig, haptic)[5] == 0
+    # A moving hand whose values repeat bit for bit for over 0.05 s while the stamps advance.
+    _one_at_a_time(rig, "H", [haptic_message(100 + k, TWIST_A, 0.5) for k in range(20)], lambda: None)
+    np.testing.assert_array_equal(rig.V_in(), TWIST_A)
+    _one_at_a_time(rig, "H", [haptic_message(200 + k, TWIST_A, 0.5) for k in range(20)], lambda: None)
+    assert _sequence(rig, haptic)[5] == 1 and rig.haptic_status()[1] == 1   # flagged once
+    np.testing.assert_array_equal(rig.V_in(), np.zeros(6))
+    _one_at_a_time(rig, "H", [haptic_message(300, TWIST_B, 0.5)], lambda: None)
+    assert _sequence(rig, haptic)[5] == 0
+    np.testing.assert_array_equal(rig.V_in(), TWIST_B)

@@ -279,6 +279,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "haptic.gripper_speed": (lambda x: 0 < x <= 10, "a rate in (0, 10] openings/s"),
     "haptic.sample_period": (lambda x: 0 < x <= 0.05, "a period in (0, 0.05] s"),
     "haptic.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "haptic.frozen_timeout": (lambda x: 0 <= x <= 5, "a time in [0, 5] s (0: not checked)"),
     "panda.status_timeout": (lambda x: 0 < x <= 60, "a timeout in (0, 60] s"),
     "panda.status_loss_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "pedals.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),

@@ -46,7 +46,7 @@ sim_driver:
 # surgeon's Omega.7 and pedals over LCM from `uadt-drake surgeon-bridge`, the jaw on an
 # EPOS4 at CAN node 1. Multicast stays on this host (ttl=0) until lcm_buses says otherwise.
 hardware:
-  haptic: !LcmHaptic {}
+  haptic: !LcmHaptic {frozen_timeout: 0.25}   # the Omega.7's twist never repeats exactly while it moves
   pedals: !LcmPedals {}
   panda: !LcmPanda {}
   gripper_drive: !Epos4Gripper

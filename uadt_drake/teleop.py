@@ -117,7 +117,7 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
     elif isinstance(haptic, LcmHaptic):
         return add_lcm_haptic_source(builder, lcm_buses.Find("haptic", haptic.lcm_bus), haptic.channel,
                                      "haptic_source", period_s=scenario.robot.control_period,
-                                     timeout_s=haptic.timeout)
+                                     timeout_s=haptic.timeout, frozen_timeout_s=haptic.frozen_timeout)
     else:
         from uadt_drake.drivers.omega import OmegaHapticSource
 

@@ -16,6 +16,21 @@ step), or call ``lcm.HandleSubscriptions(0)`` yourself between steps. Example::
     pedals = add_lcm_pedal_source(builder, lcm, LcmPedals().channel)
     builder.Connect(haptic.GetOutputPort("V_in"), ...)
 
+Order: a message whose ``utime`` does not increase on the last one accepted (a duplicate, a
+packet overtaken on the way, a replay of old traffic) is dropped: a delayed "pedal pressed"
+never reads as fresh. It is counted in ``sequence_status``, not as a rejected sample (so a
+reordered packet does not stop the motion; the message's age, which it does not renew, does
+when only such packets come). The sender's clock may step back (NTP): after
+``RESYNC_MESSAGES`` consecutive increasing messages below the last one accepted, the receiver
+takes the new time line; until then the link reads as silent.
+
+Frozen: with ``frozen_timeout_s``, a haptic stream whose nonzero twist stays bit-for-bit
+the same for longer than that, while its timestamps stay fresh (a device read that hung
+behind a bridge that keeps publishing), is flagged: counted once as a rejected sample and
+read as zero twist until the values change. A real Omega.7's velocity, estimated from its
+encoders at 1 kHz, never repeats exactly while the hand moves; a twist held at exactly
+zero is not flagged.
+
 Safety: the receivers latch the last valid message. If the link dies the latched values stay;
 watch ``haptic_status[0]`` / ``pedal_status[0]`` (age of the latched message, in context time) or
 pass ``timeout_s`` so that a stale message reads as zero twist / released pedals. A context-time
@@ -44,6 +59,9 @@ MAX_LINEAR_SPEED = 1.0
 MAX_ANGULAR_SPEED = 10.0
 #: Default period (s) at which the receivers latch new messages.
 DEFAULT_PERIOD = 1e-3
+#: Consecutive increasing messages below the last accepted ``utime`` after which the receiver
+#: takes them as the sender's new time line (its clock stepped back).
+RESYNC_MESSAGES = 100
 
 
 @dataclasses.dataclass
@@ -54,6 +72,10 @@ class LcmHaptic:
     lcm_bus: str = "default"
     timeout: float = 0.05
     """A twist older than this (s) reads as zero: a dead link stops the motion."""
+    frozen_timeout: float = 0.0
+    """A nonzero twist repeated bit for bit for longer than this (s) is flagged as a frozen
+    stream and stops the motion; 0: not checked (a scripted session replayed through the
+    bridge holds its values between rows, as a real device never does)."""
 
 
 @dataclasses.dataclass
@@ -108,10 +130,13 @@ class _LatchingReceiver(LeafSystem):
     Discrete state: [*values, t_latched, rejected_count, have_valid].
     Abstract state: the encoded bytes of the last message seen (valid or not), so that a message
     is processed once however many steps it sits on the subscriber's output.
+    Sequence state: [last accepted utime, utime of the last message below it, how many
+    increasing ones below it in a row, dropped out-of-order count, time the values last
+    changed, frozen flag] (see the module's docstring).
     """
 
     def __init__(self, input_name: str, message_type, num_values: int, period_s: float,
-                 timeout_s: Optional[float]):
+                 timeout_s: Optional[float], frozen_timeout_s: Optional[float] = None):
         super().__init__()
         if not period_s > 0:
             raise ValueError(f"period_s {period_s} must be > 0")
@@ -128,6 +153,9 @@ class _LatchingReceiver(LeafSystem):
         self._state_index = self.DeclareDiscreteState(np.concatenate(
             [np.zeros(num_values), [0.0, 0.0, 0.0]]))
         self._seen_index = self.DeclareAbstractState(AbstractValue.Make(default_message.encode()))
+        self._frozen_timeout_s = frozen_timeout_s or None
+        self._sequence_index = self.DeclareDiscreteState(np.array([-1.0, -1.0, 0.0, 0.0, 0.0, 0.0]))
+        self.DeclareStateOutputPort("sequence_status", self._sequence_index)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._latch)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._latch)
 
@@ -152,11 +180,43 @@ class _LatchingReceiver(LeafSystem):
         if values is None:
             x[self._n + 1] += 1.0
             self._on_reject(x)
-        else:
-            x[:self._n] = values
-            x[self._n] = context.get_time()
-            x[self._n + 2] = 1.0
+            return EventStatus.Succeeded()
+        seq = state.get_mutable_discrete_state(self._sequence_index).get_mutable_value()
+        if not self._in_order(float(message.utime), seq):
+            return EventStatus.Succeeded()
+        now = context.get_time()
+        if not (x[self._n + 2] and np.array_equal(x[:self._n], values)):
+            seq[4], seq[5] = now, 0.0                       # the values changed
+        elif (self._frozen_timeout_s is not None and not seq[5] and self._can_freeze(values)
+              and now - seq[4] > self._frozen_timeout_s):
+            seq[5] = 1.0                                    # frozen: flagged once, as a rejected sample
+            x[self._n + 1] += 1.0
+        x[:self._n] = values
+        x[self._n] = now
+        x[self._n + 2] = 1.0
         return EventStatus.Succeeded()
+
+    @staticmethod
+    def _in_order(utime: float, seq) -> bool:
+        """Whether a message stamped ``utime`` is newer than the last accepted one (or starts
+        the sender's new time line); updates the sequence state ``seq``."""
+        if utime > seq[0]:
+            seq[0], seq[2] = utime, 0.0
+            return True
+        seq[2] = seq[2] + 1.0 if utime > seq[1] and seq[2] > 0 else 1.0
+        seq[1] = utime
+        if seq[2] >= RESYNC_MESSAGES:                       # the sender's clock stepped back
+            seq[0], seq[2] = utime, 0.0
+            return True
+        seq[3] += 1.0
+        return False
+
+    def _can_freeze(self, values) -> bool:
+        """Whether these latched values, repeated exactly, betray a frozen stream."""
+        return False
+
+    def _frozen(self, context) -> bool:
+        return bool(context.get_discrete_state(self._sequence_index).GetAtIndex(5))
 
     def _x(self, context):
         return context.get_discrete_state(self._state_index).get_value()
@@ -195,6 +255,8 @@ class LcmHapticReceiver(_LatchingReceiver):
     - ``gripper_opening`` (1): 0 closed .. 1 open, as latched.
     - ``haptic_status`` (2): [message_age_s, rejected_count]; the age is the context time since
       the latched message arrived (inf before the first valid one).
+    - ``sequence_status`` (6): see _LatchingReceiver; [3] counts dropped out-of-order
+      messages, [5] is 1 while the stream is frozen.
 
     Every ``period_s`` a periodic unrestricted update looks at the input; a message not seen before
     is checked (haptic_message_problem): a bad one is counted and dropped, the last valid one
@@ -204,8 +266,9 @@ class LcmHapticReceiver(_LatchingReceiver):
     depend on state and time only (no direct feedthrough).
     """
 
-    def __init__(self, period_s: float = DEFAULT_PERIOD, timeout_s: Optional[float] = None):
-        super().__init__("haptic_message", lcmt_haptic_state, 7, period_s, timeout_s)
+    def __init__(self, period_s: float = DEFAULT_PERIOD, timeout_s: Optional[float] = None,
+                 frozen_timeout_s: Optional[float] = None):
+        super().__init__("haptic_message", lcmt_haptic_state, 7, period_s, timeout_s, frozen_timeout_s)
         self.DeclareVectorOutputPort("V_in", 6, self._calc_V_in,
                                      prerequisites_of_calc=self._state_and_time())
         self.DeclareVectorOutputPort("gripper_opening", 1, self._calc_gripper,
@@ -216,6 +279,9 @@ class LcmHapticReceiver(_LatchingReceiver):
     def _on_reject(self, x):
         x[:6] = 0.0   # a dropped sample moves nothing: zero twist until the next valid one
 
+    def _can_freeze(self, values) -> bool:
+        return bool(np.any(values[:6] != 0.0))
+
     def _parse(self, message):
         problem = haptic_message_problem(message.twist, message.gripper)
         if problem is not None:
@@ -223,7 +289,8 @@ class LcmHapticReceiver(_LatchingReceiver):
         return np.concatenate([np.asarray(message.twist, dtype=float), [message.gripper]]), None
 
     def _calc_V_in(self, context, output: BasicVector):
-        output.SetFromVector(self._x(context)[:6] if self._fresh(context) else np.zeros(6))
+        output.SetFromVector(self._x(context)[:6] if self._fresh(context) and not self._frozen(context)
+                             else np.zeros(6))
 
     def _calc_gripper(self, context, output: BasicVector):
         output.SetAtIndex(0, self._x(context)[6] if self._fresh(context) else 0.0)
@@ -246,6 +313,8 @@ class LcmPedalReceiver(_LatchingReceiver):
       the first message and, with ``timeout_s``, once the latched message is older than that.
     - ``pedal_status`` (2): [message_age_s, rejected_count] (inf age before the first message).
       A message with a negative utime is rejected.
+    - ``sequence_status`` (6): as LcmHapticReceiver's (a pedal stream is never frozen: a held
+      pedal repeats itself).
     """
 
     def __init__(self, period_s: float = DEFAULT_PERIOD, timeout_s: Optional[float] = None):
@@ -276,8 +345,8 @@ def _add_source(builder, lcm, channel, name, message_type, receiver):
 
 
 def add_lcm_haptic_source(builder, lcm, channel: str, name: str = "haptic_source", *,
-                          period_s: float = DEFAULT_PERIOD,
-                          timeout_s: Optional[float] = None) -> LcmHapticReceiver:
+                          period_s: float = DEFAULT_PERIOD, timeout_s: Optional[float] = None,
+                          frozen_timeout_s: Optional[float] = None) -> LcmHapticReceiver:
     """Adds an LcmSubscriberSystem on ``channel`` and an LcmHapticReceiver (named ``name``).
 
     Returns the receiver; its ``V_in``, ``gripper_opening`` and ``haptic_status`` ports are the
@@ -285,7 +354,8 @@ def add_lcm_haptic_source(builder, lcm, channel: str, name: str = "haptic_source
     ``LcmInterfaceSystem(lcm)``, or the caller must pump ``lcm.HandleSubscriptions``.
     """
     return _add_source(builder, lcm, channel, name, lcmt_haptic_state,
-                       LcmHapticReceiver(period_s=period_s, timeout_s=timeout_s))
+                       LcmHapticReceiver(period_s=period_s, timeout_s=timeout_s,
+                                         frozen_timeout_s=frozen_timeout_s))
 
 
 def add_lcm_pedal_source(builder, lcm, channel: str, name: str = "pedal_source", *,
