@@ -75,6 +75,10 @@ def _sim(args) -> int:
     print(f"  log {summary['log']}, plot {summary['plot']}")
     if stopped_by is not None:
         return STOP_SIGNALS[stopped_by]
+    if summary["error"] is not None:
+        print(f"uadt-drake: error: the simulation stopped at {summary['duration_s']:.3f} s: {summary['error']}; "
+              f"the log holds what was simulated", file=sys.stderr)
+        return 1
     if meshcat is not None:
         print(f"Meshcat recording published at {meshcat.web_url()}; press Enter to exit.", flush=True)
         try:

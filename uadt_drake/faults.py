@@ -83,11 +83,26 @@ class SurgeonStandIn(LeafSystem):
         self.haptic_bad = (math.inf, math.inf, None)
         self.garbage = (math.inf, math.inf)
         self.pedals = pedal_script
+        self.network = None          # (t, channel, data) -> [(channel, data), ...] delivered now
+        self.clock_offset = lambda t: 0     # µs added to the sender's clock (a clock step)
+        self.hand = lambda t: HAND   # the live hand; hand_varying: as a real device's, never exactly repeated
         self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish)
 
     def _publish(self, context):
         t = context.get_time()
-        utime = int(round(t * 1e6)) + 1
+        if self.network is not None:
+            lcm, self._lcm = self._lcm, _Outbox(t)
+            try:
+                self._publish_at(t)
+            finally:
+                outbox, self._lcm = self._lcm, lcm
+            for channel, data in self.network(t, outbox.sent):
+                self._lcm.Publish(channel, data)
+            return EventStatus.Succeeded()
+        return self._publish_at(t)
+
+    def _publish_at(self, t):
+        utime = int(round(t * 1e6)) + 1 + self.clock_offset(t)
         if not self.haptic_silent[0] <= t < self.haptic_silent[1]:
             if self.garbage[0] <= t < self.garbage[1]:
                 self._lcm.Publish(self._haptic_channel, b"\x00garbage" + utime.to_bytes(8, "little"))
@@ -95,7 +110,7 @@ class SurgeonStandIn(LeafSystem):
                 message = lcmt_haptic_state()
                 message.utime = utime
                 bad_from, bad_to, bad = self.haptic_bad
-                message.twist = list(bad(t) if bad_from <= t < bad_to else HAND)
+                message.twist = list(bad(t) if bad_from <= t < bad_to else self.hand(t))
                 message.gripper = 0.0
                 message.buttons = 0
                 self._lcm.Publish(self._haptic_channel, message.encode())
@@ -180,12 +195,15 @@ def _tool_track(teleop, rig, simulator):
     return true.sample_times(), p, R, log
 
 
-def _evaluate(name, description, teleop, rig, simulator, kinds, clear_at=CLEAR_AT) -> FaultResult:
-    """The row's checks; ``clear_at`` is when the fault ended (CLEAR_AT unless the row says)."""
+def _evaluate(name, description, teleop, rig, simulator, kinds, clear_at=CLEAR_AT, *, fault_at=FAULT_AT,
+              moving_from=0.4, moving_speed=2e-3) -> FaultResult:
+    """The row's checks; ``clear_at`` is when the fault ended (CLEAR_AT unless the row says),
+    ``fault_at`` when it began; the tool moves faster than ``moving_speed`` (m/s) from
+    ``moving_from`` until then."""
     t, p, R, log = _tool_track(teleop, rig, simulator)
     speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
     events = [(et, kind, cause) for et, kind, cause in
-              zip(log["events_t"], log["events_kind"], log["events_cause"]) if et >= FAULT_AT - 1e-9]
+              zip(log["events_t"], log["events_kind"], log["events_cause"]) if et >= fault_at - 1e-9]
     detected = next((et for et, kind, _ in events if kind in kinds), math.nan)
     window = (t >= detected) & (t < clear_at) if math.isfinite(detected) else np.zeros_like(t, bool)
     stopped = math.nan
@@ -196,7 +214,7 @@ def _evaluate(name, description, teleop, rig, simulator, kinds, clear_at=CLEAR_A
             if still[k:].all():
                 stopped = float(t[idx[k]])
                 break
-    moving_before = speed[(t > 0.4) & (t < FAULT_AT)].min() > 2e-3
+    moving_before = speed[(t > moving_from) & (t < fault_at)].min() > moving_speed
     held = (t > clear_at + 0.02) & (t < RELEASE_AT)
     no_motion_after_clear = bool(held.any() and speed[held].max() < STOP_SPEED)
     resumed = speed[t > PRESS_AT + 0.25].max() > 2e-3 if (t > PRESS_AT + 0.25).any() else False
@@ -210,7 +228,7 @@ def _evaluate(name, description, teleop, rig, simulator, kinds, clear_at=CLEAR_A
         "held still after the fault cleared, pedals still down": no_motion_after_clear,
         "resumed only after a fresh press": bool(resumed),
     }
-    return FaultResult(name, description, FAULT_AT, detected, stopped, all(checks.values()), checks)
+    return FaultResult(name, description, fault_at, detected, stopped, all(checks.values()), checks)
 
 
 # ---------------------------------------------------------------- the fault classes
@@ -579,6 +597,370 @@ def bad_scenario() -> FaultResult:
     return _refused("scenario invalid", "a scaling of 5 in a scenario", argv, "mapping.alpha_t")
 
 
+# ------------------------------------------------ the link, the clock, the code, the process
+class _Outbox:
+    """Takes what the surgeon stand-in publishes in one tick, for a network model to deliver."""
+
+    def __init__(self, t):
+        self.t, self.sent = t, []
+
+    def Publish(self, channel, data):
+        self.sent.append((channel, bytes(data)))
+
+
+class _LossAndJitter:
+    """From ``start`` to ``end``: ``burst`` s of every ``period`` s lost, and each datagram
+    late by 0 to ``jitter`` s (in order, as on one link); together at most 40 ms without a
+    message, under the haptic (50 ms) and pedal (100 ms) time-outs."""
+
+    def __init__(self, start, end, burst=0.025, period=0.1, jitter=0.015, seed=1):
+        self.start, self.end, self.burst, self.period, self.jitter = start, end, burst, period, jitter
+        self.rng = np.random.default_rng(seed)
+        self.queue, self.last = [], -math.inf
+        self.lost = 0
+
+    def __call__(self, t, sent):
+        for channel, data in sent:
+            at = t
+            if self.start <= t < self.end:
+                if (t - self.start) % self.period < self.burst:
+                    self.lost += 1
+                    continue
+                at = t + self.rng.uniform(0.0, self.jitter)
+            self.last = at = max(self.last, at)
+            self.queue.append((at, channel, data))
+        due = [(c, d) for at, c, d in self.queue if at <= t + 1e-9]
+        self.queue = [q for q in self.queue if q[0] > t + 1e-9]
+        return due
+
+
+class _DuplicateAndReorder:
+    """From ``start`` to ``end``, on each channel, of every three datagrams the first comes two
+    ticks late (after a newer one), the second comes now and again two ticks later (a
+    duplicate), the third comes now: the receiver meets an older, a repeated and a fresh
+    message every 3 ms."""
+
+    def __init__(self, start, end):
+        self.start, self.end = start, end
+        self.count, self.queue = {}, []
+
+    def __call__(self, t, sent):
+        tick = int(round(t * 1000))
+        for channel, data in sent:
+            k = self.count[channel] = self.count.get(channel, -1) + 1
+            copies = [(0, 0)]
+            if self.start <= t < self.end:
+                copies = [[(2, 1)], [(0, 0), (2, 1)], [(0, 0)]][k % 3]
+            self.queue += [(tick + delay, order, channel, data) for delay, order in copies]
+        self.queue.sort(key=lambda q: (q[0], q[1]))
+        due = [(c, d) for at, _, c, d in self.queue if at <= tick]
+        self.queue = [q for q in self.queue if q[0] > tick]
+        return due
+
+
+class _Replay:
+    """Records the traffic of ``record`` (s); during ``replay`` only that recording comes (the
+    live link cut), and during ``also`` the recording's "pressed" pedal messages come between
+    the live ones."""
+
+    def __init__(self, record, replay, also):
+        self.record, self.replay, self.also = record, replay, also
+        self.recorded, self.cursor = {}, {}
+
+    def __call__(self, t, sent):
+        out = []
+        for channel, data in sent:
+            if self.record[0] <= t < self.record[1]:
+                self.recorded.setdefault(channel, []).append(data)
+            if self.replay[0] <= t < self.replay[1] or self.also[0] <= t < self.also[1]:
+                live = not self.replay[0] <= t < self.replay[1]
+                if live:
+                    out.append((channel, data))
+                old = self.recorded.get(channel, [])
+                if old and (not live or int(round(t * 1000)) % 2 == 0):
+                    i = self.cursor[channel] = self.cursor.get(channel, -1) + 1
+                    out.append((channel, old[i % len(old)]))
+            else:
+                out.append((channel, data))
+        return out
+
+
+def _varying_hand(t):
+    """The hand as a real Omega.7 reports it: its velocity, estimated from encoders, never
+    repeats exactly (a few µm/s of noise on 2 cm/s)."""
+    return HAND + np.array([0.0, 0.0, 0.0, 0.0, 3e-6 * math.sin(2 * math.pi * 37.0 * t), 0.0])
+
+
+def _dropped(teleop, simulator, name):
+    """Out-of-order messages the named LCM receiver dropped (its sequence_status[3])."""
+    system = teleop.diagram.GetSubsystemByName(name)
+    return float(system.GetOutputPort("sequence_status").Eval(system.GetMyContextFromRoot(simulator.get_context()))[3])
+
+
+def _evaluate_tolerated(name, description, teleop, rig, simulator, start, end, extra=None) -> FaultResult:
+    """A fault the system must ride through (below its time-outs): the tool keeps moving, no
+    watchdog or rejected input fires, the RCM holds; a release still stops it within 20 ms and
+    a fresh press moves it again."""
+    t, p, R, log = _tool_track(teleop, rig, simulator)
+    speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
+    events = list(zip(log["events_t"], log["events_kind"], log["events_cause"]))
+    spurious = [e for e in events if start - 1e-9 <= e[0] < RELEASE_AT and e[1] in ("watchdog", "rejected_input")]
+    released = next((et for et, kind, cause in events if kind == "pedals" and "released" in cause
+                     and et >= RELEASE_AT - 1e-9), math.nan)
+    after = (t >= released) & (t < PRESS_AT) if math.isfinite(released) else np.zeros_like(t, bool)
+    stopped = math.nan
+    if after.any():
+        idx = np.flatnonzero(after)
+        still = speed[idx] < STOP_SPEED
+        stopped = next((float(t[idx[k]]) for k in range(len(idx)) if still[k:].all()), math.nan)
+    checks = {
+        "kept moving through the fault": bool(speed[(t > 0.4) & (t < RELEASE_AT)].min() > 2e-3),
+        "no watchdog or rejected input": not spurious,
+        "RCM error within 0.5 mm": float(np.max(rcm_error(log["p_W_rcm"], p, R))) <= RCM_BOUND,
+        f"stopped within {1e3 * STOP_WITHIN:.0f} ms of the release": bool(
+            math.isfinite(stopped) and stopped - released <= STOP_WITHIN + 1e-9),
+        "moved again after a fresh press": bool(speed[t > PRESS_AT + 0.25].max() > 2e-3),
+    }
+    checks.update(extra or {})
+    return FaultResult(name, description, start, math.nan, stopped, all(checks.values()), checks)
+
+
+def lcm_loss_jitter() -> FaultResult:
+    rig = _Rig()
+    teleop = _build(rig)
+    rig.surgeon.network = network = _LossAndJitter(FAULT_AT - 0.3, CLEAR_AT)
+    result = _evaluate_tolerated("LCM loss and jitter", "25 ms loss bursts every 100 ms and 0-15 ms jitter, "
+                                 "under the time-outs", teleop, rig, rig.run(teleop), FAULT_AT - 0.3, CLEAR_AT)
+    result.checks["datagrams were lost"] = network.lost > 100
+    result.survived = all(result.checks.values())
+    return result
+
+
+def lcm_duplicated_reordered() -> FaultResult:
+    rig = _Rig()
+    teleop = _build(rig)
+    rig.surgeon.network = _DuplicateAndReorder(FAULT_AT - 0.3, CLEAR_AT)
+    simulator = rig.run(teleop)
+    dropped = {n: _dropped(teleop, simulator, n) for n in ("haptic_source", "pedal_source")}
+    return _evaluate_tolerated(
+        "LCM dup. + reordered", "every message late, duplicated or overtaken; the receivers drop the old ones",
+        teleop, rig, simulator, FAULT_AT - 0.3, CLEAR_AT,
+        {"older and repeated messages dropped (haptic and pedals)": all(d > 100 for d in dropped.values())})
+
+
+def lcm_replayed() -> FaultResult:
+    rig = _Rig()
+    teleop = _build(rig)
+    rig.surgeon.network = _Replay(record=(0.1, 0.4), replay=(FAULT_AT, CLEAR_AT), also=(RELEASE_AT + 0.02, PRESS_AT))
+    simulator = rig.run(teleop)
+    result = _evaluate("LCM replayed", "old traffic replayed instead of the live link, and old \"pressed\" "
+                       "messages after the release", teleop, rig, simulator, ("watchdog",))
+    t, p, _, log = _tool_track(teleop, rig, simulator)
+    speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
+    window = (t > RELEASE_AT + 0.04) & (t < PRESS_AT)
+    engaged = [et for et, kind, cause in zip(log["events_t"], log["events_kind"], log["events_cause"])
+               if kind == "pedals" and "engaged" in cause and RELEASE_AT < et < PRESS_AT]
+    result.checks["a replayed press after the release engaged nothing"] = bool(
+        speed[window].max() < STOP_SPEED and not engaged)
+    result.checks["the replayed messages were dropped"] = all(
+        _dropped(teleop, simulator, n) > 100 for n in ("haptic_source", "pedal_source"))
+    result.survived = all(result.checks.values())
+    return result
+
+
+def haptic_frozen() -> FaultResult:
+    rig = _Rig()
+    rig.scenario.haptic.frozen_timeout = 0.1
+    teleop = _build(rig)
+    rig.surgeon.hand = lambda t: _varying_hand(FAULT_AT if FAULT_AT <= t < CLEAR_AT else t)
+    return _evaluate("haptic frozen", "the twist repeats bit for bit, timestamps fresh (device read hung)",
+                     teleop, rig, rig.run(teleop), ("rejected_input",))
+
+
+def clock_jump_back() -> FaultResult:
+    from uadt_drake.drivers.lcm_haptic import RESYNC_MESSAGES
+
+    rig = _Rig()
+    teleop = _build(rig)
+    rig.surgeon.clock_offset = lambda t: -1_000_000 if t >= FAULT_AT else 0
+    # The receivers take the new time line after RESYNC_MESSAGES messages (1 kHz).
+    return _evaluate("sender clock back 1 s", "the surgeon PC's clock steps back 1 s (NTP)", teleop, rig,
+                     rig.run(teleop), ("watchdog",), clear_at=FAULT_AT + RESYNC_MESSAGES * 1e-3 + 0.02)
+
+
+def clock_jump_forward() -> FaultResult:
+    rig = _Rig()
+    teleop = _build(rig)
+    rig.surgeon.clock_offset = lambda t: 5_000_000 if t >= FAULT_AT else 0
+    return _evaluate_tolerated("sender clock fwd 5 s", "the surgeon PC's clock steps forward 5 s (ages are "
+                               "measured on arrival)", teleop, rig, rig.run(teleop), FAULT_AT, END_AT)
+
+
+def fault_during_engage_ramp() -> FaultResult:
+    rig = _Rig()
+    teleop = _build(rig)
+    start, end = 0.2, 0.5        # the ramp runs from 0.05 s to 0.35 s
+    rig.surgeon.haptic_silent = (start, end)
+    return _evaluate("fault in engage ramp", "the haptic link drops half-way through the 0.3 s engage ramp",
+                     teleop, rig, rig.run(teleop), ("watchdog",), clear_at=end, fault_at=start,
+                     moving_from=start - 0.05, moving_speed=5e-4)
+
+
+def several_at_once() -> FaultResult:
+    rig = _Rig(lcm_panda=True)
+    teleop = _build(rig)
+    rig.surgeon.haptic_bad = (FAULT_AT, CLEAR_AT, lambda t: [math.nan, 0, 0, 0, 0.02, 0])
+    rig.surgeon.pedals_silent = (FAULT_AT, CLEAR_AT)
+    publisher = rig.driver.GetSubsystemByName("panda.status_publisher")
+    rig.actions.append((0.0, lambda c: publisher.silence(FAULT_AT, CLEAR_AT)))
+    return _evaluate("several at once", "haptic NaN, pedals silent and the Panda's status stopped together",
+                     teleop, rig, rig.run(teleop), ("watchdog", "rejected_input"))
+
+
+class _Raises(LeafSystem):
+    """A LeafSystem whose periodic update raises at ``at`` (a bug in a block of the Diagram)."""
+
+    def __init__(self, at):
+        super().__init__()
+        self._at = at
+        self.DeclarePeriodicPublishEvent(period_sec=0.001, offset_sec=0.0, publish=self._tick)
+
+    def _tick(self, context):
+        if context.get_time() >= self._at - 1e-9:
+            raise ZeroDivisionError(f"injected fault in {self.get_name()} at t = {context.get_time():.3f} s")
+        return EventStatus.Succeeded()
+
+
+def leaf_system_exception() -> FaultResult:
+    """An exception inside a LeafSystem of the Diagram: the run ends there, the error names the
+    system and its cause, the log of what was simulated is kept (and the real arm, which no
+    command reaches any more, is stopped by its driver's command expiry)."""
+    from uadt_drake.session import simulate
+
+    rig = _Rig()
+    extras = rig.add_extras
+    rig.add_extras = lambda builder, buses: (extras(builder, buses),
+                                             builder.AddNamedSystem("buggy_block", _Raises(FAULT_AT)))
+    teleop = _build(rig)
+    result = simulate(teleop, END_AT, keep_log_on_error=True)
+    t = result.log["t"]
+    e = result.log["rcm_error"][np.isfinite(result.log["rcm_error"])]
+    checks = {
+        "the error names the block and its cause": bool(result.error and "buggy_block" in result.error
+                                                        and "ZeroDivisionError" in result.error),
+        "the run ended at the fault": bool(abs(t[-1] - FAULT_AT) <= 0.01),
+        "the log of what was simulated is kept": bool(len(t) > 100 and np.isfinite(result.log["q"]).all()),
+        "RCM error within 0.5 mm": bool(len(e) and e.max() <= RCM_BOUND),
+    }
+    return FaultResult("LeafSystem exception", "a block of the Diagram raises mid-run", FAULT_AT, float(t[-1]),
+                       math.nan, all(checks.values()), checks)
+
+
+def sigterm_during_sim() -> FaultResult:
+    """SIGTERM to ``uadt-drake sim`` mid-run: it stops at the next step, writes the log of what
+    was simulated and exits 143, without a traceback."""
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        log_path = os.path.join(folder, "log.npz")
+        process = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from uadt_drake.cli import main; sys.exit(main())",
+             "sim", "--duration", "60", "--log", log_path],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            started = process.stdout.readline().startswith("simulating")
+            process.send_signal(signal.SIGTERM)
+            out, err = process.communicate(timeout=300)
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+        log = dict(np.load(log_path)) if os.path.exists(log_path) else None
+        checks = {
+            "the simulation had started": started,
+            "exit 143": process.returncode == 143,
+            "no traceback": "Traceback" not in err,
+            "the log of what was simulated is written": bool(log is not None and 0 <= log["t"][-1] < 60
+                                                             and len(log["t"]) == len(log["q"])),
+            "nothing half written": sorted(os.listdir(folder)) == ["log.npz", "log.png"],
+        }
+    return FaultResult("SIGTERM during sim", "SIGTERM to `uadt-drake sim` mid-run", math.nan,
+                       float(log["t"][-1]) if log is not None else math.nan, math.nan, all(checks.values()), checks)
+
+
+def pedal_unplugged() -> FaultResult:
+    """The pedals' Arduino unplugged mid-press and plugged back in, over a real pty: at
+    FAULT_AT the pty's master closes (the reader's port hangs up), at CLEAR_AT a new pty
+    appears under the same name (a udev-style link) and the Nano, still pressed, sends
+    ``1``. As in pedal_malformed, the stand-in waits for the reader to take in each line and
+    the reader keeps the simulation's time."""
+    import tempfile
+
+    from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals
+
+    folder = tempfile.mkdtemp(prefix="uadt-pedals-")
+    link = os.path.join(folder, "ttyPEDALS")
+    ports = [os.openpty()]
+    os.symlink(os.ttyname(ports[0][1]), link)
+    now = [0.0]
+    reader = PedalSerialReader(SerialPedals(port=link, reset_grace=0.0, reconnect_initial=0.01, reconnect_max=0.05),
+                               clock=lambda: now[0])
+    rig = _Rig(pedals=reader, realtime=False)
+    teleop = None
+    plugged = [True]
+
+    def wait(done, what):
+        deadline = time.monotonic() + HANDOVER_TIMEOUT
+        while not done():
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"pedal_unplugged: {what} within {HANDOVER_TIMEOUT} s ({reader.state()})")
+            time.sleep(0.0002)
+
+    try:
+        teleop = _build(rig)
+        last = {"t": -1.0}
+
+        def nano(context):
+            t = now[0] = context.get_time()
+            if FAULT_AT <= t < CLEAR_AT:
+                if plugged[0]:
+                    os.close(ports[-1][0])
+                    plugged[0] = False
+                    wait(lambda: not reader.state().connected, "the reader did not see the port hang up")
+                return
+            if not plugged[0]:
+                ports.append(os.openpty())
+                replacement = link + ".new"
+                os.symlink(os.ttyname(ports[-1][1]), replacement)
+                os.replace(replacement, link)
+                plugged[0] = True
+            if not reader.state().connected:
+                wait(lambda: reader.state().connected, "the reader did not open the port")
+            if t - last["t"] >= 0.005 - 1e-9:
+                taken = reader.state().lines
+                os.write(ports[-1][0], b"1\n" if pedal_script(t) else b"0\n")
+                wait(lambda: reader.state().lines > taken, f"the line at t = {t:.3f} s was not read")
+                last["t"] = t
+        rig.actions = [(k * 0.001, nano) for k in range(int(END_AT / 0.001) + 1)]
+        return _evaluate("pedals unplugged", "the pedals' USB serial port lost mid-press, then back (pty)",
+                         teleop, rig, rig.run(teleop), ("watchdog",))
+    finally:
+        _close(teleop)
+        reader.close()
+        for i, (master, slave) in enumerate(ports):
+            for fd in ((slave,) if i == len(ports) - 1 and not plugged[0] else (master, slave)):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def _close(teleop):
     if teleop is None:
         return
@@ -612,6 +994,17 @@ FAULTS = {
     "singularity": singularity,
     "bad_csv": bad_csv,
     "bad_scenario": bad_scenario,
+    "lcm_loss_jitter": lcm_loss_jitter,
+    "lcm_duplicated_reordered": lcm_duplicated_reordered,
+    "lcm_replayed": lcm_replayed,
+    "haptic_frozen": haptic_frozen,
+    "clock_jump_back": clock_jump_back,
+    "clock_jump_forward": clock_jump_forward,
+    "fault_during_engage_ramp": fault_during_engage_ramp,
+    "several_at_once": several_at_once,
+    "leaf_system_exception": leaf_system_exception,
+    "sigterm_during_sim": sigterm_during_sim,
+    "pedal_unplugged": pedal_unplugged,
 }
 
 

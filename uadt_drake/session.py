@@ -38,6 +38,8 @@ class SessionResult:
     wall_time: float
     stopped_by: int | None = None
     """The signal (``signal.SIGINT`` / ``SIGTERM``) that stopped the run early, else None."""
+    error: str | None = None
+    """With ``keep_log_on_error``: the exception that stopped the run (its type and message)."""
 
     @property
     def realtime_factor(self) -> float:
@@ -94,12 +96,14 @@ def stop_signals():
 
 
 def simulate(teleop: TeleopDiagram, duration: float | None = None, *,
-             realtime_rate: float = 0.0, stop: list | None = None) -> SessionResult:
+             realtime_rate: float = 0.0, stop: list | None = None,
+             keep_log_on_error: bool = False) -> SessionResult:
     """Runs the Diagram for ``duration`` s (the scenario's by default) and collects the log.
 
     ``stop`` (from ``stop_signals()``): once it holds a signal, the run ends at the next
     simulator step; the log then holds what was simulated up to there and ``stopped_by``
-    names the signal."""
+    names the signal. With ``keep_log_on_error``, an exception raised inside the Diagram (a
+    LeafSystem's callback) ends the run the same way, ``error`` naming it."""
     duration = teleop.scenario.duration if duration is None else duration
     simulator = Simulator(teleop.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
@@ -110,9 +114,15 @@ def simulate(teleop: TeleopDiagram, duration: float | None = None, *,
             teleop.diagram, f"stopped by {signal.Signals(stop[0]).name}") if stop else EventStatus.Succeeded())
     simulator.Initialize()
     start = time.perf_counter()
-    simulator.AdvanceTo(duration)
+    error = None
+    try:
+        simulator.AdvanceTo(duration)
+    except Exception as e:
+        if not keep_log_on_error:
+            raise
+        error = f"{type(e).__name__}: {e}"
     wall = time.perf_counter() - start
-    return SessionResult(collect_log(teleop, simulator.get_context()), wall, stop[0] if stop else None)
+    return SessionResult(collect_log(teleop, simulator.get_context()), wall, stop[0] if stop else None, error)
 
 
 def collect_log(teleop: TeleopDiagram, context) -> dict:
@@ -283,7 +293,8 @@ def run_session(scenario, *, duration=None, log_path="out/session.npz", meshcat=
             meshcat.StartRecording()
         announce(f"simulating {teleop.scenario.duration if duration is None else duration:g} s"
                  + (" (Ctrl-C or SIGTERM stops it and keeps the log)" if stop_on_signals else ""))
-        result = simulate(teleop, duration, realtime_rate=1.0 if meshcat is not None else 0.0, stop=stop)
+        result = simulate(teleop, duration, realtime_rate=1.0 if meshcat is not None else 0.0, stop=stop,
+                          keep_log_on_error=stop_on_signals)
         return _finish_session(result, log_path, meshcat)
 
 
@@ -295,5 +306,6 @@ def _finish_session(result, log_path, meshcat) -> tuple[dict, dict]:
     summary = summarize(result.log, result.wall_time)
     summary["log"] = str(log_file)
     summary["stopped_by"] = result.stopped_by
+    summary["error"] = result.error
     summary["plot"] = str(plot_session(result.log, log_file.with_suffix(".png")))
     return result.log, summary
