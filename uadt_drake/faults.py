@@ -16,6 +16,11 @@ Checked for each fault (``FaultResult.survived``):
 - with the fault cleared and the pedals still held, nothing moves; only a fresh press
   resumes the motion.
 Limit and fixture rows check that the arm slows and stops at the limit or boundary instead.
+Rows for faults the system must ride through (LCM loss bursts and jitter under the
+time-outs, duplicated and reordered messages, the sender's clock stepping forward) check that
+the tool keeps moving with no watchdog, and that a release still stops it within 20 ms.
+Rows for the program itself (an exception in a LeafSystem, SIGTERM during ``sim``) check the
+error and the log that is kept.
 """
 
 import copy
