@@ -69,17 +69,6 @@ def test_anchors_a_scenario_really_uses_still_load(tmp_path):
     assert load_scenario(f"{path}:x").mapping.alpha_t == 0.3
 
 
-@pytest.mark.parametrize("make, expected", [
-    (lambda p: _unreadable(p), "cannot read it: Input/output error"),
-    (lambda p: p.mkdir(), "is not a file"),
-])
-def test_an_unreadable_scenario_file_is_refused(tmp_path, capsys, make, expected):
-    path = tmp_path / "bad.yaml"
-    make(path)
-    err = _refused(capsys, ["sim", "--scenario", str(path)])
-    assert str(path) in err and expected in err
-
-
 @pytest.mark.parametrize("content, expected", [
     (HEADER.encode() + b"0,0,0,0,0,0,0,0,0\n0.1,0,0\xe9,0,0,0,0,0,1\n", "row 3, byte 8: not UTF-8 text"),
     (b"\xff\xfe" + HEADER.encode(), "row 1, byte 1: not UTF-8 text"),
@@ -105,12 +94,14 @@ def test_a_csv_field_longer_than_the_csv_modules_limit_is_refused(tmp_path, caps
     assert str(path) in err and "row " in err and "field larger than field limit (131072)" in err
 
 
-@pytest.mark.parametrize("make, expected", [
-    (lambda p: _unreadable(p), "cannot read the haptic CSV: Input/output error"),
-    (lambda p: p.mkdir(), "not a file"),
+@pytest.mark.parametrize("option, name, make, expected", [
+    ("--scenario", "bad.yaml", _unreadable, "cannot read it: Input/output error"),
+    ("--scenario", "bad.yaml", lambda p: p.mkdir(), "is not a file"),
+    ("--haptic", "bad.csv", _unreadable, "cannot read the haptic CSV: Input/output error"),
+    ("--haptic", "bad.csv", lambda p: p.mkdir(), "not a file"),
 ])
-def test_an_unreadable_haptic_csv_is_refused(tmp_path, capsys, make, expected):
-    path = tmp_path / "bad.csv"
+def test_an_unreadable_scenario_or_haptic_csv_is_refused(tmp_path, capsys, option, name, make, expected):
+    path = tmp_path / name
     make(path)
-    err = _refused(capsys, ["sim", "--haptic", str(path)])
+    err = _refused(capsys, ["sim", option, str(path)])
     assert str(path) in err and expected in err

@@ -35,6 +35,9 @@ def test_controller_ticks_are_counted_one_per_control_period():
 def test_benchmark_reports_every_figure(tmp_path):
     results = run_benchmark("default", duration=0.3)
     for key in KEYS:
-        assert np.isfinite(results[key]) and results[key] >= 0, key
+        if key.startswith("rcm_error"):   # the demo's pedals close at 1 s: no RCM yet, so no RCM error
+            assert np.isnan(results[key]), key
+        else:
+            assert np.isfinite(results[key]) and results[key] >= 0, key
     path = write_json(results, tmp_path / "bench.json")
     assert json.loads(path.read_text())["controller_tick_us_median"] == results["controller_tick_us_median"]

@@ -74,7 +74,7 @@ def test_lateral_command_moves_the_tip_that_way_while_the_shaft_pivots_about_the
     turned = angle_between(log["R_WF"][0][:, 0], log["R_WF"][-1][:, 0])
     assert turned == pytest.approx(np.linalg.norm(expected) / lever, rel=0.1)
     # ...about the nominal RCM point: it stays on the shaft line throughout.
-    assert log["rcm_error"].max() < RCM_BOUND
+    assert np.nanmax(log["rcm_error"]) < RCM_BOUND    # NaN before the RCM latches
     # The shaft slides through the RCM only by the part of the commanded (view-frame) tip
     # velocity that lies along the turning shaft: about travel * turned / 2.
     s0 = np.dot(log["p_W_rcm"] - log["p_WF"][0], log["R_WF"][0][:, 0])
@@ -93,7 +93,7 @@ def test_insertion_slides_the_shaft_along_itself_through_the_rcm(session_scenari
     assert np.dot(d_W, shaft) == pytest.approx(insertion, rel=0.05)
     assert np.linalg.norm(d_W - np.dot(d_W, shaft) * shaft) < 0.02e-3       # no lateral motion
     assert angle_between(shaft, log["R_WF"][-1][:, 0]) < 1e-4               # no turning
-    assert log["rcm_error"].max() < RCM_BOUND
+    assert np.nanmax(log["rcm_error"]) < RCM_BOUND    # NaN before the RCM latches
     lever = np.array([np.dot(p - log["p_W_rcm"], R[:, 0]) for p, R in zip(log["p_WF"], log["R_WF"])])
     assert lever[-1] - lever[0] == pytest.approx(insertion, rel=0.05)       # l follows the geometry
 
@@ -109,7 +109,7 @@ def test_roll_turns_the_forceps_about_its_shaft(session_scenario):
     assert roll == pytest.approx(expected, rel=0.05)
     assert angle_between(log["R_WF"][0][:, 0], log["R_WF"][-1][:, 0]) < 1e-4
     assert np.linalg.norm(log["p_WF"][-1] - log["p_WF"][0]) < 0.02e-3
-    assert log["rcm_error"].max() < RCM_BOUND
+    assert np.nanmax(log["rcm_error"]) < RCM_BOUND    # NaN before the RCM latches
 
 
 def test_gripper_opens_and_closes_the_jaw(session_scenario):

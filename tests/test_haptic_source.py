@@ -278,3 +278,14 @@ def test_constant_pedal_source(pressed, expected):
     source = ConstantPedalSource(pressed)
     for time in (0.0, 3.0):
         np.testing.assert_array_equal(eval_at(source, "pedal", time), [expected])
+
+
+def test_the_file_is_read_once_while_it_is_unchanged(tmp_path):
+    """The command line's check, the haptic source and the pedal source share one reading."""
+    path = tmp_path / "s.csv"
+    path.write_text(",".join(HAPTIC_CSV_COLUMNS) + "\n0,0,0.01,0,0,0,0,0,1\n")
+    first = load_haptic_csv(path)
+    assert load_haptic_csv(path) is first
+    path.write_text(",".join(HAPTIC_CSV_COLUMNS) + "\n0,0,0.02,0,0,0,0,0,1\n0.5,0,0,0,0,0,0,0,0\n")
+    again = load_haptic_csv(path)
+    assert again is not first and again.V_in[0, 4] == 0.02 and len(again.t) == 2

@@ -88,7 +88,7 @@ def test_teleoperated_trial_reaches_the_targets(setup, quick_trial):
         held = (t >= tc + 0.01) & (t < to)
         assert np.linalg.norm(p_WF[held] - target, axis=1).max() < 1.5e-3
         assert np.all(log["pedal"][held] == 0)          # immobilized while grasping
-    assert log["rcm_error"].max() < 1e-3
+    assert np.nanmax(log["rcm_error"]) < 1e-3    # NaN before the RCM latches
 
 
 def test_teleoperated_is_steadier_than_freehand(setup, quick_trial):

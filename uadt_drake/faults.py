@@ -430,7 +430,7 @@ def joint_limit() -> FaultResult:
 
     limits = panda_limits(teleop.controller_plant)
     events = list(zip(log["events_t"], log["events_kind"], log["events_cause"]))
-    rcm = float(np.max(log["rcm_error"]))
+    rcm = float(np.nanmax(log["rcm_error"]))    # NaN before the RCM latched
     v_max = r.velocity_limit_fraction * limits.v_max
     # Joint 7 stops at its limit (margin kept, within the joint controller's 5 mrad tracking
     # error); the roll may go on through the other joints, within their limits.
@@ -536,7 +536,7 @@ def _fixture_row(name, description, hand, measure, bound, code_text) -> FaultRes
         "fixture engaged (event)": bool(math.isfinite(detected)),
         "never past the boundary (0.05 mm)": bool(values.max() <= bound(rig.scenario.safety) + 0.05e-3),
         "approach stopped at the boundary while the hand pushes on": bool(math.isfinite(stopped)),
-        "RCM error within 0.5 mm": float(np.max(log["rcm_error"])) <= RCM_BOUND,
+        "RCM error within 0.5 mm": float(np.nanmax(log["rcm_error"])) <= RCM_BOUND,
     }
     return FaultResult(name, description, math.nan, detected, stopped, all(checks.values()), checks)
 
