@@ -105,3 +105,16 @@ def test_an_unreadable_scenario_or_haptic_csv_is_refused(tmp_path, capsys, optio
     make(path)
     err = _refused(capsys, ["sim", option, str(path)])
     assert str(path) in err and expected in err
+
+
+def test_a_bad_csv_named_by_the_scenario_is_refused_before_the_build(tmp_path, capsys):
+    (tmp_path / "bad.csv").write_bytes(HEADER.encode() + b"0,0,0,0,0,0,0,0,x\n")
+    (tmp_path / "s.yaml").write_text("haptic: !ScriptedHaptic {file: bad.csv}\n")
+    err = _refused(capsys, ["sim", "--scenario", str(tmp_path / "s.yaml"), "--log", str(tmp_path / "log.npz")])
+    assert f"{tmp_path / 'bad.csv'}, row 2, column 'pedal'" in err
+    assert "simulating" not in capsys.readouterr().out
+
+
+def test_run_refuses_a_log_it_could_not_write_before_opening_a_device(tmp_path, capsys):
+    err = _refused(capsys, ["run", "--scenario", "hardware", "--log", str(tmp_path)])
+    assert "is a folder" in err

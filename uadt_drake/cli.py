@@ -38,8 +38,9 @@ def _sim(args) -> int:
     scenario = load_scenario(args.scenario)
     if args.haptic is not None:
         haptic = Path(args.haptic).absolute()  # a message names the file as given
-        load_haptic_csv(haptic)  # a bad file stops here, before anything is built
         scenario.haptic = ScriptedHaptic(file=str(haptic))
+    if isinstance(scenario.haptic, ScriptedHaptic):
+        load_haptic_csv(scenario.resolve(scenario.haptic.file))  # a bad file stops here, before anything is built
     if args.duration is not None:
         if not args.duration > 0:
             raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
@@ -143,7 +144,9 @@ def _bench(args) -> int:
 
 def _run(args) -> int:
     from uadt_drake.hardware_run import run
+    from uadt_drake.session import check_log_path
 
+    check_log_path(args.log)  # before any device is opened
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
