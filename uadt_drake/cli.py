@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import ast
 import re
+import signal
 import sys
 from pathlib import Path
 
@@ -103,14 +104,16 @@ def _sim(args) -> int:
         return _sim_interactive(args)
     if args.port or args.host != "localhost":
         raise ScenarioError("--host and --port are for the browser console: add --interactive")
-    from uadt_drake.session import run_session
+    from uadt_drake.session import STOP_SIGNALS, check_log_path, run_session
 
     args.scenario = args.scenario or "default"
+    check_log_path(args.log)  # a log that cannot be written stops here, before the run
     scenario = load_scenario(args.scenario)
     if args.haptic is not None:
-        haptic = Path(args.haptic).resolve()
-        load_haptic_csv(haptic)  # a bad file stops here, before anything is built
+        haptic = Path(args.haptic).absolute()  # a message names the file as given
         scenario.haptic = ScriptedHaptic(file=str(haptic))
+    if isinstance(scenario.haptic, ScriptedHaptic):
+        load_haptic_csv(scenario.resolve(scenario.haptic.file))  # a bad file stops here, before anything is built
     if args.duration is not None:
         if not args.duration > 0:
             raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
@@ -125,11 +128,19 @@ def _sim(args) -> int:
         meshcat.SetCameraPose(*camera_poses(scenario)[EXOSCOPE_VIEW])
         if args.meshcat:
             print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat, realtime=bool(args.meshcat))
+    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat, realtime=bool(args.meshcat),
+                             stop_on_signals=True, announce=lambda text: print(text, flush=True))
+    stopped_by = summary["stopped_by"]
+    if stopped_by is not None:
+        print(f"stopped by {signal.Signals(stopped_by).name} at {summary['duration_s']:.3f} s of simulated time; "
+              "the log holds what was simulated", flush=True)
     print(f"scenario {args.scenario}: simulated {summary['duration_s']:.2f} s "
           f"at {summary['realtime_factor']:.2f}x real time")
     print(f"  pedals pressed {summary['pedal_pressed_s']:.2f} s, tip travel {summary['tip_travel_mm']:.1f} mm")
-    print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
+    if summary["rcm_latched"]:
+        print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
+    else:
+        print("  RCM error: none (the RCM is fixed at the first engage, and the pedals never engaged)")
     print(f"  jaw {summary['jaw_range_rad'][0]:.3f} .. {summary['jaw_range_rad'][1]:.3f} rad, "
           f"max jaw torque {summary['jaw_torque_max_Nm']:.2g} N·m")
     events = summary["safety_event_list"]
@@ -144,6 +155,12 @@ def _sim(args) -> int:
         from uadt_drake.session import write_meshcat_html
 
         print(f"  Meshcat recording {write_meshcat_html(meshcat, args.meshcat_html)} (a standalone page)")
+    if stopped_by is not None:
+        return STOP_SIGNALS[stopped_by]
+    if summary["error"] is not None:
+        print(f"uadt-drake: error: the simulation stopped at {summary['duration_s']:.3f} s: {summary['error']}; "
+              f"the log holds what was simulated", file=sys.stderr)
+        return 1
     if meshcat is not None and not args.meshcat:
         return 0
     if meshcat is not None:
@@ -221,7 +238,9 @@ def _bench(args) -> int:
 def _run(args) -> int:
     from uadt_drake.scenario import ScenarioError, load_scenario
     from uadt_drake.hardware_run import run
+    from uadt_drake.session import check_log_path
 
+    check_log_path(args.log)  # before any device is opened
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")

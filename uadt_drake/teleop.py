@@ -59,6 +59,7 @@ LOGGED_PORTS = {
     "jaw_torque": ("station", "gripper.net_actuation"),
     "rcm_error": ("rcm_mapper", "rcm_error"),
     "gate_state": ("pedal_gate", "safety_state"),
+    "rcm_latched": ("rcm_mapper", "rcm_latched"),
 }
 
 
@@ -122,7 +123,7 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
     elif isinstance(haptic, LcmHaptic):
         return add_lcm_haptic_source(builder, lcm_buses.Find("haptic", haptic.lcm_bus), haptic.channel,
                                      "haptic_source", period_s=scenario.robot.control_period,
-                                     timeout_s=haptic.timeout)
+                                     timeout_s=haptic.timeout, frozen_timeout_s=haptic.frozen_timeout)
     else:
         from uadt_drake.drivers.omega import OmegaHapticSource
 
