@@ -40,19 +40,32 @@ def channels():
 
 
 @pytest.fixture
-def sim_driver(channels):
+def start_driver(channels):
+    """start_driver(*flags) -> the `uadt-drake panda-sim-driver` process (stopped at teardown)."""
     command, status = channels
-    process = subprocess.Popen(
-        [sys.executable, "-m", "uadt_drake.cli", "panda-sim-driver", "--lcm-url", URL,
-         "--command-channel", command, "--status-channel", status, "--duration", "60"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    yield process
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(10)
-        except subprocess.TimeoutExpired:
-            process.kill()
+    processes = []
+
+    def start(*flags):
+        process = subprocess.Popen(
+            [sys.executable, "-m", "uadt_drake.cli", "panda-sim-driver", "--lcm-url", URL,
+             "--command-channel", command, "--status-channel", status, "--duration", "60", *flags],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        processes.append(process)
+        return process
+
+    yield start
+    for process in processes:
+        if process.poll() is None:
+            process.terminate()
+            try:
+                process.wait(10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+
+
+@pytest.fixture
+def sim_driver(start_driver):
+    return start_driver()
 
 
 class StatusListener:
@@ -75,7 +88,8 @@ def test_sim_driver_reports_status_runs_commands_and_expires_them(sim_driver, ch
     listener = StatusListener(bus, status)
     assert wait_until(lambda: listener.messages, 30, bus), "no status from the driver"
     first = listener.messages[-1]
-    assert first.num_joints == 7 and first.control_mode == 2
+    assert first.num_joints == 7 and first.robot_mode == lcmt_panda_status.kMove
+    assert first.control_mode == 0          # drake-franka-driver never fills it
     v = [0, 0, 0, 0, 0, 0, 0.2]
     sent_until = time.monotonic() + 0.3
     while time.monotonic() < sent_until:               # stream commands at ~200 Hz
@@ -85,7 +99,7 @@ def test_sim_driver_reports_status_runs_commands_and_expires_them(sim_driver, ch
     assert moving.joint_velocity_desired[6] == pytest.approx(0.2)
     assert moving.joint_position[6] - first.joint_position[6] > 0.03
     # No command for longer than expire_sec (0.1 s): the driver commands zero velocity.
-    assert wait_until(lambda: listener.messages[-1].joint_velocity_desired[6] == 0.0, 2.0, bus)
+    assert wait_until(lambda: abs(listener.messages[-1].joint_velocity_desired[6]) < 1e-6, 2.0, bus)
     held = listener.messages[-1].joint_position[6]
     assert wait_until(lambda: len(listener.messages) > 200, 2.0, bus)
     assert listener.messages[-1].joint_position[6] == pytest.approx(held, abs=1e-3)
@@ -99,8 +113,8 @@ def test_sim_driver_rejects_a_wrong_mode_or_array_size(sim_driver, channels, bad
     assert wait_until(lambda: listener.messages, 30, bus)
     bus.publish(command, velocity_command([0.0] * 7, **bad).encode())
     assert wait_until(lambda: sim_driver.poll() is not None, 10)
-    assert sim_driver.returncode == 1
-    assert "command rejected" in sim_driver.stdout.read()
+    assert sim_driver.returncode == 0            # the driver's main returns 0 after the loop ends
+    assert "Control loop exception" in sim_driver.stdout.read()
 
 
 def test_start_up_check_says_missing_and_run_refuses_to_move(channels, tmp_path):
@@ -128,7 +142,8 @@ def test_start_up_check_says_wrong_mode(channels):
     for name in ("joint_position", "joint_position_desired", "joint_velocity", "joint_velocity_desired",
                  "joint_acceleration_desired", "joint_torque", "joint_torque_desired", "joint_torque_external"):
         setattr(message, name, [0.0] * 7)
-    message.control_mode = 1   # position mode
+    message.robot_mode = lcmt_panda_status.kIdle   # the driver runs, its velocity loop does not
+    message.control_mode = 2                       # (never filled by the driver: not looked at)
 
     import threading
     stop = threading.Event()
@@ -153,32 +168,78 @@ def _distance_to_path(points, path):
     return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(axis=1)
 
 
-def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, channels, tmp_path):
+class LockstepClock:
+    """A clock the test controls, for both sides: ORIGIN + the Diagram's time, in epoch s.
+    The driver runs in lockstep with the stamps (``--lockstep-origin-us``); and before it
+    stamps the command of tick k, the Diagram waits (up to 2 s) until the driver's status
+    of tick k-1 is on the wire, so the Diagram never runs ahead of the arm. The status of
+    each tick therefore reaches the Diagram one tick later, however fast this host is."""
+
+    def __init__(self, origin_us: int, status_channel: str):
+        import threading
+
+        self.origin_us = origin_us
+        self._latest = -1
+        self._condition = threading.Condition()
+        self._bus = lcm.LCM(URL)
+        self._bus.subscribe(status_channel, self._on_status)
+        self._running = True
+        self._thread = threading.Thread(target=self._listen, daemon=True)
+        self._thread.start()
+
+    def _on_status(self, _, data):
+        with self._condition:
+            self._latest = max(self._latest, lcmt_panda_status.decode(data).utime)
+            self._condition.notify_all()
+
+    def _listen(self):
+        while self._running:
+            self._bus.handle_timeout(20)
+
+    def close(self):
+        self._running = False
+        self._thread.join(2)
+
+    def __call__(self, context):
+        if context is None:
+            return self.origin_us * 1e-6
+        stamp_us = self.origin_us + round(context.get_time() * 1e6)
+        with self._condition:
+            self._condition.wait_for(lambda: self._latest >= stamp_us - 1000, timeout=2.0)
+        return stamp_us * 1e-6
+
+
+def test_scripted_session_over_lcm_matches_the_pure_simulation(start_driver, channels, tmp_path):
     """The whole hardware path on one machine: the Diagram in this process, the arm in the
     sim driver's. The tool must trace the pure simulation's path (within 0.3 mm) and get as
     far along it (up to 0.3 s of progress, within 0.1 mm); RCM error within 0.1 mm.
 
-    The path is compared, not the position at each instant: the arm runs each velocity
-    command on its own clock until the next arrives, so when this process falls behind real
-    time for a moment (two real-time processes share two cores here) the tool runs on along
-    the same path and the whole motion shifts in time. Measured: unloaded, the positions at
-    equal times differed by up to 0.6 mm while the paths agreed within 0.01 mm. With one or
-    two CPU-bound processes beside them (0.8x real time) the paths differ by up to 0.19 mm, at
-    the corner where the fixture lets go of the laryngoscope wall: when the arm reaches the
-    wall depends on the timing."""
+    This test is about the LCM path, not about real time, so it gives both sides a clock it
+    controls (LockstepClock): the arm runs each command for exactly the time the Diagram says
+    passed, and the Diagram never runs ahead of the arm, however fast this host is. (On the
+    wall clock, a Diagram below real time lets the arm run each command longer: a slow host
+    moved the tool further along the path. Real time has its own tests.) The path is
+    compared, not the position at each instant: the status reaches the Diagram a tick late."""
     command, status = channels
+    origin_us = int(time.time() * 1e6)
+    start_driver("--lockstep-origin-us", str(origin_us))
     duration = 3.5
     scenario = load_scenario("default")
-    # A scheduling hiccup of ~0.1 s must not end this comparison (the status watchdogs have
-    # their own tests, with their real limits).
+    # A scheduling hiccup must not end this comparison, and the lockstep driver's status is
+    # not real time (the status watchdogs and the start-up rate check have their own tests,
+    # with their real limits).
     scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0,
-                              status_loss_timeout=1.0)
+                              status_loss_timeout=1.0, min_status_rate=0.0)
     scenario.safety.robot_timeout = 0.5
     bus = lcm.LCM(URL)
     commands = []
     bus.subscribe(command, lambda _, data: commands.append(lcmt_panda_command.decode(data)))
     lines = []
-    code = run(scenario, duration=duration, log_path=str(tmp_path / "hw.npz"), out=lines.append)
+    clock = LockstepClock(origin_us, status)
+    try:
+        code = run(scenario, duration=duration, log_path=str(tmp_path / "hw.npz"), out=lines.append, clock=clock)
+    finally:
+        clock.close()
     assert code == 0, lines
     assert any(line.startswith("panda: found") for line in lines)
     assert any("zero velocity sent" in line for line in lines)
@@ -201,6 +262,7 @@ def test_scripted_session_over_lcm_matches_the_pure_simulation(sim_driver, chann
     # Shutdown left a zero-velocity command as the last word on the channel.
     wait_until(lambda: False, 0.2, bus)
     assert commands and np.all(np.array(commands[-1].joint_velocity) == 0.0)
+    assert all(c.utime >= origin_us for c in commands)   # stamped with the clock given
 
 
 def test_losing_the_arms_status_ends_the_run_with_zero_velocity(sim_driver, channels, tmp_path):

@@ -25,12 +25,13 @@ def channels():
     return f"TEST_HAPTIC_{tag}", f"TEST_PEDALS_{tag}"
 
 
-def start_bridge(csv, haptic_channel, pedal_channel, duration):
+def start_bridge(csv, haptic_channel, pedal_channel, duration, pedals=None):
     """Starts the surgeon side and returns once its first message is on the wire."""
     process = subprocess.Popen(
         [sys.executable, "-m", "uadt_drake.cli", "surgeon-bridge", "--haptic", str(csv),
          "--lcm-url", DEFAULT_HARDWARE_LCM_URL, "--haptic-channel", haptic_channel,
-         "--pedal-channel", pedal_channel, "--duration", str(duration)],
+         "--pedal-channel", pedal_channel, "--duration", str(duration)]
+        + ([] if pedals is None else ["--pedals", pedals]),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     bus = lcm.LCM(DEFAULT_HARDWARE_LCM_URL)
     received = []
@@ -49,61 +50,138 @@ def patient_scenario(haptic_channel, pedal_channel):
     return scenario
 
 
-def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels):
+# The Arduino Nano's side of a pty, in a process of its own (so that the Diagram in this
+# process, which holds the GIL, cannot delay its lines): a line with the pedal state every
+# 50 ms and at once on a change, the state read from stdin ("0" or "1").
+NANO = r"""
+import os, select, sys, tty
+master, slave = os.openpty()
+tty.setraw(slave)
+print(os.ttyname(slave), flush=True)
+state = b"0"
+while True:
+    ready, _, _ = select.select([sys.stdin], [], [], 0.05)
+    if ready:
+        line = sys.stdin.readline()
+        if not line:
+            break
+        state = line.strip().encode()
+    os.write(master, state + b"\n")
+"""
+
+
+class PedalPresser:
+    """The test's foot on the pedals, timed in the patient side's simulated time: ``out``
+    takes the run's lines (a report every second of wall time says the simulated time), presses
+    at ``press_at`` s, releases once ``hold`` s have passed since the press was reported, and
+    ends the run ``tail`` s after the release. So the press lasts at least ``hold`` s of
+    simulated time however fast this host runs the Diagram (and at most one report more)."""
+
+    def __init__(self, nano, *, press_at=1.0, hold=1.0, tail=0.5, let_go=None):
+        import threading
+
+        self.nano = nano
+        self.let_go = let_go or (lambda: self._set(0))   # what ends the hold
+        self.stop = threading.Event()
+        self.lines = []
+        self.press_at, self.hold, self.tail = press_at, hold, tail
+        self.pressed_at = self.released_at = None
+
+    def _set(self, state):
+        self.nano.stdin.write(f"{state}\n")
+        self.nano.stdin.flush()
+
+    def __call__(self, line):
+        self.lines.append(line)
+        if not line.startswith("run: t = "):
+            return
+        t = float(line.split()[3])
+        if self.pressed_at is None and t >= self.press_at:
+            self._set(1)
+            self.pressed_at = t
+        elif self.pressed_at is not None and self.released_at is None and t >= self.pressed_at + self.hold:
+            self.let_go()
+            self.released_at = t
+        elif self.released_at is not None and t >= self.released_at + self.tail:
+            self.stop.set()
+
+
+@pytest.fixture
+def nano():
+    process = subprocess.Popen([sys.executable, "-c", NANO], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    process.path = process.stdout.readline().strip()
+    yield process
+    process.kill()
+    process.wait(10)
+
+
+def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels, nano):
+    """The bridge replays the hand moving right and reads the pedals from the Arduino (a pty);
+    the test presses them once the patient side runs and lets go after 1 s of its simulated
+    time. The tool must move right, as far as the log says the gate was engaged: what is
+    checked does not depend on how fast this host is."""
     haptic_channel, pedal_channel = channels
-    # The pedals are released while the patient side starts up (a fresh press is needed to
-    # engage), then pressed with the hand moving right; the patient side records what it
-    # received and did.
-    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=0.02, pedal=0), dict(t=4.0, vy=0.02, pedal=1),
-                                                   dict(t=60.0, pedal=0)])
-    bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=60)
+    vy = 0.01
+    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=vy), dict(t=600.0, vy=vy)])
+    bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=600, pedals=f"serial:{nano.path}")
+    presser = PedalPresser(nano)
     try:
-        lines = []
-        code = run(patient_scenario(haptic_channel, pedal_channel), duration=4.5,
-                   log_path=str(tmp_path / "patient.npz"), out=lines.append)
+        code = run(patient_scenario(haptic_channel, pedal_channel), duration=None,
+                   log_path=str(tmp_path / "patient.npz"), out=presser, stop=presser.stop)
     finally:
         bridge.terminate()
         bridge.wait(10)
+    lines = presser.lines
     assert code == 0, lines
     assert lines[0].startswith("haptic: found") and lines[1].startswith("pedals: found")
     log = dict(np.load(tmp_path / "patient.npz"))
-    vy = log["V_in"][log["t"] > 0.1, 4]                                # vy, as sent ...
-    assert np.all((vy == 0.02) | (vy == 0.0)) and (vy == 0.02).mean() > 0.9   # (... or 0 if stale)
+    v_y = log["V_in"][log["t"] > 0.1, 4]                               # vy, as sent ...
+    assert np.all((v_y == vy) | (v_y == 0.0)) and (v_y == vy).mean() > 0.9   # (... or 0 if stale)
     pressed = log["pedal"] == 1.0
-    assert pressed.any() and not pressed[0]
-    pressed_at = log["t"][np.argmax(pressed)]
-    assert pressed[log["t"] >= pressed_at].mean() > 0.9                  # (a stale link reads as released)
+    assert pressed.any() and not pressed[0] and not pressed[-1]
+    first, last = np.flatnonzero(pressed)[[0, -1]]
+    assert pressed[first:last + 1].mean() > 0.9                          # (a stale link reads as released)
+    assert log["t"][last] - log["t"][first] >= 0.9                       # held for 1 s of simulated time
+    # What the log says was engaged: each run of pressed samples is one engagement (a starved
+    # link on a loaded host can read as a release and a fresh press), ramped in over
+    # engage_ramp (a smoothstep) and smoothed by the 30 ms filter; the tip then moves at a_t * vy.
+    scenario = patient_scenario(haptic_channel, pedal_channel)
+    ramp, tau = scenario.safety.engage_ramp, scenario.safety.command_filter_time_constant
+    edges = np.flatnonzero(np.diff(np.r_[0, pressed.astype(int), 0]))
+    expected = 0.0
+    for i0, i1 in zip(edges[::2], edges[1::2]):
+        held = log["t"][i1 - 1] - log["t"][i0]
+        x = min(held / ramp, 1.0)
+        expected += scenario.mapping.alpha_t * vy * (ramp * (x ** 3 - x ** 4 / 2) + max(held - ramp, 0.0)
+                                                     - tau * x)
     d_C = log["R_WC"].T @ (log["p_WF"][-1] - log["p_WF"][0])
-    assert np.linalg.norm(d_C) > 1.5e-3                                 # ~0.2 * 0.02 m/s * 2 s
+    assert np.linalg.norm(d_C) == pytest.approx(expected, rel=0.1), (d_C, expected, edges, lines[-1])
     assert angle_between(d_C, [0.0, -1.0, 0.0]) < 0.05                  # hand right -> tip right
     assert log["rcm_error"].max() < 0.1e-3
 
 
-def test_lost_link_stops_the_patient_side(tmp_path, channels):
-    """The bridge dies mid-motion: its last message said 'pressed, moving', but a stale
-    pedal message reads as released, so the arm stops."""
+def test_lost_link_stops_the_patient_side(tmp_path, channels, nano):
+    """The bridge dies mid-motion (SIGKILL: no goodbye message), the pedals still held: its
+    last message said 'pressed, moving', but a stale pedal message reads as released, so the
+    arm stops. Timed in the patient side's simulated time, as above."""
     haptic_channel, pedal_channel = channels
-    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=0.02, pedal=0), dict(t=4.0, vy=0.02, pedal=1),
-                                                   dict(t=60.0, pedal=0)])
-    bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=60)
-    import threading
-
-    killer = threading.Timer(5.5, bridge.kill)   # SIGKILL: no goodbye message from the bridge
-    killer.start()
+    csv = write_session(tmp_path / "surgeon.csv", [dict(t=0.0, vy=0.01), dict(t=600.0, vy=0.01)])
+    bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=600, pedals=f"serial:{nano.path}")
+    presser = PedalPresser(nano, let_go=bridge.kill, tail=1.0)
     try:
-        lines = []
-        code = run(patient_scenario(haptic_channel, pedal_channel), duration=6.5,
-                   log_path=str(tmp_path / "patient.npz"), out=lines.append)
+        code = run(patient_scenario(haptic_channel, pedal_channel), duration=None,
+                   log_path=str(tmp_path / "patient.npz"), out=presser, stop=presser.stop)
     finally:
-        killer.cancel()
         bridge.kill()
         bridge.wait(10)
-    assert code == 0, lines
+    assert code == 0, presser.lines
     log = dict(np.load(tmp_path / "patient.npz"))
     pressed = log["pedal"] == 1.0
-    assert pressed.any() and not pressed[-1]
-    released_at = log["t"][np.argmax(pressed) + np.argmax(~pressed[np.argmax(pressed):])]
-    after = log["t"] > released_at + 0.1
+    assert pressed.any() and not pressed[0] and not pressed[-1]
+    first, last = np.flatnonzero(pressed)[[0, -1]]
+    released_at = log["t"][last]
+    assert np.linalg.norm(log["p_WF"][last] - log["p_WF"][first]) > 0.5e-3   # it was moving (~2 mm/s) ...
     speed = np.linalg.norm(np.diff(log["p_WF"], axis=0), axis=1) / np.diff(log["t"])
+    after = log["t"][1:] > released_at + 0.1
     assert after.sum() > 10
-    assert speed[after[1:]].max() < 1e-4                                 # stopped (< 0.1 mm/s)
+    assert speed[after].max() < 1e-4                                     # ... and stopped (< 0.1 mm/s)

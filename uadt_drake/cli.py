@@ -143,13 +143,15 @@ def _run(args) -> int:
 
 
 def _panda_sim_driver(args) -> int:
-    from uadt_drake.hardware_run import run_panda_sim_driver
     from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL
+    from uadt_drake.standins.panda_driver import DriverOptions, main as run_driver
 
     scenario = load_scenario(args.scenario)
-    return run_panda_sim_driver(
+    return run_driver(
         scenario, lcm_url=args.lcm_url or DEFAULT_HARDWARE_LCM_URL, command_channel=args.command_channel,
-        status_channel=args.status_channel, duration=args.duration, expire_sec=args.expire_sec,
+        status_channel=args.status_channel, duration=args.duration,
+        options=DriverOptions(expire_sec=args.expire_sec, latch=args.latch, low_pass_freq=args.low_pass_freq,
+                              lockstep_origin_us=args.lockstep_origin_us),
         out=lambda line: print(line, flush=True))
 
 
@@ -246,7 +248,11 @@ def make_parser() -> argparse.ArgumentParser:
     driver.add_argument("--command-channel", default="PANDA_COMMAND")
     driver.add_argument("--status-channel", default="PANDA_STATUS")
     driver.add_argument("--expire-sec", type=float, default=0.1,
-                        help="a command older than this gives zero velocity (s)")
+                        help="a command whose utime is this far from the driver's clock gives zero velocity (s)")
+    driver.add_argument("--latch", action="store_true", help="hold the previous command while none is held")
+    driver.add_argument("--low-pass-freq", type=float, default=30.0, help="libfranka's low-pass cutoff (Hz)")
+    driver.add_argument("--lockstep-origin-us", type=int, default=None,
+                        help="tests: the driver's clock starts here (epoch us) and follows the command stamps")
     driver.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
     driver.set_defaults(func=_panda_sim_driver)
     bridge = sub.add_parser("surgeon-bridge", add_help=False,

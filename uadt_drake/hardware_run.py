@@ -13,13 +13,14 @@ import time
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from uadt_drake.panda_lcm import LcmPanda, build_panda_sim_driver, check_panda, zero_velocity_command
+from uadt_drake.panda_lcm import LcmPanda, check_panda, zero_velocity_command
 from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
                                  SimPanda, ZeroHaptic)
 
 
-def device_checks(scenario: Scenario) -> list[tuple[bool, str]]:
-    """(ok, line) for every configured device, in the order haptic, pedals, panda, gripper."""
+def device_checks(scenario: Scenario, clock=None) -> list[tuple[bool, str]]:
+    """(ok, line) for every configured device, in the order haptic, pedals, panda, gripper.
+    ``clock(context)``: the clock the Panda's commands are stamped with (default: wall)."""
     buses = scenario.lcm_bus_params()
     lines = []
     haptic = scenario.haptic
@@ -40,7 +41,8 @@ def device_checks(scenario: Scenario) -> list[tuple[bool, str]]:
     if isinstance(panda, SimPanda):
         lines.append((True, "panda: simulated"))
     else:
-        lines.append(check_panda(buses[panda.lcm_bus].lcm_url, panda))
+        lines.append(check_panda(buses[panda.lcm_bus].lcm_url, panda,
+                                 clock=None if clock is None else (lambda: clock(None))))
     drive = scenario.gripper_drive
     if isinstance(drive, SimGripper):
         lines.append((True, "gripper: simulated"))
@@ -91,8 +93,9 @@ def _closeables(diagram):
     return [system for system in _all_systems(diagram) if callable(getattr(system, "close", None))]
 
 
-def shutdown(scenario: Scenario, teleop) -> list[str]:
-    """Zero joint velocity to the arm, the jaw held, ports closed. Returns what was done."""
+def shutdown(scenario: Scenario, teleop, clock=None) -> list[str]:
+    """Zero joint velocity to the arm, the jaw held, ports closed. Returns what was done.
+    ``clock`` stamps the zero command (epoch s; default the wall clock)."""
     done = []
     if isinstance(scenario.panda, LcmPanda):
         import lcm as lcm_module
@@ -101,7 +104,7 @@ def shutdown(scenario: Scenario, teleop) -> list[str]:
         bus = lcm_module.LCM(url)
         for _ in range(5):  # more than one, in case one datagram is lost
             bus.publish(scenario.panda.command_channel,
-                        zero_velocity_command(int(time.time() * 1e6)).encode())
+                        zero_velocity_command(int((clock or time.time)() * 1e6)).encode())
             time.sleep(0.002)
         done.append(f"panda: zero velocity sent on {scenario.panda.command_channel}")
     for system in _closeables(teleop.diagram):
@@ -169,12 +172,26 @@ def device_fault(watches, root_context) -> str | None:
     return None
 
 
-def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print) -> int:
-    """The hardware run; returns the process exit code."""
+def _command_publisher(teleop):
+    from uadt_drake.panda_lcm import PandaCommandStamper
+
+    return next((system for system in _all_systems(teleop.diagram) if isinstance(system, PandaCommandStamper)),
+                None)
+
+
+def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print, clock=None,
+        stop=None) -> int:
+    """The hardware run; returns the process exit code.
+
+    ``clock(context)`` (epoch s) stamps the Panda's commands; the wall clock by default. A
+    test that is not about real time may pass one it controls (and the same to
+    panda-sim-driver's ``--lockstep-origin-us``). ``stop`` (a threading.Event) ends the run
+    like Ctrl-C when set. Every second of wall time a line reports the simulated time and
+    the real-time rate."""
     from uadt_drake.session import collect_log, save_log, summarize
     from uadt_drake.teleop import build_teleop_diagram
 
-    checks = device_checks(scenario)
+    checks = device_checks(scenario, clock)
     for _, line in checks:
         out(line)
     if not all(ok for ok, _ in checks):
@@ -182,16 +199,29 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print)
         return 2
 
     teleop = build_teleop_diagram(scenario)
+    publisher = _command_publisher(teleop)
+    if publisher is not None and clock is not None:
+        publisher.set_clock(clock)
     simulator = Simulator(teleop.diagram)
     simulator.set_target_realtime_rate(1.0)
     faults = []
     watches = fault_watches(teleop)
+    report = {"wall": None, "t": 0.0}
 
     def monitor(context):
         message = device_fault(watches, context)
         if message:
             faults.append(message)
             return EventStatus.Failed(None, message)
+        now = time.perf_counter()
+        if report["wall"] is None:
+            report["wall"], report["t"] = now, context.get_time()
+        elif now - report["wall"] >= 1.0:
+            rate = (context.get_time() - report["t"]) / (now - report["wall"])
+            out(f"run: t = {context.get_time():.2f} s, {rate:.2f}x real time")
+            report["wall"], report["t"] = now, context.get_time()
+        if stop is not None and stop.is_set():
+            return EventStatus.ReachedTermination(None, "stopped")
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
@@ -203,6 +233,8 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print)
     try:
         simulator.Initialize()
         simulator.AdvanceTo(end)
+        if stop is not None and stop.is_set():
+            stopped_by = "interrupted"
     except KeyboardInterrupt:
         stopped_by = "interrupted"
     except RuntimeError as e:
@@ -210,7 +242,8 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print)
     finally:
         signal.signal(signal.SIGTERM, previous)
         wall = time.perf_counter() - start
-        for line in shutdown(scenario, teleop):
+        stamp = None if publisher is None else (lambda: publisher.clock(simulator.get_context()))
+        for line in shutdown(scenario, teleop, stamp):
             out(line)
     out(f"stopped: {stopped_by}")
     if teleop.loggers and simulator.get_context().get_time() > 0:
@@ -219,34 +252,3 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print)
         out(f"log {save_log(log, log_path)}: {summary['duration_s']:.2f} s at {summary['realtime_factor']:.2f}x real time, "
             f"RCM error max {summary['rcm_error_max_mm']:.3f} mm")
     return 0 if stopped_by in ("end of run", "interrupted") else 1
-
-
-def run_panda_sim_driver(scenario: Scenario, *, lcm_url: str, command_channel: str,
-                         status_channel: str, duration: float | None, expire_sec: float = 0.1,
-                         out=print) -> int:
-    """The drake-franka-driver stand-in, in real time until ``duration`` or Ctrl-C/SIGTERM."""
-    from pydrake.lcm import DrakeLcm
-
-    from uadt_drake.panda_lcm import PandaDriverError
-
-    lcm = DrakeLcm(lcm_url)
-    diagram, _ = build_panda_sim_driver(scenario, lcm, command_channel=command_channel,
-                                        status_channel=status_channel, expire_sec=expire_sec)
-    simulator = Simulator(diagram)
-    simulator.set_target_realtime_rate(1.0)
-    simulator.Initialize()
-    out(f"panda-sim-driver: velocity mode, {command_channel} -> {status_channel} on {lcm_url}", )
-    previous = signal.getsignal(signal.SIGTERM)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    try:
-        simulator.AdvanceTo(math.inf if duration is None else duration)
-    except KeyboardInterrupt:
-        pass
-    except (PandaDriverError, RuntimeError) as e:
-        cause = e if isinstance(e, PandaDriverError) else (e.__cause__ or e)
-        out(f"panda-sim-driver: command rejected: {cause}")
-        return 1
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    return 0
-

@@ -13,13 +13,14 @@ Two halves that meet on the channels ``PANDA_COMMAND`` (lcmt_panda_command) and
 """
 
 import dataclasses
+import math
 import time
 import typing
 
 import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.common.value import AbstractValue
-from pydrake.manipulation import PandaCommandSender, PandaControlMode, PandaStatusReceiver
+from pydrake.manipulation import PandaControlMode, PandaStatusReceiver
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ConstantVectorSource
@@ -39,10 +40,61 @@ class LcmPanda:
     """How long start-up waits for the first status message (s)."""
     status_loss_timeout: float = 0.1
     """During a run, no new status for this long (s, wall time) is a device error."""
+    min_status_rate: float = 500.0
+    """Start-up refuses a status slower than this (Hz; the driver publishes at 1 kHz). 0: not
+    checked (only for a stand-in in lockstep with a test's clock, which is not real time)."""
 
 
 class PandaDriverError(RuntimeError):
     """The driver refused a command (wrong mode or array size), as drake-franka-driver does."""
+
+
+def wall_clock(context=None) -> float:
+    """The host's clock, epoch seconds (what drake-franka-driver compares ``utime`` with)."""
+    return time.time()
+
+
+class PandaCommandStamper(LeafSystem):
+    """The joint-velocity command as drake-franka-driver accepts it, stamped with the wall
+    clock when it is sent.
+
+    .. pydrake_system::
+
+        name: PandaCommandStamper
+        input_ports:
+        - v_commanded
+        output_ports:
+        - lcmt_panda_command
+
+    - ``v_commanded`` (7): joint velocity command (rad/s).
+    - ``lcmt_panda_command``: velocity mode (``control_mode_expected`` = 2, 7 velocities, no
+      positions or torques), ``utime`` = ``clock(context)`` in epoch microseconds, computed
+      when the LcmPublisherSystem after it evaluates it, i.e. at the moment of publishing.
+
+    drake-franka-driver zeroes a command whose ``utime`` is more than ``--expire_sec`` (0.1 s)
+    from its own system clock (franka_driver.cc 383-390), so the stamp must be the wall clock,
+    not the Diagram's time, which pydrake's PandaCommandSender stamps. ``clock`` defaults to
+    ``time.time``; a test that is not about real time may give both sides a clock it controls
+    (``set_clock``).
+    """
+
+    def __init__(self, clock=wall_clock):
+        super().__init__()
+        self._clock = clock
+        self._v = self.DeclareVectorInputPort("v_commanded", NUM_JOINTS)
+        self.DeclareAbstractOutputPort(
+            "lcmt_panda_command", lambda: AbstractValue.Make(lcmt_panda_command()), self._calc)
+
+    def set_clock(self, clock) -> None:
+        self._clock = clock
+
+    def clock(self, context=None) -> float:
+        return self._clock(context)
+
+    def _calc(self, context, value):
+        message = zero_velocity_command(round(self._clock(context) * 1e6))
+        message.joint_velocity = [float(x) for x in self._v.Eval(context)]
+        value.set_value(message)
 
 
 def add_lcm_panda(builder: DiagramBuilder, lcm, config: LcmPanda, *, command_period: float):
@@ -53,13 +105,12 @@ def add_lcm_panda(builder: DiagramBuilder, lcm, config: LcmPanda, *, command_per
         wait_for_message_on_initialization_timeout=config.status_timeout))
     status_receiver = builder.AddNamedSystem("panda.status_receiver", PandaStatusReceiver(NUM_JOINTS))
     builder.Connect(status_subscriber.get_output_port(), status_receiver.get_input_port())
-    command_sender = builder.AddNamedSystem(
-        "panda.command_sender", PandaCommandSender(NUM_JOINTS, PandaControlMode.kVelocity))
+    command_stamper = builder.AddNamedSystem("panda.command_stamper", PandaCommandStamper())
     command_publisher = builder.AddNamedSystem("panda.command_publisher", LcmPublisherSystem.Make(
         channel=config.command_channel, lcm_type=lcmt_panda_command, lcm=lcm,
-        publish_period=command_period, use_cpp_serializer=True))
-    builder.Connect(command_sender.get_output_port(), command_publisher.get_input_port())
-    return (command_sender.get_input_port(),
+        publish_period=command_period, use_cpp_serializer=False))
+    builder.Connect(command_stamper.get_output_port(), command_publisher.get_input_port())
+    return (command_stamper.get_input_port(),
             status_receiver.GetOutputPort("position_measured"),
             status_receiver.GetOutputPort("velocity_measured"))
 
@@ -78,34 +129,81 @@ def zero_velocity_command(utime: int) -> lcmt_panda_command:
     return message
 
 
-def wait_for_status(lcm_url: str, channel: str, timeout: float) -> typing.Optional[lcmt_panda_status]:
-    """The first status message on ``channel`` within ``timeout`` s, or None."""
+ROBOT_MODE_NAMES = {lcmt_panda_status.kOther: "kOther", lcmt_panda_status.kIdle: "kIdle",
+                    lcmt_panda_status.kMove: "kMove", lcmt_panda_status.kGuiding: "kGuiding",
+                    lcmt_panda_status.kReflex: "kReflex", lcmt_panda_status.kUserStopped: "kUserStopped",
+                    lcmt_panda_status.kAutomaticErrorRecovery: "kAutomaticErrorRecovery"}
+MAX_CLOCK_OFFSET = 0.02
+
+
+def robot_mode_name(mode: int) -> str:
+    return ROBOT_MODE_NAMES.get(mode, f"unknown robot_mode {mode}")
+
+
+def collect_status(lcm_url: str, channel: str, timeout: float, window: float = 0.25, clock=None):
+    """Status messages on ``channel``: waits up to ``timeout`` s for the first, then collects
+    for ``window`` s of wall time. Returns [(``clock()`` at arrival, message)], empty if none."""
     import lcm as lcm_module
 
+    clock = clock or wall_clock
     bus = lcm_module.LCM(lcm_url)
     received = []
-    subscription = bus.subscribe(channel, lambda _, data: received.append(lcmt_panda_status.decode(data)))
+    subscription = bus.subscribe(channel, lambda _, data: received.append((clock(), data)))
     deadline = time.monotonic() + timeout
     try:
         while not received and time.monotonic() < deadline:
             bus.handle_timeout(max(1, int(1000 * min(0.05, deadline - time.monotonic()))))
+        if received:
+            end = time.monotonic() + window
+            while time.monotonic() < end:
+                bus.handle_timeout(max(1, int(1000 * (end - time.monotonic()))))
     finally:
         bus.unsubscribe(subscription)
-    return received[0] if received else None
+    decoded = []
+    for arrival, data in received:
+        try:
+            decoded.append((arrival, lcmt_panda_status.decode(data)))
+        except ValueError:
+            pass
+    return decoded
 
 
-def check_panda(lcm_url: str, config: LcmPanda) -> tuple[bool, str]:
-    """One start-up line: the Panda's status is there, in velocity mode, with 7 joints."""
-    status = wait_for_status(lcm_url, config.status_channel, config.status_timeout)
+def wait_for_status(lcm_url: str, channel: str, timeout: float) -> typing.Optional[lcmt_panda_status]:
+    """The first status message on ``channel`` within ``timeout`` s, or None."""
+    messages = collect_status(lcm_url, channel, timeout, window=0.0)
+    return messages[0][1] if messages else None
+
+
+def check_panda(lcm_url: str, config: LcmPanda, *, clock=None, window: float = 0.25) -> tuple[bool, str]:
+    """One start-up line, on what drake-franka-driver really publishes (franka_driver.cc
+    690-739): 7 joints, ``robot_mode == kMove`` (its velocity loop is running; the driver
+    never fills ``control_mode``, so that is not looked at), status at >= 500 Hz over
+    ``window`` s, and a status ``utime`` within 20 ms of this host's clock (``clock()``, epoch
+    s; the driver stamps with its host's clock and judges our commands' ``utime`` against it)."""
+    clock = clock or wall_clock
+    messages = collect_status(lcm_url, config.status_channel, config.status_timeout, window, clock)
     where = f"{config.status_channel} on {lcm_url}"
-    if status is None:
+    if not messages:
         return False, f"panda: missing (no {where} within {config.status_timeout} s)"
-    if status.num_joints != NUM_JOINTS:
+    status = messages[-1][1]
+    if status.num_joints != NUM_JOINTS or len(status.joint_position) != NUM_JOINTS:
         return False, f"panda: wrong size ({status.num_joints} joints on {where}, expected {NUM_JOINTS})"
-    if not status.control_mode & VELOCITY_MODE:
-        return False, (f"panda: wrong mode (control_mode {status.control_mode} on {where}; "
-                       f"start the driver in velocity mode)")
-    return True, f"panda: found ({where}, velocity mode)"
+    if status.robot_mode != lcmt_panda_status.kMove:
+        return False, (f"panda: wrong mode (robot_mode {robot_mode_name(status.robot_mode)} on {where}; "
+                       f"kMove is needed: start drake-franka-driver with --control_mode=velocity, "
+                       f"the robot unlocked and its user stop released)")
+    rate = len(messages) / window if window > 0 else math.inf
+    if rate < config.min_status_rate:
+        return False, (f"panda: too slow ({rate:.0f} Hz of status on {where}; at least "
+                       f"{config.min_status_rate:.0f} Hz needed: is the driver's real-time loop running?)")
+    # The least delayed message tells the offset best: a late arrival only makes it look negative.
+    offset = max(message.utime * 1e-6 - arrived for arrived, message in messages)
+    if abs(offset) > MAX_CLOCK_OFFSET:
+        return False, (f"panda: clock offset {offset * 1e3:+.1f} ms (the driver's status utime against this "
+                       f"host's clock; more than {MAX_CLOCK_OFFSET * 1e3:.0f} ms): synchronise the two clocks "
+                       f"(chrony or PTP) before running, or the driver expires every command")
+    return True, (f"panda: found ({where}, robot_mode kMove, {rate:.0f} Hz, clock offset "
+                  f"{offset * 1e3:+.1f} ms)")
 
 
 class FrankaDriverEmulator(LeafSystem):

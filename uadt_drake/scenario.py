@@ -280,6 +280,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "haptic.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "panda.status_timeout": (lambda x: 0 < x <= 60, "a timeout in (0, 60] s"),
     "panda.status_loss_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "panda.min_status_rate": (lambda x: 0 <= x <= 1000, "a rate in [0, 1000] Hz"),
     "pedals.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "haptic.gripper_source": (lambda x: x in ("gap", "angle"), "'gap' or 'angle'"),
     "panda.time_step": (lambda x: 0 < x <= 0.002, "a plant time step in (0, 0.002] s"),
