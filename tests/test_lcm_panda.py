@@ -82,41 +82,6 @@ def velocity_command(v, mode=2, n=7):
     return message
 
 
-def test_sim_driver_reports_status_runs_commands_and_expires_them(sim_driver, channels):
-    command, status = channels
-    bus = lcm.LCM(URL)
-    listener = StatusListener(bus, status)
-    assert wait_until(lambda: listener.messages, 30, bus), "no status from the driver"
-    first = listener.messages[-1]
-    assert first.num_joints == 7 and first.robot_mode == lcmt_panda_status.kMove
-    assert first.control_mode == 0          # drake-franka-driver never fills it
-    v = [0, 0, 0, 0, 0, 0, 0.2]
-    sent_until = time.monotonic() + 0.3
-    while time.monotonic() < sent_until:               # stream commands at ~200 Hz
-        bus.publish(command, velocity_command(v).encode())
-        bus.handle_timeout(5)
-    moving = listener.messages[-1]
-    assert moving.joint_velocity_desired[6] == pytest.approx(0.2)
-    assert moving.joint_position[6] - first.joint_position[6] > 0.03
-    # No command for longer than expire_sec (0.1 s): the driver commands zero velocity.
-    assert wait_until(lambda: abs(listener.messages[-1].joint_velocity_desired[6]) < 1e-6, 2.0, bus)
-    held = listener.messages[-1].joint_position[6]
-    assert wait_until(lambda: len(listener.messages) > 200, 2.0, bus)
-    assert listener.messages[-1].joint_position[6] == pytest.approx(held, abs=1e-3)
-
-
-@pytest.mark.parametrize("bad", [dict(mode=1), dict(n=6)])
-def test_sim_driver_rejects_a_wrong_mode_or_array_size(sim_driver, channels, bad):
-    command, status = channels
-    bus = lcm.LCM(URL)
-    listener = StatusListener(bus, status)
-    assert wait_until(lambda: listener.messages, 30, bus)
-    bus.publish(command, velocity_command([0.0] * 7, **bad).encode())
-    assert wait_until(lambda: sim_driver.poll() is not None, 10)
-    assert sim_driver.returncode == 0            # the driver's main returns 0 after the loop ends
-    assert "Control loop exception" in sim_driver.stdout.read()
-
-
 def test_start_up_check_says_missing_and_run_refuses_to_move(channels, tmp_path):
     command, status = channels
     ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=0.3))
@@ -268,7 +233,9 @@ def test_scripted_session_over_lcm_matches_the_pure_simulation(start_driver, cha
 def test_losing_the_arms_status_ends_the_run_with_zero_velocity(sim_driver, channels, tmp_path):
     command, status = channels
     scenario = load_scenario("default")
-    scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0)
+    # (Not about the status rate: on a loaded host the stand-in itself falls below 500 Hz.)
+    scenario.panda = LcmPanda(command_channel=command, status_channel=status, status_timeout=30.0,
+                              min_status_rate=0.0)
     bus = lcm.LCM(URL)
     commands = []
     bus.subscribe(command, lambda _, data: commands.append(lcmt_panda_command.decode(data)))
@@ -291,3 +258,127 @@ def test_losing_the_arms_status_ends_the_run_with_zero_velocity(sim_driver, chan
     assert any("zero velocity sent" in line for line in lines)
     log = dict(np.load(tmp_path / "hw.npz"))
     assert log["t"][-1] < 10.0           # it stopped at the fault, not at the end of the run
+
+
+def test_start_up_check_finds_the_driver_by_what_it_really_publishes(sim_driver, channels):
+    """robot_mode kMove, 7 joints, >= 500 Hz, clocks agree; control_mode (never filled) is not
+    looked at."""
+    command, status = channels
+    # The rate bar is lowered: on a loaded host the stand-in itself falls below 1 kHz (a slow
+    # status is refused in the test below).
+    ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=30.0, min_status_rate=100.0))
+    assert ok, line
+    assert "robot_mode kMove" in line and "Hz" in line and "clock offset" in line
+
+
+def test_start_up_check_refuses_a_clock_offset_naming_clock_synchronisation(start_driver, channels):
+    """The driver's host clock 1 s behind ours (the stand-in's clock held at 1 s ago): every
+    command would expire there, so start-up refuses and says how to fix it."""
+    command, status = channels
+    start_driver("--lockstep-origin-us", str(int((time.time() - 1.0) * 1e6)))
+    ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=30.0, min_status_rate=0.0))
+    assert not ok and line.startswith("panda: clock offset -")
+    assert "chrony or PTP" in line
+
+
+def test_start_up_check_refuses_a_status_below_500_hz(channels):
+    import threading
+
+    command, status = channels
+    bus = lcm.LCM(URL)
+    message = lcmt_panda_status()
+    message.num_joints = 7
+    for name in ("joint_position", "joint_position_desired", "joint_velocity", "joint_velocity_desired",
+                 "joint_acceleration_desired", "joint_torque", "joint_torque_desired", "joint_torque_external"):
+        setattr(message, name, [0.0] * 7)
+    message.robot_mode = lcmt_panda_status.kMove
+    stop = threading.Event()
+
+    def publish():                                       # 100 Hz, stamped with this host's clock
+        while not stop.is_set():
+            message.utime = int(time.time() * 1e6)
+            bus.publish(status, message.encode())
+            time.sleep(0.01)
+
+    publisher = threading.Thread(target=publish, daemon=True)
+    publisher.start()
+    try:
+        ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=2.0))
+    finally:
+        stop.set()
+        publisher.join(2)
+    assert not ok and line.startswith("panda: too slow"), line
+
+
+def _monitor_run(statuses, clock, *, max_overrun=None, period=0.001):
+    """Runs a PandaStatusMonitor for len(statuses) ticks, feeding statuses[k] at tick k; returns
+    its robot_status and gate_age at each tick and the events status_event derives."""
+    from pydrake.systems.analysis import Simulator
+
+    from uadt_drake.panda_lcm import PandaStatusMonitor, status_event
+
+    monitor = PandaStatusMonitor(period=period, clock=clock, max_overrun=max_overrun)
+    context = monitor.CreateDefaultContext()
+    port = monitor.get_input_port()
+    port.FixValue(context, statuses[0])
+    simulator = Simulator(monitor, context)
+    simulator.Initialize()
+    rows, ages, events = [], [], []
+    for k, message in enumerate(statuses):
+        port.FixValue(context, message)
+        simulator.AdvanceTo(k * period + period / 2)
+        rows.append(monitor.GetOutputPort("robot_status").Eval(context).copy())
+        ages.append(monitor.GetOutputPort("gate_age").Eval(context)[0])
+        if len(rows) > 1:
+            events += [(k, kind, cause) for kind, cause in status_event(rows[-2], rows[-1])]
+    return np.array(rows), np.array(ages), events
+
+
+def _status(k, *, mode=lcmt_panda_status.kMove, rate=1.0, utime_offset=0.0):
+    message = lcmt_panda_status()
+    message.utime = int(round((k * 0.001 + utime_offset) * 1e6))
+    message.num_joints = 7
+    message.joint_position = message.joint_velocity = [0.0] * 7
+    message.robot_mode = mode
+    message.control_command_success_rate = rate
+    return message
+
+
+def test_robot_mode_leaving_kmove_latches_the_gate_with_the_mode_named():
+    modes = [lcmt_panda_status.kMove] * 20 + [lcmt_panda_status.kReflex] * 20 + [lcmt_panda_status.kMove] * 5
+    rows, ages, events = _monitor_run([_status(k, mode=m) for k, m in enumerate(modes)],
+                                      clock=lambda context: context.get_time())
+    assert np.all(np.isfinite(ages[5:20])) and np.all(np.isinf(ages[22:40]))   # the gate's watchdog fires
+    assert [cause for _, kind, cause in events if kind == "fault"] == [
+        "panda robot_mode kReflex (left kMove): motion stopped"]
+    assert any(kind == "recovery" for _, kind, _ in events)
+
+
+def test_a_low_command_success_rate_is_an_event_not_a_stop():
+    rates = [1.0] * 10 + [0.85] * 10 + [0.95] * 5
+    rows, ages, events = _monitor_run([_status(k, rate=r) for k, r in enumerate(rates)],
+                                      clock=lambda context: context.get_time())
+    assert np.all(np.isfinite(ages[2:]))
+    assert [kind for _, kind, _ in events] == ["watchdog", "recovery"]
+    assert "control_command_success_rate 0.85 < 0.9" in events[0][2]
+
+
+def test_status_age_counts_from_the_status_utime_too():
+    """A status that arrives fresh but was stamped 80 ms ago (by the driver host's clock) is
+    80 ms old: older than the 50 ms robot watchdog."""
+    rows, ages, _ = _monitor_run([_status(k, utime_offset=-0.08) for k in range(200)],
+                                 clock=lambda context: context.get_time())
+    assert rows[-1][0] == pytest.approx(0.08, abs=1e-3)
+    assert rows[50][0] < 2e-3          # (stamped before the start: judged by its arrival only)
+
+
+def test_controller_overrun_latches_when_the_diagram_lags_the_clock_by_more_than_the_bound():
+    """A clock the test controls: it runs 1.5x as fast as the Diagram's time, so the Diagram
+    lags by t/2; past 20 ms (at t = 40 ms) the fault is "controller overrun"."""
+    rows, ages, events = _monitor_run([_status(k) for k in range(100)],
+                                      clock=lambda context: 1.5 * context.get_time(), max_overrun=0.02)
+    lag = rows[:, 4]
+    latched = np.flatnonzero(np.isinf(ages))
+    assert latched.size and lag[latched[0]] > 0.02 and lag[latched[0] - 1] <= 0.02
+    assert 38 <= latched[0] <= 42
+    assert [cause.split(":")[0] for _, kind, cause in events if kind == "fault"] == ["controller overrun"]

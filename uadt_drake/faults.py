@@ -26,6 +26,7 @@ import time
 import uuid
 
 import numpy as np
+from drake import lcmt_panda_status
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
@@ -127,6 +128,8 @@ class _Rig:
         if gripper is not None:
             self.scenario.gripper_drive = gripper
         self.realtime = realtime
+        self.clock = lambda context: context.get_time()   # the LCM Panda's clock (epoch s)
+        self.max_overrun = None
         self.surgeon = None
         self.driver = None
         self.true_q_log = None
@@ -153,6 +156,13 @@ class _Rig:
                                               self.scenario.log_period)
 
     def run(self, teleop):
+        if self.lcm_panda:   # the rig's clock is the simulation's (its in-process driver stamps with it)
+            from uadt_drake.panda_lcm import PandaStatusMonitor
+
+            for system in teleop.diagram.GetSubsystemByName("station").GetSystems():
+                if isinstance(system, PandaStatusMonitor):
+                    system.set_clock(self.clock)
+                    system.max_overrun = self.max_overrun
         simulator = Simulator(teleop.diagram)
         if self.realtime:
             simulator.set_target_realtime_rate(1.0)
@@ -237,6 +247,44 @@ def robot_status_stale() -> FaultResult:
     rig.actions.append((0.0, lambda c: publisher.silence(FAULT_AT, CLEAR_AT)))
     return _evaluate("robot status stale", "the Panda's status stops for 0.3 s (LCM, sim driver)",
                      teleop, rig, rig.run(teleop), ("watchdog",))
+
+
+def robot_mode_reflex() -> FaultResult:
+    rig = _Rig(lcm_panda=True)
+    teleop = _build(rig)
+    encoder = rig.driver.GetSubsystemByName("panda.status_encoder")
+    encoder.override(FAULT_AT, CLEAR_AT, robot_mode=lcmt_panda_status.kReflex)
+    return _evaluate("panda mode not kMove", "the Panda's status says robot_mode kReflex for 0.3 s "
+                     "(LCM, sim driver)", teleop, rig, rig.run(teleop), ("fault",))
+
+
+def controller_overrun() -> FaultResult:
+    rig = _Rig(lcm_panda=True)
+    teleop = _build(rig)
+    rig.max_overrun = rig.scenario.safety.max_overrun
+    # The rig's clock runs 0.1 s ahead of the Diagram for 0.3 s: the Diagram "lags" the wall clock.
+    rig.clock = lambda context: context.get_time() + (0.1 if FAULT_AT <= context.get_time() < CLEAR_AT else 0.0)
+    return _evaluate("controller overrun", "the Diagram falls 0.1 s behind the (rig's) wall clock for 0.3 s",
+                     teleop, rig, rig.run(teleop), ("fault",))
+
+
+def panda_success_rate_low() -> FaultResult:
+    """An event, not a stop: the robot lost commands (control_command_success_rate 0.8)."""
+    rig = _Rig(lcm_panda=True)
+    teleop = _build(rig)
+    encoder = rig.driver.GetSubsystemByName("panda.status_encoder")
+    encoder.override(FAULT_AT, CLEAR_AT, control_command_success_rate=0.8)
+    simulator = rig.run(teleop)
+    t, p, _, log = _tool_track(teleop, rig, simulator)
+    events = [(et, cause) for et, kind, cause in zip(log["events_t"], log["events_kind"], log["events_cause"])]
+    detected = next((et for et, cause in events if "success_rate 0.80" in cause), math.nan)
+    recovered = any("success_rate back" in cause for _, cause in events)
+    speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
+    window = (t > FAULT_AT + 0.05) & (t < CLEAR_AT)
+    checks = {"detected": bool(math.isfinite(detected)), "recovery logged": recovered,
+              "kept moving (an event, not a stop)": bool(speed[window].min() > 2e-3)}
+    return FaultResult("panda success rate low", "control_command_success_rate 0.8 for 0.3 s "
+                       "(LCM, sim driver)", FAULT_AT, detected, math.nan, all(checks.values()), checks)
 
 
 def haptic_nan() -> FaultResult:
@@ -600,6 +648,9 @@ FAULTS = {
     "haptic_stale": haptic_stale,
     "pedal_stale": pedal_stale,
     "robot_status_stale": robot_status_stale,
+    "robot_mode_reflex": robot_mode_reflex,
+    "panda_success_rate_low": panda_success_rate_low,
+    "controller_overrun": controller_overrun,
     "haptic_nan": haptic_nan,
     "haptic_absurd": haptic_absurd,
     "lcm_malformed": lcm_malformed,

@@ -114,13 +114,13 @@ def shutdown(scenario: Scenario, teleop, clock=None) -> list[str]:
 
 
 class PandaStatusWatch:
-    """The arm's status must keep coming: the station's ``panda.status_age`` (the same
-    MessageAge the pedal gate's watchdog reads) above ``timeout`` is a device error (the
-    driver died, the cable is out, the robot stopped)."""
+    """The arm's status must keep coming: its age (``panda.robot_status[0]``, judged from the
+    arrival and from the status ``utime``) above ``timeout`` is a device error (the driver
+    died, the cable is out, the robot stopped)."""
 
     def __init__(self, station_diagram, timeout: float):
         self._station = station_diagram
-        self._port = station_diagram.GetOutputPort("panda.status_age")
+        self._port = station_diagram.GetOutputPort("panda.robot_status")
         self._timeout = timeout
 
     def fault(self, root_context) -> str | None:
@@ -172,11 +172,8 @@ def device_fault(watches, root_context) -> str | None:
     return None
 
 
-def _command_publisher(teleop):
-    from uadt_drake.panda_lcm import PandaCommandStamper
-
-    return next((system for system in _all_systems(teleop.diagram) if isinstance(system, PandaCommandStamper)),
-                None)
+def _find(teleop, cls):
+    return next((system for system in _all_systems(teleop.diagram) if isinstance(system, cls)), None)
 
 
 def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print, clock=None,
@@ -198,10 +195,17 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
         out("not starting: fix the devices above (nothing was moved)")
         return 2
 
+    from uadt_drake.panda_lcm import PandaCommandStamper, PandaStatusMonitor
+
     teleop = build_teleop_diagram(scenario)
-    publisher = _command_publisher(teleop)
-    if publisher is not None and clock is not None:
-        publisher.set_clock(clock)
+    publisher = _find(teleop, PandaCommandStamper)
+    status_monitor = _find(teleop, PandaStatusMonitor)
+    if clock is not None:
+        for system in (publisher, status_monitor):
+            if system is not None:
+                system.set_clock(clock)
+    if status_monitor is not None:   # a real arm runs each command until the next one: keep up or stop
+        status_monitor.max_overrun = scenario.safety.max_overrun
     simulator = Simulator(teleop.diagram)
     simulator.set_target_realtime_rate(1.0)
     faults = []

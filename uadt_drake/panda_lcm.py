@@ -20,7 +20,7 @@ import typing
 import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.common.value import AbstractValue
-from pydrake.manipulation import PandaControlMode, PandaStatusReceiver
+from pydrake.manipulation import PandaControlMode
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ConstantVectorSource
@@ -97,22 +97,140 @@ class PandaCommandStamper(LeafSystem):
         value.set_value(message)
 
 
+# PandaStatusMonitor's fault codes (``robot_status[3]``).
+STATUS_OK, ROBOT_MODE_LEFT_KMOVE, CONTROLLER_OVERRUN = 0, 1, 2
+MIN_SUCCESS_RATE = 0.9
+
+
+class PandaStatusMonitor(LeafSystem):
+    """Judges drake-franka-driver's status: how old it is, what the robot says, and whether
+    this Diagram keeps up with the wall clock.
+
+    .. pydrake_system::
+
+        name: PandaStatusMonitor
+        input_ports:
+        - lcmt_panda_status
+        output_ports:
+        - position_measured
+        - velocity_measured
+        - gate_age
+        - robot_status
+
+    - ``lcmt_panda_status``: the status subscriber's latest message.
+    - ``position_measured``, ``velocity_measured`` (7): the status's ``joint_position`` and
+      ``joint_velocity`` (rad, rad/s; zero before the first status), as pydrake's
+      PandaStatusReceiver gives them.
+    - ``robot_status`` (5): [status age (s), robot_mode, control_command_success_rate, fault
+      code (STATUS_OK, ROBOT_MODE_LEFT_KMOVE, CONTROLLER_OVERRUN), lag of the Diagram behind
+      the wall clock (s)].
+    - ``gate_age`` (1): the status age, or inf while a fault holds: what the pedal gate's
+      ``robot_status`` watchdog reads, so a fault latches the gate and stops the arm.
+
+    Every ``period`` s:
+
+    - the status age is the larger of the time since a new message arrived (the Diagram's
+      time, wall time when it runs in real time; before the first, since the start) and
+      ``clock() - utime`` (the driver stamps its
+      host's clock, franka_driver.cc 692-693; a status that is old on arrival is old);
+    - ``robot_mode`` other than kMove (kReflex, kUserStopped, kAutomaticErrorRecovery, kIdle,
+      ...) means the driver's velocity loop is not running the arm: a fault while it lasts;
+    - with ``max_overrun`` set (``run`` sets it for a real arm), the Diagram's time is compared
+      with ``clock()`` since the first tick: lagging by more than ``max_overrun`` s is the
+      fault "controller overrun" (the gate latches; once the Diagram has caught up, a fresh
+      press moves again). The arm runs each command until the next one arrives, so a Diagram
+      below real time moves the tool further than commanded.
+
+    ``clock(context)`` is epoch seconds (the wall clock; a test may give one it controls).
+    """
+
+    def __init__(self, *, period: float, clock=wall_clock, max_overrun: float | None = None):
+        super().__init__()
+        self._clock = clock
+        self.max_overrun = max_overrun
+        self._message = self.DeclareAbstractInputPort("lcmt_panda_status", AbstractValue.Make(lcmt_panda_status()))
+        # [age, robot_mode, success rate, fault, lag, arrival time, last utime, wall - t at start]
+        self._state = self.DeclareDiscreteState(np.array([np.inf, -1.0, 0.0, STATUS_OK, 0.0, -np.inf, np.nan, np.nan]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        for name, field in (("position_measured", "joint_position"), ("velocity_measured", "joint_velocity")):
+            self.DeclareVectorOutputPort(name, NUM_JOINTS, self._joint_calc(field))
+        self.DeclareVectorOutputPort("gate_age", 1, self._calc_gate_age, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "robot_status", 5, lambda context, out: out.SetFromVector(context.get_discrete_state(self._state).value()[:5]),
+            prerequisites_of_calc={self.xd_ticket()})
+
+    def set_clock(self, clock) -> None:
+        self._clock = clock
+
+    def _joint_calc(self, field):
+        def calc(context, out):
+            values = getattr(self._message.Eval(context), field)
+            out.SetFromVector(values if len(values) == NUM_JOINTS else np.zeros(NUM_JOINTS))
+        return calc
+
+    def _update(self, context, discrete_state):
+        age, mode, rate, fault, lag, arrival, last_utime, offset = context.get_discrete_state(self._state).value()
+        t = context.get_time()
+        now = self._clock(context)
+        message = self._message.Eval(context)
+        if message.num_joints and message.utime != last_utime:
+            arrival, last_utime = t, float(message.utime)
+            mode, rate = float(message.robot_mode), float(message.control_command_success_rate)
+        if np.isnan(offset):
+            offset = now - t   # the clock at the Diagram's time 0
+        none_yet = np.isnan(last_utime)
+        # (None yet: the time since the start. A status stamped before the start, queued while
+        # the Diagram was built, is judged by its arrival only.)
+        age = t if none_yet else max(t - arrival, now - last_utime * 1e-6 if last_utime * 1e-6 >= offset else 0.0)
+        fault = STATUS_OK if none_yet or mode == lcmt_panda_status.kMove else ROBOT_MODE_LEFT_KMOVE
+        if self.max_overrun is not None:
+            lag = (now - offset) - t
+            if lag > self.max_overrun:
+                fault = CONTROLLER_OVERRUN
+        discrete_state.set_value(self._state, [age, mode, rate, fault, lag, arrival, last_utime, offset])
+
+    def _calc_gate_age(self, context, out):
+        age, _, _, fault = context.get_discrete_state(self._state).value()[:4]
+        out.SetAtIndex(0, np.inf if fault != STATUS_OK else age)
+
+
+def status_event(before, now) -> list[tuple[str, str]]:
+    """(kind, cause) events from two successive ``robot_status`` values of PandaStatusMonitor."""
+    events = []
+    mode0, rate0, fault0 = before[1], before[2], before[3]
+    mode1, rate1, fault1, lag1 = now[1], now[2], now[3], now[4]
+    if fault1 != fault0 and fault1 == ROBOT_MODE_LEFT_KMOVE:
+        events.append(("fault", f"panda robot_mode {robot_mode_name(int(mode1))} (left kMove): motion stopped"))
+    if fault1 != fault0 and fault1 == CONTROLLER_OVERRUN:
+        events.append(("fault", f"controller overrun: the Diagram is {lag1 * 1e3:.0f} ms behind the wall clock: "
+                                "motion stopped"))
+    if fault0 == ROBOT_MODE_LEFT_KMOVE and fault1 == STATUS_OK:
+        events.append(("recovery", "panda robot_mode back to kMove"))
+    if rate1 < MIN_SUCCESS_RATE <= rate0 and mode1 >= 0:
+        events.append(("watchdog", f"panda control_command_success_rate {rate1:.2f} < {MIN_SUCCESS_RATE}"))
+    elif rate0 < MIN_SUCCESS_RATE <= rate1 and mode0 >= 0:
+        events.append(("recovery", f"panda control_command_success_rate back to {rate1:.2f}"))
+    return events
+
+
 def add_lcm_panda(builder: DiagramBuilder, lcm, config: LcmPanda, *, command_period: float):
     """Adds the LCM Panda to ``builder``; returns (velocity input, position output, velocity
-    output) ports to export under the station's names."""
+    output, gate age output, robot status output) ports to export under the station's names."""
     status_subscriber = builder.AddNamedSystem("panda.status_subscriber", LcmSubscriberSystem.Make(
-        channel=config.status_channel, lcm_type=lcmt_panda_status, lcm=lcm, use_cpp_serializer=True,
+        channel=config.status_channel, lcm_type=lcmt_panda_status, lcm=lcm, use_cpp_serializer=False,
         wait_for_message_on_initialization_timeout=config.status_timeout))
-    status_receiver = builder.AddNamedSystem("panda.status_receiver", PandaStatusReceiver(NUM_JOINTS))
-    builder.Connect(status_subscriber.get_output_port(), status_receiver.get_input_port())
     command_stamper = builder.AddNamedSystem("panda.command_stamper", PandaCommandStamper())
     command_publisher = builder.AddNamedSystem("panda.command_publisher", LcmPublisherSystem.Make(
         channel=config.command_channel, lcm_type=lcmt_panda_command, lcm=lcm,
         publish_period=command_period, use_cpp_serializer=False))
     builder.Connect(command_stamper.get_output_port(), command_publisher.get_input_port())
+    monitor = builder.AddNamedSystem("panda.status_monitor", PandaStatusMonitor(period=command_period))
+    builder.Connect(status_subscriber.get_output_port(), monitor.get_input_port())
     return (command_stamper.get_input_port(),
-            status_receiver.GetOutputPort("position_measured"),
-            status_receiver.GetOutputPort("velocity_measured"))
+            monitor.GetOutputPort("position_measured"),
+            monitor.GetOutputPort("velocity_measured"),
+            monitor.GetOutputPort("gate_age"), monitor.GetOutputPort("robot_status"))
 
 
 def zero_velocity_command(utime: int) -> lcmt_panda_command:
@@ -314,7 +432,8 @@ class StatusPublisher(LeafSystem):
 
 
 class PandaStatusEncoder(LeafSystem):
-    """Encodes the simulated arm's state as drake-franka-driver's lcmt_panda_status.
+    """Encodes the simulated arm's state as drake-franka-driver's lcmt_panda_status, for the
+    in-process fault rigs.
 
     .. pydrake_system::
 
@@ -326,7 +445,10 @@ class PandaStatusEncoder(LeafSystem):
         output_ports:
         - lcmt_panda_status
 
-    The message says velocity mode (control_mode = 2) and a full command success rate.
+    As the driver fills it (franka_driver.cc 690-739): ``robot_mode`` kMove, ``control_mode``
+    never filled (0), a full command success rate; ``utime`` is the simulation's time here (the
+    rig's clock). ``override(t0, t1, robot_mode=..., success_rate=...)`` reports something else
+    between simulation times t0 and t1 (fault injection: a reflex, lost packets).
     """
 
     def __init__(self):
@@ -334,12 +456,16 @@ class PandaStatusEncoder(LeafSystem):
         self._q = self.DeclareVectorInputPort("q", NUM_JOINTS)
         self._v = self.DeclareVectorInputPort("v", NUM_JOINTS)
         self._v_commanded = self.DeclareVectorInputPort("v_commanded", NUM_JOINTS)
+        self._overrides = []
         self.DeclareAbstractOutputPort(
             "lcmt_panda_status", lambda: AbstractValue.Make(lcmt_panda_status()), self._calc)
 
+    def override(self, t0: float, t1: float, **fields) -> None:
+        self._overrides.append((t0, t1, fields))
+
     def _calc(self, context, value):
         message = lcmt_panda_status()
-        message.utime = int(context.get_time() * 1e6)
+        message.utime = int(round(context.get_time() * 1e6))
         message.num_joints = NUM_JOINTS
         q = list(self._q.Eval(context))
         v = list(self._v.Eval(context))
@@ -353,7 +479,10 @@ class PandaStatusEncoder(LeafSystem):
         message.joint_torque_desired = zeros
         message.joint_torque_external = zeros
         message.control_command_success_rate = 1.0
-        message.robot_mode = 0
+        message.robot_mode = lcmt_panda_status.kMove
         message.robot_utime = message.utime
-        message.control_mode = VELOCITY_MODE
+        for t0, t1, fields in self._overrides:
+            if t0 <= context.get_time() < t1:
+                for name, field_value in fields.items():
+                    setattr(message, name, field_value)
         value.set_value(message)

@@ -203,6 +203,10 @@ class Safety:
     """The tip stays within this depth range along the laryngoscope axis from its entrance (m)."""
     fixture_margin: float = 0.001
     """Distance from a boundary where the fixture starts to slow the approach (m)."""
+    max_overrun: float = 0.02
+    """With a real Panda (``!LcmPanda``): the Diagram falling behind the wall clock by more
+    than this (s) latches the gate ("controller overrun") and stops the arm, which would
+    otherwise run each command longer than the Diagram meant."""
 
 
 @dc.dataclass
@@ -323,6 +327,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "safety.tip_workspace_radius": (_positive, "a radius > 0 m"),
     "safety.tip_depth_range": (lambda v: len(v) == 2 and v[0] < v[1], "[min, max] depths in m, min < max"),
     "safety.fixture_margin": (_positive, "a margin > 0 m"),
+    "safety.max_overrun": (lambda x: 0 < x <= 1, "a lag in (0, 1] s"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
 }
 

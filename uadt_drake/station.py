@@ -7,7 +7,9 @@ teleoperation controller never knows which one it drives:
 - ``panda.position_measured`` (out, 7), ``panda.velocity_estimated`` (out, 7).
 - ``gripper.position_commanded`` (in, 1): jaw angle set-point (rad).
 - ``gripper.position_measured`` (out, 1): jaw angle (rad).
-- hardware only: ``panda.status_age`` (out, 1: age of the arm's last status, s);
+- hardware only: ``panda.status_age`` (out, 1: age of the arm's last status, s; inf while
+  the robot is not in kMove or the controller overran), ``panda.robot_status`` (out, 5:
+  see ``uadt_drake.panda_lcm.PandaStatusMonitor``);
   with an EPOS4 (either station): ``gripper.status`` (out, 3: [enabled, fault, heartbeat_ok]).
 - simulation only: ``query_object``, ``body_poses``, ``plant.state``,
   ``panda.net_actuation``, ``gripper.net_actuation``.
@@ -222,13 +224,13 @@ def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
 
     builder = DiagramBuilder()
     lcm = lcm_buses.Find("panda", scenario.panda.lcm_bus)
-    v_in, q_out, v_out = add_lcm_panda(builder, lcm, scenario.panda, command_period=scenario.robot.control_period)
+    v_in, q_out, v_out, age, robot_status = add_lcm_panda(
+        builder, lcm, scenario.panda, command_period=scenario.robot.control_period)
     builder.ExportInput(v_in, "panda.velocity_commanded")
     builder.ExportOutput(q_out, "panda.position_measured")
     builder.ExportOutput(v_out, "panda.velocity_estimated")
-    age = builder.AddNamedSystem("panda.status_age", MessageAge(
-        builder.GetSubsystemByName("panda.status_subscriber"), period=scenario.robot.control_period))
-    builder.ExportOutput(age.get_output_port(), "panda.status_age")
+    builder.ExportOutput(age, "panda.status_age")   # inf while the robot's status says stop
+    builder.ExportOutput(robot_status, "panda.robot_status")
     jaw_in, jaw_out = add_jaw_drive(builder, scenario)
     builder.ExportInput(jaw_in, "gripper.position_commanded")
     builder.ExportOutput(jaw_out, "gripper.position_measured")

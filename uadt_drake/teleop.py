@@ -331,6 +331,8 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
             builder.Connect(source.GetOutputPort(port), log.GetInputPort(port))
     if station.diagram.HasOutputPort("gripper.status"):
         builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
+    if station.diagram.HasOutputPort("panda.robot_status"):
+        builder.Connect(station.diagram.GetOutputPort("panda.robot_status"), log.GetInputPort("robot_status"))
     builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))
     return log
 
