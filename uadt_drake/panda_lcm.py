@@ -142,6 +142,7 @@ class PandaStatusMonitor(LeafSystem):
       below real time moves the tool further than commanded.
 
     ``clock(context)`` is epoch seconds (the wall clock; a test may give one it controls).
+    ``report_to(add)`` names the mode, the overrun and the success rate in the event log.
     """
 
     def __init__(self, *, period: float, clock=wall_clock, max_overrun: float | None = None):
@@ -153,6 +154,9 @@ class PandaStatusMonitor(LeafSystem):
         self._state = self.DeclareDiscreteState(np.array([np.inf, -1.0, 0.0, STATUS_OK, 0.0, -np.inf, np.nan, np.nan]))
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self._report = None
+        self._reported = None
+        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish_events)
         for name, field in (("position_measured", "joint_position"), ("velocity_measured", "joint_velocity")):
             self.DeclareVectorOutputPort(name, NUM_JOINTS, self._joint_calc(field))
         self.DeclareVectorOutputPort("gate_age", 1, self._calc_gate_age, prerequisites_of_calc={self.xd_ticket()})
@@ -162,6 +166,19 @@ class PandaStatusMonitor(LeafSystem):
 
     def set_clock(self, clock) -> None:
         self._clock = clock
+
+    def report_to(self, add) -> None:
+        """``add(t, kind, cause)`` receives the events (status_event) as they happen: a side
+        effect of a publish event (the safety event log's ``add``)."""
+        self._report = add
+
+    def _publish_events(self, context):
+        now = context.get_discrete_state(self._state).value()[:5].copy()
+        if self._report is not None and self._reported is not None:
+            for kind, cause in status_event(self._reported, now):
+                self._report(context.get_time(), kind, cause)
+        self._reported = now
+        return EventStatus.Succeeded()
 
     def _joint_calc(self, field):
         def calc(context, out):

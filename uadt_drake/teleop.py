@@ -331,8 +331,8 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
             builder.Connect(source.GetOutputPort(port), log.GetInputPort(port))
     if station.diagram.HasOutputPort("gripper.status"):
         builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
-    if station.diagram.HasOutputPort("panda.robot_status"):
-        builder.Connect(station.diagram.GetOutputPort("panda.robot_status"), log.GetInputPort("robot_status"))
+    if station.diagram.HasOutputPort("panda.robot_status"):   # the LCM Panda's monitor reports to the log
+        station.diagram.GetSubsystemByName("panda.status_monitor").report_to(log.add)
     builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))
     return log
 

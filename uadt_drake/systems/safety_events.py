@@ -36,15 +36,12 @@ class SafetyEventLog(LeafSystem):
         - haptic_status (optional)
         - pedal_status (optional)
         - gripper_status (optional)
-        - robot_status (optional)
 
     - ``safety_state`` (4): the pedal gate's [mode, ramp, fault code, dropped haptic samples].
     - ``ik_limit`` (1): the differential-IK ``limit`` code (LIMIT_NAMES).
     - ``fixture_status`` (3): the virtual fixture's [active constraint, margins].
     - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
-    - ``robot_status`` (5): the LCM Panda's status monitor (``uadt_drake.panda_lcm``): its
-      robot_mode leaving kMove (named), a controller overrun, a command success rate < 0.9.
 
     Every ``period`` s a publish event compares the inputs with the previous step and appends
     a SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
@@ -63,7 +60,6 @@ class SafetyEventLog(LeafSystem):
             "haptic_status": self.DeclareVectorInputPort("haptic_status", 2),
             "pedal_status": self.DeclareVectorInputPort("pedal_status", 2),
             "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
-            "robot_status": self.DeclareVectorInputPort("robot_status", 5),
         }
         self._events: list[SafetyEvent] = []
         self._previous = None
@@ -89,6 +85,10 @@ class SafetyEventLog(LeafSystem):
 
     def _add(self, t, kind, cause):
         self._events.append(SafetyEvent(float(t), kind, cause))
+
+    def add(self, t, kind, cause):
+        """An event from another system's own publish event (the LCM Panda's status monitor)."""
+        self._add(t, kind, cause)
 
     def _record(self, context):
         now = self._read(context)
@@ -136,11 +136,6 @@ class SafetyEventLog(LeafSystem):
                 self._add(t, "watchdog", "EPOS4 heartbeat missed: the jaw holds")
             if (fault0 and not fault1) or (beat1 and not beat0):
                 self._add(t, "recovery", "EPOS4 back to normal")
-        if now["robot_status"] is not None:
-            from uadt_drake.panda_lcm import status_event
-
-            for kind, cause in status_event(before["robot_status"], now["robot_status"]):
-                self._add(t, kind, cause)
         return EventStatus.Succeeded()
 
 
