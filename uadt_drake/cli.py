@@ -9,6 +9,7 @@
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
+    uadt-drake franka-desk-ee [--json FILE]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
     uadt-drake replay LOG [--out FILE]
     uadt-drake experiment stability [--participants N] [--out DIR]
@@ -155,6 +156,12 @@ def _panda_sim_driver(args) -> int:
         out=lambda line: print(line, flush=True))
 
 
+def _franka_desk_ee(args) -> int:
+    from uadt_drake.franka_desk import main as franka_desk_main
+
+    return franka_desk_main(args.json)
+
+
 def _faults(args) -> int:
     from uadt_drake.faults import FAULTS, run_faults
 
@@ -255,6 +262,10 @@ def make_parser() -> argparse.ArgumentParser:
                         help="tests: the driver's clock starts here (epoch us) and follows the command stamps")
     driver.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
     driver.set_defaults(func=_panda_sim_driver)
+    desk = sub.add_parser("franka-desk-ee", help="the forceps end-effector's mass, centre of mass, inertia and "
+                                                  "flange-to-tip transform, as Franka Desk asks for them")
+    desk.add_argument("--json", help="also write them to this JSON file")
+    desk.set_defaults(func=_franka_desk_ee)
     bridge = sub.add_parser("surgeon-bridge", add_help=False,
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
                                  "(uadt-drake surgeon-bridge --help)")
