@@ -10,6 +10,7 @@
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
     uadt-drake franka-desk-ee [--json FILE]
+    uadt-drake register --scenario FILE.yaml --out FILE.yaml [--points N]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
     uadt-drake replay LOG [--out FILE]
     uadt-drake experiment stability [--participants N] [--out DIR]
@@ -152,8 +153,18 @@ def _panda_sim_driver(args) -> int:
         scenario, lcm_url=args.lcm_url or DEFAULT_HARDWARE_LCM_URL, command_channel=args.command_channel,
         status_channel=args.status_channel, duration=args.duration,
         options=DriverOptions(expire_sec=args.expire_sec, latch=args.latch, low_pass_freq=args.low_pass_freq,
-                              lockstep_origin_us=args.lockstep_origin_us),
+                              lockstep_origin_us=args.lockstep_origin_us, control_mode=args.control_mode,
+                              hand_channel=args.hand_channel),
         out=lambda line: print(line, flush=True))
+
+
+def _register(args) -> int:
+    from uadt_drake.registration import register
+
+    scenario = load_scenario(args.scenario)
+    text = Path(args.scenario.partition(":")[0]).read_text() if args.scenario.endswith((".yaml", ".yml")) else ""
+    return register(scenario, scenario_text=text, out_path=args.out, points=args.points, timeout=args.timeout,
+                    out=lambda line: print(line, flush=True))
 
 
 def _franka_desk_ee(args) -> int:
@@ -260,8 +271,19 @@ def make_parser() -> argparse.ArgumentParser:
     driver.add_argument("--low-pass-freq", type=float, default=30.0, help="libfranka's low-pass cutoff (Hz)")
     driver.add_argument("--lockstep-origin-us", type=int, default=None,
                         help="tests: the driver's clock starts here (epoch us) and follows the command stamps")
+    driver.add_argument("--control-mode", default="velocity", choices=["velocity", "status_only"],
+                        help="the driver's --control_mode (status_only: the arm can be hand-guided)")
+    driver.add_argument("--hand-channel", help="status_only: lcmt_panda_command messages whose joint_position "
+                                               "is where a hand guides the arm (kGuiding)")
     driver.add_argument("--duration", type=float, help="stop after S s (default: until Ctrl-C)")
     driver.set_defaults(func=_panda_sim_driver)
+    register = sub.add_parser("register", help="register the laryngoscope entrance: touch its rim with the "
+                                               "hand-guided forceps tip, a pedal press per point")
+    register.add_argument("--scenario", required=True, help="a hardware scenario file (FILE.yaml)")
+    register.add_argument("--out", required=True, help="the scenario overlay to write (the scenario plus the entrance)")
+    register.add_argument("--points", type=int, default=4, help="touches to capture (at least 4)")
+    register.add_argument("--timeout", type=float, default=300.0, help="give up after S s")
+    register.set_defaults(func=_register)
     desk = sub.add_parser("franka-desk-ee", help="the forceps end-effector's mass, centre of mass, inertia and "
                                                   "flange-to-tip transform, as Franka Desk asks for them")
     desk.add_argument("--json", help="also write them to this JSON file")

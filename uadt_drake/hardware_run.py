@@ -172,6 +172,22 @@ def device_fault(watches, root_context) -> str | None:
     return None
 
 
+def _check_registered_entrance(scenario: Scenario) -> tuple[bool, str]:
+    """The shaft, where the arm is now, inside the registered lumen; the RCM placed where it
+    crosses the registered entrance (``scenario.mapping.rcm_distance`` set from it)."""
+    from uadt_drake.panda_lcm import wait_for_status
+    from uadt_drake.registration import shaft_in_lumen
+
+    status = wait_for_status(scenario.lcm_bus_params()[scenario.panda.lcm_bus].lcm_url,
+                             scenario.panda.status_channel, scenario.panda.status_timeout)
+    if status is None or len(status.joint_position) != 7:
+        return False, "entrance: no status of the arm to check the shaft against"
+    ok, line, rcm_distance = shaft_in_lumen(scenario, status.joint_position)
+    if ok:
+        scenario.mapping.rcm_distance = min(max(rcm_distance, 0.01), 0.22)
+    return ok, line
+
+
 def _find(teleop, cls):
     return next((system for system in _all_systems(teleop.diagram) if isinstance(system, cls)), None)
 
@@ -194,6 +210,12 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
     if not all(ok for ok, _ in checks):
         out("not starting: fix the devices above (nothing was moved)")
         return 2
+    if scenario.entrance is not None and isinstance(scenario.panda, LcmPanda):
+        ok, line = _check_registered_entrance(scenario)
+        out(line)
+        if not ok:
+            out("not starting: the shaft must pass through the registered entrance (nothing was moved)")
+            return 2
 
     from uadt_drake.panda_lcm import PandaCommandStamper, PandaStatusMonitor
 

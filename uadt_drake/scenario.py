@@ -24,6 +24,7 @@ from uadt_drake.drivers.epos4 import Epos4Gripper
 from uadt_drake.drivers.omega import OmegaConfig
 from uadt_drake.drivers.pedal_serial import SerialPedals
 from uadt_drake.panda_lcm import LcmPanda
+from uadt_drake.registration import Entrance
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 SCENARIOS_FILE = PACKAGE_DIR / "scenarios.yaml"
@@ -244,6 +245,9 @@ class Scenario:
     gripper: Gripper = dc.field(default_factory=Gripper)
     safety: Safety = dc.field(default_factory=Safety)
     initial_posture: InitialPosture = dc.field(default_factory=InitialPosture)
+    entrance: typing.Optional[Entrance] = None
+    """The laryngoscope entrance as registered on the real set-up (``uadt-drake register``
+    writes it); null: the model's (``directives``)."""
     base_dir: str = ""
     """Folder that relative file names in this scenario are taken from (set by the loader)."""
 
@@ -329,6 +333,10 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "safety.fixture_margin": (_positive, "a margin > 0 m"),
     "safety.max_overrun": (lambda x: 0 < x <= 1, "a lag in (0, 1] s"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
+    "entrance.center": (lambda v: len(v) == 3, "3 coordinates in m"),
+    "entrance.axis": (lambda v: len(v) == 3 and sum(x * x for x in v) > 0.5, "a unit vector of 3 components"),
+    "entrance.radius": (lambda x: 0.002 < x <= 0.05, "a radius in (0.002, 0.05] m"),
+    "entrance.residual_mm": (_nonnegative, "a residual >= 0 mm"),
 }
 
 

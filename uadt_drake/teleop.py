@@ -29,7 +29,8 @@ from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, Ser
 from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, Scenario, ScenarioError,
                                  ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
-                                make_simulated_station, panda_limits, scene_pose, solve_initial_posture)
+                                make_simulated_station, panda_limits, solve_initial_posture)
+from uadt_drake.registration import entrance_pose, lumen_radius
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.systems.browser_input import BrowserHapticSource, BrowserPedalSource
 from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
@@ -94,7 +95,7 @@ class TeleopDiagram:
 def view_rotation(scenario: Scenario) -> RotationMatrix:
     """R_WC: the view frame {C} in W (the laryngoscope frame unless the scenario says)."""
     if scenario.mapping.view_rpy_deg is None:
-        return scene_pose(scenario.directives, "entrance").rotation()
+        return entrance_pose(scenario).rotation()
     return RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.view_rpy_deg)))
 
 
@@ -180,7 +181,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
         alpha_t=m.alpha_t, alpha_r=m.alpha_r, R_C_in=R_C_in, R_WC=R_WC,
         rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever, period=r.control_period))
     fixture = builder.AddNamedSystem("lumen_fixture", LumenFixture(
-        X_WL=scene_pose(scenario.directives, "entrance"), lumen_radius=sf.lumen_radius,
+        X_WL=entrance_pose(scenario), lumen_radius=lumen_radius(scenario),
         shaft_radius=sf.shaft_radius, clearance=sf.lumen_clearance, lumen_length=sf.lumen_length,
         tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
         margin=sf.fixture_margin, period=r.control_period))
@@ -250,7 +251,7 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     if add_extras is not None:
         add_extras(builder, lcm_buses)
     if isinstance(scenario.panda, SimPanda):
-        q0 = solve_initial_posture(controller_plant, scene_pose(scenario.directives, "entrance"), scenario)
+        q0 = solve_initial_posture(controller_plant, entrance_pose(scenario), scenario)
         station = make_simulated_station(scenario, q0, controller_plant)
     else:
         q0 = None  # the real robot is where it is; the mapper latches the RCM from its pose

@@ -59,6 +59,13 @@ the loop, the simulated arm and LCM):
    decodes before it calls DFD's ``HandleCommandMessage`` and returns on a decode error,
    printing it); it is counted, and the count is printed when the process ends.
 
+10. ``--control-mode status_only`` (DFD 32-34, 276-278, 334-342): the driver only reads the
+   robot and publishes its status; commands are not read. The robot is then kIdle, or
+   kGuiding while the user holds Desk's guiding buttons and moves the arm by hand: here a
+   ``--hand-channel`` plays the hand (an lcmt_panda_command whose ``joint_position`` is where
+   the hand holds the arm: the status reports it and kGuiding; one with no positions lets go:
+   kIdle).
+
 Not modelled: libfranka's lost-packet abort (``communication_constraints_violation`` after 20
 lost packets): this host pauses for tens of ms, which a real-time PC does not.
 
@@ -247,6 +254,8 @@ class DriverOptions:
     latch: bool = False
     low_pass_freq: float = 30.0
     lockstep_origin_us: int | None = None
+    control_mode: str = "velocity"
+    hand_channel: str | None = None
 
 
 class PandaSimDriver:
@@ -270,7 +279,13 @@ class PandaSimDriver:
         self._lcm.subscribe(command_channel, lambda _, data: self._receive(data))
         self._on_time = np.ones(100, dtype=bool)   # the last 100 ticks: on time?
         self.lockstep_us = options.lockstep_origin_us
-        self.robot_mode = lcmt_panda_status.kMove
+        if options.control_mode not in ("velocity", "status_only"):   # DFD 141-153
+            raise ValueError(f"Invalid ControlMode: {options.control_mode} (velocity or status_only here)")
+        self.status_only = options.control_mode == "status_only"
+        self.robot_mode = lcmt_panda_status.kIdle if self.status_only else lcmt_panda_status.kMove
+        self.hand_q = None
+        if options.hand_channel:
+            self._lcm.subscribe(options.hand_channel, lambda _, data: self._hand(data))
         self.where = f"{command_channel} -> {status_channel} on {lcm_url}"
 
     # The clock --------------------------------------------------------------------------
@@ -284,7 +299,7 @@ class PandaSimDriver:
         message = lcmt_panda_status()
         message.utime = self.now_us()
         message.num_joints = NUM_JOINTS
-        message.joint_position = list(self.arm.q())
+        message.joint_position = list(self.arm.q() if self.hand_q is None else self.hand_q)
         message.joint_position_desired = list(self.arm.q_d)
         message.joint_velocity = list(self.arm.dq())
         message.joint_velocity_desired = list(self.filter.dq_d)
@@ -306,6 +321,16 @@ class PandaSimDriver:
         """DFD 366: take every queued datagram."""
         while self._lcm.handle_timeout(timeout_ms) > 0:
             timeout_ms = 0
+
+    def _hand(self, data: bytes) -> None:
+        try:
+            message = lcmt_panda_command.decode(data)
+        except Exception:
+            return
+        held = message.num_joint_position == NUM_JOINTS and self.status_only
+        self.hand_q = np.asarray(message.joint_position, float) if held else None
+        if self.status_only:
+            self.robot_mode = lcmt_panda_status.kGuiding if held else lcmt_panda_status.kIdle
 
     def _receive(self, data: bytes) -> None:
         try:
@@ -332,6 +357,10 @@ class PandaSimDriver:
         self.publish_status()
         if self.lockstep_us is None:
             self.poll()
+        if self.status_only:          # DFD 334-342: status only, no command is read
+            self._queue.clear()
+            self.arm.ticks += 1
+            return
         self._deliver()
         dq = self.driver.velocity(self.now_us())
         dq_c = self.filter(dq)
@@ -378,7 +407,7 @@ class PandaSimDriver:
         """Runs until ``duration`` s of wall time, Ctrl-C or SIGTERM (exit 0), or the end of
         the control loop (DFD 317-330: logged, recovery, exit 0)."""
         end = math.inf if duration is None else duration
-        self.out(f"panda-sim-driver: velocity mode, {self.where}, expire_sec {self.options.expire_sec}, "
+        self.out(f"panda-sim-driver: {self.options.control_mode} mode, {self.where}, expire_sec {self.options.expire_sec}, "
                  f"low_pass_freq {self.options.low_pass_freq} Hz"
                  + (", lockstep with the command stamps" if self.lockstep_us is not None else ""))
         previous = signal.getsignal(signal.SIGTERM)
