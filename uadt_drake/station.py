@@ -7,9 +7,7 @@ teleoperation controller never knows which one it drives:
 - ``panda.position_measured`` (out, 7), ``panda.velocity_estimated`` (out, 7).
 - ``gripper.position_commanded`` (in, 1): jaw angle set-point (rad).
 - ``gripper.position_measured`` (out, 1): jaw angle (rad).
-- hardware only: ``panda.status_age`` (out, 1: age of the arm's last status, s; inf while
-  the robot is not in kMove or the controller overran), ``panda.robot_status`` (out, 5:
-  see ``uadt_drake.panda_lcm.PandaStatusMonitor``);
+- hardware only: ``panda.status_age`` (out, 1: age of the arm's last status, s);
   with an EPOS4 (either station): ``gripper.status`` (out, 3: [enabled, fault, heartbeat_ok]).
 - simulation only: ``query_object``, ``body_poses``, ``plant.state``,
   ``panda.net_actuation``, ``gripper.net_actuation``.

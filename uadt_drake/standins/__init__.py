@@ -1,2 +1,2 @@
-"""Stand-ins: programs that play a device when none is attached, written from the real
-device's source or specification (each behaviour names the file and line it follows)."""
+"""Stand-ins: programs that play a device when none is attached, written from the device's own
+specification (object dictionary, SDK bindings), as strict as the device."""
