@@ -12,7 +12,7 @@ import pytest
 from drake import lcmt_panda_command, lcmt_panda_status
 
 from uadt_drake.hardware_run import run
-from uadt_drake.panda_lcm import LcmPanda, check_panda, zero_velocity_command
+from uadt_drake.panda_lcm import LcmPanda, check_panda
 from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL, load_scenario
 from uadt_drake.session import simulate
 from uadt_drake.teleop import build_teleop_diagram
@@ -68,17 +68,14 @@ def sim_driver(start_driver):
     return start_driver()
 
 
-class StatusListener:
-    def __init__(self, bus, channel):
-        self.messages = []
-        bus.subscribe(channel, lambda _, data: self.messages.append(lcmt_panda_status.decode(data)))
-
-
-def velocity_command(v, mode=2, n=7):
-    message = zero_velocity_command(int(time.time() * 1e6))
-    message.num_joint_velocity = n
-    message.joint_velocity = list(v)[:n]
-    message.control_mode_expected = mode
+def synthetic_status(robot_mode):
+    """A status message as the driver fills it, with all joints at zero."""
+    message = lcmt_panda_status()
+    message.num_joints = 7
+    for name in ("joint_position", "joint_position_desired", "joint_velocity", "joint_velocity_desired",
+                 "joint_acceleration_desired", "joint_torque", "joint_torque_desired", "joint_torque_external"):
+        setattr(message, name, [0.0] * 7)
+    message.robot_mode = robot_mode
     return message
 
 
@@ -102,12 +99,7 @@ def test_start_up_check_says_missing_and_run_refuses_to_move(channels, tmp_path)
 def test_start_up_check_says_wrong_mode(channels):
     command, status = channels
     bus = lcm.LCM(URL)
-    message = lcmt_panda_status()
-    message.num_joints = 7
-    for name in ("joint_position", "joint_position_desired", "joint_velocity", "joint_velocity_desired",
-                 "joint_acceleration_desired", "joint_torque", "joint_torque_desired", "joint_torque_external"):
-        setattr(message, name, [0.0] * 7)
-    message.robot_mode = lcmt_panda_status.kIdle   # the driver runs, its velocity loop does not
+    message = synthetic_status(lcmt_panda_status.kIdle)   # the driver runs, its velocity loop does not
     message.control_mode = 2                       # (never filled by the driver: not looked at)
 
     import threading
@@ -286,12 +278,7 @@ def test_start_up_check_refuses_a_status_below_500_hz(channels):
 
     command, status = channels
     bus = lcm.LCM(URL)
-    message = lcmt_panda_status()
-    message.num_joints = 7
-    for name in ("joint_position", "joint_position_desired", "joint_velocity", "joint_velocity_desired",
-                 "joint_acceleration_desired", "joint_torque", "joint_torque_desired", "joint_torque_external"):
-        setattr(message, name, [0.0] * 7)
-    message.robot_mode = lcmt_panda_status.kMove
+    message = synthetic_status(lcmt_panda_status.kMove)
     stop = threading.Event()
 
     def publish():                                       # 100 Hz, stamped with this host's clock

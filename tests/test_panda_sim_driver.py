@@ -11,7 +11,7 @@ import uuid
 import lcm
 import numpy as np
 import pytest
-from drake import lcmt_panda_command, lcmt_panda_status
+from drake import lcmt_panda_status
 
 from uadt_drake.panda_lcm import zero_velocity_command
 from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL

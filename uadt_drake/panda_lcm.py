@@ -1,15 +1,24 @@
 """The Franka Panda over LCM, the way RobotLocomotion/drake-franka-driver speaks.
 
-Two halves that meet on the channels ``PANDA_COMMAND`` (lcmt_panda_command) and
-``PANDA_STATUS`` (lcmt_panda_status), joint-velocity mode:
+The patient side's hardware station (``add_lcm_panda``) meets the driver on the channels
+``PANDA_COMMAND`` (lcmt_panda_command) and ``PANDA_STATUS`` (lcmt_panda_status), joint-velocity
+mode:
 
-- the patient side's hardware station (``add_lcm_panda``): pydrake's PandaCommandSender and
-  PandaStatusReceiver behind the same port names as the simulated station;
-- ``uadt-drake panda-sim-driver`` (``build_panda_sim_driver``): a stand-in for
-  drake-franka-driver that simulates the arm in Drake and answers as the driver does: it
-  publishes status at 1 kHz, runs the latest velocity command, commands zero velocity when
-  the last command is older than ``expire_sec``, and refuses (stops, exit code 1) a command
-  whose mode is not velocity or whose arrays have the wrong size.
+- ``PandaCommandStamper`` before an LcmPublisherSystem: the command stamped with the wall
+  clock in epoch µs as it is sent (the driver expires commands by ``utime`` against its own
+  clock);
+- ``PandaStatusMonitor`` after the status subscriber: the measured joints, the status age
+  (from the arrival and from ``utime``), ``robot_mode`` leaving kMove, the command success
+  rate, and the controller-overrun check against the wall clock. The station exports its
+  ``gate_age`` as ``panda.status_age`` (inf while the robot is not in kMove or the controller
+  overran, so the pedal gate latches) and its ``robot_status`` as ``panda.robot_status``;
+- ``check_panda``: the start-up check on what the driver really publishes.
+
+The stand-in for the driver, written from its source, is ``uadt_drake.standins.panda_driver``
+(``uadt-drake panda-sim-driver``). ``build_panda_sim_driver`` here is a lighter in-process
+driver Diagram for the fault-injection rigs, which run in simulated time: it runs the latest
+command, zero once none arrived for ``expire_sec`` of simulated time, and refuses a wrong mode
+or size (PandaDriverError).
 """
 
 import dataclasses

@@ -96,7 +96,7 @@ def lumen_radius(scenario) -> float:
 
 def tip_pose(q) -> RigidTransform:
     """X_WF of the forceps tip at joint positions q (the controller's model)."""
-    from uadt_drake.station import TIP_FRAME, make_controller_plant
+    from uadt_drake.station import TIP_FRAME
 
     plant = _plant()
     context = plant.CreateDefaultContext()
