@@ -126,13 +126,13 @@ def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels, nan
     bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=600, pedals=f"serial:{nano.path}")
     presser = PedalPresser(nano)
     try:
-        code = run(patient_scenario(haptic_channel, pedal_channel), duration=None,
+        code = run(patient_scenario(haptic_channel, pedal_channel), duration=30.0,   # (the presser stops it sooner)
                    log_path=str(tmp_path / "patient.npz"), out=presser, stop=presser.stop)
     finally:
         bridge.terminate()
         bridge.wait(10)
     lines = presser.lines
-    assert code == 0, lines
+    assert code == 0 and presser.stop.is_set(), lines
     assert lines[0].startswith("haptic: found") and lines[1].startswith("pedals: found")
     log = dict(np.load(tmp_path / "patient.npz"))
     v_y = log["V_in"][log["t"] > 0.1, 4]                               # vy, as sent ...
@@ -169,12 +169,12 @@ def test_lost_link_stops_the_patient_side(tmp_path, channels, nano):
     bridge = start_bridge(csv, haptic_channel, pedal_channel, duration=600, pedals=f"serial:{nano.path}")
     presser = PedalPresser(nano, let_go=bridge.kill, tail=1.0)
     try:
-        code = run(patient_scenario(haptic_channel, pedal_channel), duration=None,
+        code = run(patient_scenario(haptic_channel, pedal_channel), duration=30.0,   # (the presser stops it sooner)
                    log_path=str(tmp_path / "patient.npz"), out=presser, stop=presser.stop)
     finally:
         bridge.kill()
         bridge.wait(10)
-    assert code == 0, presser.lines
+    assert code == 0 and presser.stop.is_set(), presser.lines
     log = dict(np.load(tmp_path / "patient.npz"))
     pressed = log["pedal"] == 1.0
     assert pressed.any() and not pressed[0] and not pressed[-1]
