@@ -52,7 +52,9 @@ def patient_scenario(haptic_channel, pedal_channel):
 
 # The Arduino Nano's side of a pty, in a process of its own (so that the Diagram in this
 # process, which holds the GIL, cannot delay its lines): a line with the pedal state every
-# 50 ms and at once on a change, the state read from stdin ("0" or "1").
+# 5 ms (the firmware sends every 50 ms; the bridge's reader reads 100 ms of silence as
+# released, and a loaded host can hold this process back that long) and at once on a
+# change, the state read from stdin ("0" or "1").
 NANO = r"""
 import os, select, sys, tty
 master, slave = os.openpty()
@@ -60,7 +62,7 @@ tty.setraw(slave)
 print(os.ttyname(slave), flush=True)
 state = b"0"
 while True:
-    ready, _, _ = select.select([sys.stdin], [], [], 0.05)
+    ready, _, _ = select.select([sys.stdin], [], [], 0.005)
     if ready:
         line = sys.stdin.readline()
         if not line:
@@ -73,14 +75,18 @@ while True:
 class PedalPresser:
     """The test's foot on the pedals, timed in the patient side's simulated time: ``out``
     takes the run's lines (a report every second of wall time says the simulated time), presses
-    at ``press_at`` s, releases once ``hold`` s have passed since the press was reported, and
+    at ``press_at`` s (once the bridge's reader has passed its reset grace), releases once ``hold`` s have passed since the press was reported, and
     ends the run ``tail`` s after the release. So the press lasts at least ``hold`` s of
     simulated time however fast this host runs the Diagram (and at most one report more)."""
 
     def __init__(self, nano, *, press_at=1.0, hold=1.0, tail=0.5, let_go=None):
         import threading
 
+        from uadt_drake.drivers.pedal_serial import SerialPedals
+
         self.nano = nano
+        # The bridge's reader discards what the Nano sends for reset_grace s after opening it.
+        self.not_before = time.monotonic() + SerialPedals.reset_grace + 0.5
         self.let_go = let_go or (lambda: self._set(0))   # what ends the hold
         self.stop = threading.Event()
         self.lines = []
@@ -96,7 +102,7 @@ class PedalPresser:
         if not line.startswith("run: t = "):
             return
         t = float(line.split()[3])
-        if self.pressed_at is None and t >= self.press_at:
+        if self.pressed_at is None and t >= self.press_at and time.monotonic() >= self.not_before:
             self._set(1)
             self.pressed_at = t
         elif self.pressed_at is not None and self.released_at is None and t >= self.pressed_at + self.hold:
