@@ -79,6 +79,28 @@ def synthetic_status(robot_mode):
     return message
 
 
+def check_against(status_channel, message):
+    """check_panda while this test publishes ``message`` at 100 Hz, stamped with its clock."""
+    import threading
+
+    bus = lcm.LCM(URL)
+    stop = threading.Event()
+
+    def publish():
+        while not stop.is_set():
+            message.utime = int(time.time() * 1e6)
+            bus.publish(status_channel, message.encode())
+            time.sleep(0.01)
+
+    publisher = threading.Thread(target=publish, daemon=True)
+    publisher.start()
+    try:
+        return check_panda(URL, LcmPanda(status_channel=status_channel, status_timeout=2.0))
+    finally:
+        stop.set()
+        publisher.join(2)
+
+
 def test_start_up_check_says_missing_and_run_refuses_to_move(channels, tmp_path):
     command, status = channels
     ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=0.3))
@@ -98,20 +120,9 @@ def test_start_up_check_says_missing_and_run_refuses_to_move(channels, tmp_path)
 
 def test_start_up_check_says_wrong_mode(channels):
     command, status = channels
-    bus = lcm.LCM(URL)
     message = synthetic_status(lcmt_panda_status.kIdle)   # the driver runs, its velocity loop does not
     message.control_mode = 2                       # (never filled by the driver: not looked at)
-
-    import threading
-    stop = threading.Event()
-    publisher = threading.Thread(target=lambda: [bus.publish(status, message.encode()) or time.sleep(0.01)
-                                                 for _ in iter(lambda: stop.is_set(), True)], daemon=True)
-    publisher.start()
-    try:
-        ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=2.0))
-    finally:
-        stop.set()
-        publisher.join(2)
+    ok, line = check_against(status, message)
     assert not ok and line.startswith("panda: wrong mode")
 
 
@@ -274,26 +285,8 @@ def test_start_up_check_refuses_a_clock_offset_naming_clock_synchronisation(star
 
 
 def test_start_up_check_refuses_a_status_below_500_hz(channels):
-    import threading
-
     command, status = channels
-    bus = lcm.LCM(URL)
-    message = synthetic_status(lcmt_panda_status.kMove)
-    stop = threading.Event()
-
-    def publish():                                       # 100 Hz, stamped with this host's clock
-        while not stop.is_set():
-            message.utime = int(time.time() * 1e6)
-            bus.publish(status, message.encode())
-            time.sleep(0.01)
-
-    publisher = threading.Thread(target=publish, daemon=True)
-    publisher.start()
-    try:
-        ok, line = check_panda(URL, LcmPanda(status_channel=status, status_timeout=2.0))
-    finally:
-        stop.set()
-        publisher.join(2)
+    ok, line = check_against(status, synthetic_status(lcmt_panda_status.kMove))
     assert not ok and line.startswith("panda: too slow"), line
 
 
