@@ -12,6 +12,8 @@
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz] [--record-lcm FILE]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
+    uadt-drake franka-desk-ee [--json FILE]
+    uadt-drake register --scenario FILE.yaml --out FILE.yaml [--points N]
     uadt-drake analyze emg|sus|ueq FILES... [--out DIR]
     uadt-drake replay LOG [--out FILE] [--scenario NAME_OR_FILE]
     uadt-drake experiment stability [--participants N] [--out DIR] [--seed N] [--quick] [--feedback]
@@ -257,14 +259,33 @@ def _run(args) -> int:
 
 def _panda_sim_driver(args) -> int:
     from uadt_drake.scenario import load_scenario
-    from uadt_drake.hardware_run import run_panda_sim_driver
     from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL
+    from uadt_drake.standins.panda_driver import DriverOptions, main as run_driver
 
     scenario = load_scenario(args.scenario)
-    return run_panda_sim_driver(
+    return run_driver(
         scenario, lcm_url=args.lcm_url or DEFAULT_HARDWARE_LCM_URL, command_channel=args.command_channel,
-        status_channel=args.status_channel, duration=args.duration, expire_sec=args.expire_sec,
+        status_channel=args.status_channel, duration=args.duration,
+        options=DriverOptions(expire_sec=args.expire_sec, latch=args.latch, low_pass_freq=args.low_pass_freq,
+                              lockstep_origin_us=args.lockstep_origin_us, control_mode=args.control_mode,
+                              hand_channel=args.hand_channel),
         out=lambda line: print(line, flush=True))
+
+
+def _register(args) -> int:
+    from uadt_drake.registration import register
+    from uadt_drake.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    text = Path(args.scenario.partition(":")[0]).read_text() if args.scenario.endswith((".yaml", ".yml")) else ""
+    return register(scenario, scenario_text=text, out_path=args.out, points=args.points, timeout=args.timeout,
+                    out=lambda line: print(line, flush=True))
+
+
+def _franka_desk_ee(args) -> int:
+    from uadt_drake.franka_desk import main as franka_desk_main
+
+    return franka_desk_main(args.json)
 
 
 def _faults(args) -> int:
@@ -404,9 +425,28 @@ def make_parser() -> argparse.ArgumentParser:
     driver.add_argument("--command-channel", default="PANDA_COMMAND", help="channel of lcmt_panda_command")
     driver.add_argument("--status-channel", default="PANDA_STATUS", help="channel of lcmt_panda_status")
     driver.add_argument("--expire-sec", type=float, default=0.1,
-                        help="a command older than this gives zero velocity (s)")
+                        help="a command whose utime is this far from the driver's clock gives zero velocity (s)")
+    driver.add_argument("--latch", action="store_true", help="hold the previous command while none is held")
+    driver.add_argument("--low-pass-freq", type=float, default=30.0, help="libfranka's low-pass cutoff (Hz)")
+    driver.add_argument("--lockstep-origin-us", type=int, default=None,
+                        help="tests: the driver's clock starts here (epoch us) and follows the command stamps")
+    driver.add_argument("--control-mode", default="velocity", choices=["velocity", "status_only"],
+                        help="the driver's --control_mode (status_only: the arm can be hand-guided)")
+    driver.add_argument("--hand-channel", help="status_only: lcmt_panda_command messages whose joint_position "
+                                               "is where a hand guides the arm (kGuiding)")
     driver.add_argument("--duration", type=float, metavar="S", help="stop after S s (default: until Ctrl-C)")
     driver.set_defaults(func=_panda_sim_driver)
+    register = sub.add_parser("register", help="register the laryngoscope entrance: touch its rim with the "
+                                               "hand-guided forceps tip, a pedal press per point")
+    register.add_argument("--scenario", required=True, help="a hardware scenario file (FILE.yaml)")
+    register.add_argument("--out", required=True, help="the scenario overlay to write (the scenario plus the entrance)")
+    register.add_argument("--points", type=int, default=4, help="touches to capture (at least 4)")
+    register.add_argument("--timeout", type=float, default=300.0, help="give up after S s")
+    register.set_defaults(func=_register)
+    desk = sub.add_parser("franka-desk-ee", help="the forceps end-effector's mass, centre of mass, inertia and "
+                                                  "flange-to-tip transform, as Franka Desk asks for them")
+    desk.add_argument("--json", help="also write them to this JSON file")
+    desk.set_defaults(func=_franka_desk_ee)
     bridge = sub.add_parser("surgeon-bridge", add_help=False,
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
                                  "(uadt-drake surgeon-bridge --help)")

@@ -1,25 +1,35 @@
 """The Franka Panda over LCM, the way RobotLocomotion/drake-franka-driver speaks.
 
-Two halves that meet on the channels ``PANDA_COMMAND`` (lcmt_panda_command) and
-``PANDA_STATUS`` (lcmt_panda_status), joint-velocity mode:
+The patient side's hardware station (``add_lcm_panda``) meets the driver on the channels
+``PANDA_COMMAND`` (lcmt_panda_command) and ``PANDA_STATUS`` (lcmt_panda_status), joint-velocity
+mode:
 
-- the patient side's hardware station (``add_lcm_panda``): pydrake's PandaCommandSender and
-  PandaStatusReceiver behind the same port names as the simulated station;
-- ``uadt-drake panda-sim-driver`` (``build_panda_sim_driver``): a stand-in for
-  drake-franka-driver that simulates the arm in Drake and answers as the driver does: it
-  publishes status at 1 kHz, runs the latest velocity command, commands zero velocity when
-  the last command is older than ``expire_sec``, and refuses (stops, exit code 1) a command
-  whose mode is not velocity or whose arrays have the wrong size.
+- ``PandaCommandStamper`` before an LcmPublisherSystem: the command stamped with the wall
+  clock in epoch µs as it is sent (the driver expires commands by ``utime`` against its own
+  clock);
+- ``PandaStatusMonitor`` after the status subscriber: the measured joints, the status age
+  (from the arrival and from ``utime``), ``robot_mode`` leaving kMove, the command success
+  rate, and the controller-overrun check against the wall clock. The station exports its
+  ``gate_age`` as ``panda.status_age`` (inf while the robot is not in kMove or the controller
+  overran, so the pedal gate latches) and its ``robot_status`` as ``panda.robot_status``;
+- ``check_panda``: the start-up check on what the driver really publishes.
+
+The stand-in for the driver, written from its source, is ``uadt_drake.standins.panda_driver``
+(``uadt-drake panda-sim-driver``). ``build_panda_sim_driver`` here is a lighter in-process
+driver Diagram for the fault-injection rigs, which run in simulated time: it runs the latest
+command, zero once none arrived for ``expire_sec`` of simulated time, and refuses a wrong mode
+or size (PandaDriverError).
 """
 
 import dataclasses
+import math
 import time
 import typing
 
 import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.common.value import AbstractValue
-from pydrake.manipulation import PandaCommandSender, PandaControlMode, PandaStatusReceiver
+from pydrake.manipulation import PandaControlMode
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ConstantVectorSource
@@ -39,29 +49,214 @@ class LcmPanda:
     """How long start-up waits for the first status message (s)."""
     status_loss_timeout: float = 0.1
     """During a run, no new status for this long (s, wall time) is a device error."""
+    min_status_rate: float = 500.0
+    """Start-up refuses a status slower than this (Hz; the driver publishes at 1 kHz). 0: not
+    checked (only for a stand-in in lockstep with a test's clock, which is not real time)."""
 
 
 class PandaDriverError(RuntimeError):
     """The driver refused a command (wrong mode or array size), as drake-franka-driver does."""
 
 
+def wall_clock(context=None) -> float:
+    """The host's clock, epoch seconds (what drake-franka-driver compares ``utime`` with)."""
+    return time.time()
+
+
+class PandaCommandStamper(LeafSystem):
+    """The joint-velocity command as drake-franka-driver accepts it, stamped with the wall
+    clock when it is sent.
+
+    .. pydrake_system::
+
+        name: PandaCommandStamper
+        input_ports:
+        - v_commanded
+        output_ports:
+        - lcmt_panda_command
+
+    - ``v_commanded`` (7): joint velocity command (rad/s).
+    - ``lcmt_panda_command``: velocity mode (``control_mode_expected`` = 2, 7 velocities, no
+      positions or torques), ``utime`` = ``clock(context)`` in epoch microseconds, computed
+      when the LcmPublisherSystem after it evaluates it, i.e. at the moment of publishing.
+
+    drake-franka-driver zeroes a command whose ``utime`` is more than ``--expire_sec`` (0.1 s)
+    from its own system clock (franka_driver.cc 383-390), so the stamp must be the wall clock,
+    not the Diagram's time, which pydrake's PandaCommandSender stamps. ``clock`` defaults to
+    ``time.time``; a test that is not about real time may give both sides a clock it controls
+    (``set_clock``).
+    """
+
+    def __init__(self, clock=wall_clock):
+        super().__init__()
+        self._clock = clock
+        self._v = self.DeclareVectorInputPort("v_commanded", NUM_JOINTS)
+        self.DeclareAbstractOutputPort(
+            "lcmt_panda_command", lambda: AbstractValue.Make(lcmt_panda_command()), self._calc)
+
+    def set_clock(self, clock) -> None:
+        self._clock = clock
+
+    def clock(self, context=None) -> float:
+        return self._clock(context)
+
+    def _calc(self, context, value):
+        message = zero_velocity_command(round(self._clock(context) * 1e6))
+        message.joint_velocity = [float(x) for x in self._v.Eval(context)]
+        value.set_value(message)
+
+
+# PandaStatusMonitor's fault codes (``robot_status[3]``).
+STATUS_OK, ROBOT_MODE_LEFT_KMOVE, CONTROLLER_OVERRUN = 0, 1, 2
+MIN_SUCCESS_RATE = 0.9
+
+
+class PandaStatusMonitor(LeafSystem):
+    """Judges drake-franka-driver's status: how old it is, what the robot says, and whether
+    this Diagram keeps up with the wall clock.
+
+    .. pydrake_system::
+
+        name: PandaStatusMonitor
+        input_ports:
+        - lcmt_panda_status
+        output_ports:
+        - position_measured
+        - velocity_measured
+        - gate_age
+        - robot_status
+
+    - ``lcmt_panda_status``: the status subscriber's latest message.
+    - ``position_measured``, ``velocity_measured`` (7): the status's ``joint_position`` and
+      ``joint_velocity`` (rad, rad/s; zero before the first status), as pydrake's
+      PandaStatusReceiver gives them.
+    - ``robot_status`` (5): [status age (s), robot_mode, control_command_success_rate, fault
+      code (STATUS_OK, ROBOT_MODE_LEFT_KMOVE, CONTROLLER_OVERRUN), lag of the Diagram behind
+      the wall clock (s)].
+    - ``gate_age`` (1): the status age, or inf while a fault holds: what the pedal gate's
+      ``robot_status`` watchdog reads, so a fault latches the gate and stops the arm.
+
+    Every ``period`` s:
+
+    - the status age is the larger of the time since a new message arrived (the Diagram's
+      time, wall time when it runs in real time; before the first, since the start) and
+      ``clock() - utime`` (the driver stamps its
+      host's clock, franka_driver.cc 692-693; a status that is old on arrival is old);
+    - ``robot_mode`` other than kMove (kReflex, kUserStopped, kAutomaticErrorRecovery, kIdle,
+      ...) means the driver's velocity loop is not running the arm: a fault while it lasts;
+    - with ``max_overrun`` set (``run`` sets it for a real arm), the Diagram's time is compared
+      with ``clock()`` since the first tick: lagging by more than ``max_overrun`` s is the
+      fault "controller overrun" (the gate latches; once the Diagram has caught up, a fresh
+      press moves again). The arm runs each command until the next one arrives, so a Diagram
+      below real time moves the tool further than commanded.
+
+    ``clock(context)`` is epoch seconds (the wall clock; a test may give one it controls).
+    ``report_to(add)`` names the mode, the overrun and the success rate in the event log.
+    """
+
+    def __init__(self, *, period: float, clock=wall_clock, max_overrun: float | None = None):
+        super().__init__()
+        self._clock = clock
+        self.max_overrun = max_overrun
+        self._message = self.DeclareAbstractInputPort("lcmt_panda_status", AbstractValue.Make(lcmt_panda_status()))
+        # [age, robot_mode, success rate, fault, lag, arrival time, last utime, wall - t at start]
+        self._state = self.DeclareDiscreteState(np.array([np.inf, -1.0, 0.0, STATUS_OK, 0.0, -np.inf, np.nan, np.nan]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self._report = None
+        self._reported = None
+        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish_events)
+        for name, field in (("position_measured", "joint_position"), ("velocity_measured", "joint_velocity")):
+            self.DeclareVectorOutputPort(name, NUM_JOINTS, self._joint_calc(field))
+        self.DeclareVectorOutputPort("gate_age", 1, self._calc_gate_age, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "robot_status", 5, lambda context, out: out.SetFromVector(context.get_discrete_state(self._state).value()[:5]),
+            prerequisites_of_calc={self.xd_ticket()})
+
+    def set_clock(self, clock) -> None:
+        self._clock = clock
+
+    def report_to(self, add) -> None:
+        """``add(t, kind, cause)`` receives the events (status_event) as they happen: a side
+        effect of a publish event (the safety event log's ``add``)."""
+        self._report = add
+
+    def _publish_events(self, context):
+        now = context.get_discrete_state(self._state).value()[:5].copy()
+        if self._report is not None and self._reported is not None:
+            for kind, cause in status_event(self._reported, now):
+                self._report(context.get_time(), kind, cause)
+        self._reported = now
+        return EventStatus.Succeeded()
+
+    def _joint_calc(self, field):
+        def calc(context, out):
+            values = getattr(self._message.Eval(context), field)
+            out.SetFromVector(values if len(values) == NUM_JOINTS else np.zeros(NUM_JOINTS))
+        return calc
+
+    def _update(self, context, discrete_state):
+        age, mode, rate, fault, lag, arrival, last_utime, offset = context.get_discrete_state(self._state).value()
+        t = context.get_time()
+        now = self._clock(context)
+        message = self._message.Eval(context)
+        if message.num_joints and message.utime != last_utime:
+            arrival, last_utime = t, float(message.utime)
+            mode, rate = float(message.robot_mode), float(message.control_command_success_rate)
+        if np.isnan(offset):
+            offset = now - t   # the clock at the Diagram's time 0
+        none_yet = np.isnan(last_utime)
+        # (None yet: the time since the start. A status stamped before the start, queued while
+        # the Diagram was built, is judged by its arrival only.)
+        age = t if none_yet else max(t - arrival, now - last_utime * 1e-6 if last_utime * 1e-6 >= offset else 0.0)
+        fault = STATUS_OK if none_yet or mode == lcmt_panda_status.kMove else ROBOT_MODE_LEFT_KMOVE
+        if self.max_overrun is not None:
+            lag = (now - offset) - t
+            if lag > self.max_overrun:
+                fault = CONTROLLER_OVERRUN
+        discrete_state.set_value(self._state, [age, mode, rate, fault, lag, arrival, last_utime, offset])
+
+    def _calc_gate_age(self, context, out):
+        age, _, _, fault = context.get_discrete_state(self._state).value()[:4]
+        out.SetAtIndex(0, np.inf if fault != STATUS_OK else age)
+
+
+def status_event(before, now) -> list[tuple[str, str]]:
+    """(kind, cause) events from two successive ``robot_status`` values of PandaStatusMonitor."""
+    events = []
+    mode0, rate0, fault0 = before[1], before[2], before[3]
+    mode1, rate1, fault1, lag1 = now[1], now[2], now[3], now[4]
+    if fault1 != fault0 and fault1 == ROBOT_MODE_LEFT_KMOVE:
+        events.append(("fault", f"panda robot_mode {robot_mode_name(int(mode1))} (left kMove): motion stopped"))
+    if fault1 != fault0 and fault1 == CONTROLLER_OVERRUN:
+        events.append(("fault", f"controller overrun: the Diagram is {lag1 * 1e3:.0f} ms behind the wall clock: "
+                                "motion stopped"))
+    if fault0 == ROBOT_MODE_LEFT_KMOVE and fault1 == STATUS_OK:
+        events.append(("recovery", "panda robot_mode back to kMove"))
+    if rate1 < MIN_SUCCESS_RATE <= rate0 and mode1 >= 0:
+        events.append(("watchdog", f"panda control_command_success_rate {rate1:.2f} < {MIN_SUCCESS_RATE}"))
+    elif rate0 < MIN_SUCCESS_RATE <= rate1 and mode0 >= 0:
+        events.append(("recovery", f"panda control_command_success_rate back to {rate1:.2f}"))
+    return events
+
+
 def add_lcm_panda(builder: DiagramBuilder, lcm, config: LcmPanda, *, command_period: float):
     """Adds the LCM Panda to ``builder``; returns (velocity input, position output, velocity
-    output) ports to export under the station's names."""
+    output, gate age output, robot status output) ports to export under the station's names."""
     status_subscriber = builder.AddNamedSystem("panda.status_subscriber", LcmSubscriberSystem.Make(
-        channel=config.status_channel, lcm_type=lcmt_panda_status, lcm=lcm, use_cpp_serializer=True,
+        channel=config.status_channel, lcm_type=lcmt_panda_status, lcm=lcm, use_cpp_serializer=False,
         wait_for_message_on_initialization_timeout=config.status_timeout))
-    status_receiver = builder.AddNamedSystem("panda.status_receiver", PandaStatusReceiver(NUM_JOINTS))
-    builder.Connect(status_subscriber.get_output_port(), status_receiver.get_input_port())
-    command_sender = builder.AddNamedSystem(
-        "panda.command_sender", PandaCommandSender(NUM_JOINTS, PandaControlMode.kVelocity))
+    command_stamper = builder.AddNamedSystem("panda.command_stamper", PandaCommandStamper())
     command_publisher = builder.AddNamedSystem("panda.command_publisher", LcmPublisherSystem.Make(
         channel=config.command_channel, lcm_type=lcmt_panda_command, lcm=lcm,
-        publish_period=command_period, use_cpp_serializer=True))
-    builder.Connect(command_sender.get_output_port(), command_publisher.get_input_port())
-    return (command_sender.get_input_port(),
-            status_receiver.GetOutputPort("position_measured"),
-            status_receiver.GetOutputPort("velocity_measured"))
+        publish_period=command_period, use_cpp_serializer=False))
+    builder.Connect(command_stamper.get_output_port(), command_publisher.get_input_port())
+    monitor = builder.AddNamedSystem("panda.status_monitor", PandaStatusMonitor(period=command_period))
+    builder.Connect(status_subscriber.get_output_port(), monitor.get_input_port())
+    return (command_stamper.get_input_port(),
+            monitor.GetOutputPort("position_measured"),
+            monitor.GetOutputPort("velocity_measured"),
+            monitor.GetOutputPort("gate_age"), monitor.GetOutputPort("robot_status"))
 
 
 def zero_velocity_command(utime: int) -> lcmt_panda_command:
@@ -78,34 +273,81 @@ def zero_velocity_command(utime: int) -> lcmt_panda_command:
     return message
 
 
-def wait_for_status(lcm_url: str, channel: str, timeout: float) -> typing.Optional[lcmt_panda_status]:
-    """The first status message on ``channel`` within ``timeout`` s, or None."""
+ROBOT_MODE_NAMES = {lcmt_panda_status.kOther: "kOther", lcmt_panda_status.kIdle: "kIdle",
+                    lcmt_panda_status.kMove: "kMove", lcmt_panda_status.kGuiding: "kGuiding",
+                    lcmt_panda_status.kReflex: "kReflex", lcmt_panda_status.kUserStopped: "kUserStopped",
+                    lcmt_panda_status.kAutomaticErrorRecovery: "kAutomaticErrorRecovery"}
+MAX_CLOCK_OFFSET = 0.02
+
+
+def robot_mode_name(mode: int) -> str:
+    return ROBOT_MODE_NAMES.get(mode, f"unknown robot_mode {mode}")
+
+
+def collect_status(lcm_url: str, channel: str, timeout: float, window: float = 0.25, clock=None):
+    """Status messages on ``channel``: waits up to ``timeout`` s for the first, then collects
+    for ``window`` s of wall time. Returns [(``clock()`` at arrival, message)], empty if none."""
     import lcm as lcm_module
 
+    clock = clock or wall_clock
     bus = lcm_module.LCM(lcm_url)
     received = []
-    subscription = bus.subscribe(channel, lambda _, data: received.append(lcmt_panda_status.decode(data)))
+    subscription = bus.subscribe(channel, lambda _, data: received.append((clock(), data)))
     deadline = time.monotonic() + timeout
     try:
         while not received and time.monotonic() < deadline:
             bus.handle_timeout(max(1, int(1000 * min(0.05, deadline - time.monotonic()))))
+        if received:
+            end = time.monotonic() + window
+            while time.monotonic() < end:
+                bus.handle_timeout(max(1, int(1000 * (end - time.monotonic()))))
     finally:
         bus.unsubscribe(subscription)
-    return received[0] if received else None
+    decoded = []
+    for arrival, data in received:
+        try:
+            decoded.append((arrival, lcmt_panda_status.decode(data)))
+        except ValueError:
+            pass
+    return decoded
 
 
-def check_panda(lcm_url: str, config: LcmPanda) -> tuple[bool, str]:
-    """One start-up line: the Panda's status is there, in velocity mode, with 7 joints."""
-    status = wait_for_status(lcm_url, config.status_channel, config.status_timeout)
+def wait_for_status(lcm_url: str, channel: str, timeout: float) -> typing.Optional[lcmt_panda_status]:
+    """The first status message on ``channel`` within ``timeout`` s, or None."""
+    messages = collect_status(lcm_url, channel, timeout, window=0.0)
+    return messages[0][1] if messages else None
+
+
+def check_panda(lcm_url: str, config: LcmPanda, *, clock=None, window: float = 0.25) -> tuple[bool, str]:
+    """One start-up line, on what drake-franka-driver really publishes (franka_driver.cc
+    690-739): 7 joints, ``robot_mode == kMove`` (its velocity loop is running; the driver
+    never fills ``control_mode``, so that is not looked at), status at >= 500 Hz over
+    ``window`` s, and a status ``utime`` within 20 ms of this host's clock (``clock()``, epoch
+    s; the driver stamps with its host's clock and judges our commands' ``utime`` against it)."""
+    clock = clock or wall_clock
+    messages = collect_status(lcm_url, config.status_channel, config.status_timeout, window, clock)
     where = f"{config.status_channel} on {lcm_url}"
-    if status is None:
+    if not messages:
         return False, f"panda: missing (no {where} within {config.status_timeout} s)"
-    if status.num_joints != NUM_JOINTS:
+    status = messages[-1][1]
+    if status.num_joints != NUM_JOINTS or len(status.joint_position) != NUM_JOINTS:
         return False, f"panda: wrong size ({status.num_joints} joints on {where}, expected {NUM_JOINTS})"
-    if not status.control_mode & VELOCITY_MODE:
-        return False, (f"panda: wrong mode (control_mode {status.control_mode} on {where}; "
-                       f"start the driver in velocity mode)")
-    return True, f"panda: found ({where}, velocity mode)"
+    if status.robot_mode != lcmt_panda_status.kMove:
+        return False, (f"panda: wrong mode (robot_mode {robot_mode_name(status.robot_mode)} on {where}; "
+                       f"kMove is needed: start drake-franka-driver with --control_mode=velocity, "
+                       f"the robot unlocked and its user stop released)")
+    rate = len(messages) / window if window > 0 else math.inf
+    if rate < config.min_status_rate:
+        return False, (f"panda: too slow ({rate:.0f} Hz of status on {where}; at least "
+                       f"{config.min_status_rate:.0f} Hz needed: is the driver's real-time loop running?)")
+    # The least delayed message tells the offset best: a late arrival only makes it look negative.
+    offset = max(message.utime * 1e-6 - arrived for arrived, message in messages)
+    if abs(offset) > MAX_CLOCK_OFFSET:
+        return False, (f"panda: clock offset {offset * 1e3:+.1f} ms (the driver's status utime against this "
+                       f"host's clock; more than {MAX_CLOCK_OFFSET * 1e3:.0f} ms): synchronise the two clocks "
+                       f"(chrony or PTP) before running, or the driver expires every command")
+    return True, (f"panda: found ({where}, robot_mode kMove, {rate:.0f} Hz, clock offset "
+                  f"{offset * 1e3:+.1f} ms)")
 
 
 class FrankaDriverEmulator(LeafSystem):
@@ -216,7 +458,8 @@ class StatusPublisher(LeafSystem):
 
 
 class PandaStatusEncoder(LeafSystem):
-    """Encodes the simulated arm's state as drake-franka-driver's lcmt_panda_status.
+    """Encodes the simulated arm's state as drake-franka-driver's lcmt_panda_status, for the
+    in-process fault rigs.
 
     .. pydrake_system::
 
@@ -228,7 +471,10 @@ class PandaStatusEncoder(LeafSystem):
         output_ports:
         - lcmt_panda_status
 
-    The message says velocity mode (control_mode = 2) and a full command success rate.
+    As the driver fills it (franka_driver.cc 690-739): ``robot_mode`` kMove, ``control_mode``
+    never filled (0), a full command success rate; ``utime`` is the simulation's time here (the
+    rig's clock). ``override(t0, t1, robot_mode=..., success_rate=...)`` reports something else
+    between simulation times t0 and t1 (fault injection: a reflex, lost packets).
     """
 
     def __init__(self):
@@ -236,12 +482,16 @@ class PandaStatusEncoder(LeafSystem):
         self._q = self.DeclareVectorInputPort("q", NUM_JOINTS)
         self._v = self.DeclareVectorInputPort("v", NUM_JOINTS)
         self._v_commanded = self.DeclareVectorInputPort("v_commanded", NUM_JOINTS)
+        self._overrides = []
         self.DeclareAbstractOutputPort(
             "lcmt_panda_status", lambda: AbstractValue.Make(lcmt_panda_status()), self._calc)
 
+    def override(self, t0: float, t1: float, **fields) -> None:
+        self._overrides.append((t0, t1, fields))
+
     def _calc(self, context, value):
         message = lcmt_panda_status()
-        message.utime = int(context.get_time() * 1e6)
+        message.utime = int(round(context.get_time() * 1e6))
         message.num_joints = NUM_JOINTS
         q = list(self._q.Eval(context))
         v = list(self._v.Eval(context))
@@ -255,7 +505,10 @@ class PandaStatusEncoder(LeafSystem):
         message.joint_torque_desired = zeros
         message.joint_torque_external = zeros
         message.control_command_success_rate = 1.0
-        message.robot_mode = 0
+        message.robot_mode = lcmt_panda_status.kMove
         message.robot_utime = message.utime
-        message.control_mode = VELOCITY_MODE
+        for t0, t1, fields in self._overrides:
+            if t0 <= context.get_time() < t1:
+                for name, field_value in fields.items():
+                    setattr(message, name, field_value)
         value.set_value(message)

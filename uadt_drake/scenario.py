@@ -25,6 +25,7 @@ from uadt_drake.drivers.epos4 import Epos4Gripper
 from uadt_drake.drivers.omega import OmegaConfig
 from uadt_drake.drivers.pedal_serial import SerialPedals
 from uadt_drake.panda_lcm import LcmPanda
+from uadt_drake.registration import Entrance
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 SCENARIOS_FILE = PACKAGE_DIR / "scenarios.yaml"
@@ -232,6 +233,10 @@ class Safety:
     max_tip_stop_distance: float = 0.00025
     """The command is slowed (as a whole) so that, braked, the tip stops within this distance (m);
     the arm's tracking adds to it (0.5 mm in all, measured by the fault suite's fast-hand rows)."""
+    max_overrun: float = 0.02
+    """With a real Panda (``!LcmPanda``): the Diagram falling behind the wall clock by more
+    than this (s) latches the gate ("controller overrun") and stops the arm, which would
+    otherwise run each command longer than the Diagram meant."""
 
 
 @dc.dataclass
@@ -313,6 +318,9 @@ class Scenario:
     """Haptic force feedback; None: off."""
     view_corridor: typing.Optional[ViewCorridor] = None
     """The view-corridor constraint; None: off."""
+    entrance: typing.Optional[Entrance] = None
+    """The laryngoscope entrance as registered on the real set-up (``uadt-drake register``
+    writes it); null: the model's (``directives``)."""
     base_dir: str = ""
     """Folder that relative file names in this scenario are taken from (set by the loader)."""
 
@@ -357,6 +365,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "haptic.frozen_timeout": (lambda x: 0 <= x <= 5, "a time in [0, 5] s (0: not checked)"),
     "panda.status_timeout": (lambda x: 0 < x <= 60, "a timeout in (0, 60] s"),
     "panda.status_loss_timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
+    "panda.min_status_rate": (lambda x: 0 <= x <= 1000, "a rate in [0, 1000] Hz"),
     "pedals.timeout": (lambda x: 0 < x <= 1, "a timeout in (0, 1] s"),
     "haptic.gripper_source": (lambda x: x in ("gap", "angle"), "'gap' or 'angle'"),
     "panda.time_step": (lambda x: 0 < x <= 0.002, "a plant time step in (0, 0.002] s"),
@@ -403,6 +412,7 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "safety.max_tip_speed": (lambda x: 0 < x <= 0.2, "a speed in (0, 0.2] m/s"),
     "safety.max_roll_speed": (lambda x: 0 < x <= 5, "a speed in (0, 5] rad/s"),
     "safety.max_tip_stop_distance": (lambda x: 0 < x <= 0.01, "a distance in (0, 0.01] m"),
+    "safety.max_overrun": (lambda x: 0 < x <= 1, "a lag in (0, 1] s"),
     "initial_posture.joint_margin": (lambda x: 0 <= x <= 0.5, "a margin in [0, 0.5] rad"),
     "feedback.stiffness": (lambda x: 0 <= x <= 2000, "a stiffness in [0, 2000] N/m"),
     "feedback.damping": (lambda x: 0 <= x <= 50, "a damping in [0, 50] N·s/m"),
@@ -415,6 +425,10 @@ _VALUE_RULES: dict[str, tuple[typing.Callable, str]] = {
     "view_corridor.target": (lambda v: v is None or len(v) == 3, "null (the exoscope) or a point [x, y, z] in m"),
     "view_corridor.margin": (_positive, "a margin > 0 m"),
     "view_corridor.tip_length": (lambda x: 0 <= x < 0.2, "a length in [0, 0.2) m (on the 0.22 m shaft)"),
+    "entrance.center": (lambda v: len(v) == 3, "3 coordinates in m"),
+    "entrance.axis": (lambda v: len(v) == 3 and sum(x * x for x in v) > 0.5, "a unit vector of 3 components"),
+    "entrance.radius": (lambda x: 0.002 < x <= 0.05, "a radius in (0.002, 0.05] m"),
+    "entrance.residual_mm": (_nonnegative, "a residual >= 0 mm"),
 }
 
 

@@ -225,13 +225,13 @@ def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
 
     builder = DiagramBuilder()
     lcm = lcm_buses.Find("panda", scenario.panda.lcm_bus)
-    v_in, q_out, v_out = add_lcm_panda(builder, lcm, scenario.panda, command_period=scenario.robot.control_period)
+    v_in, q_out, v_out, age, robot_status = add_lcm_panda(
+        builder, lcm, scenario.panda, command_period=scenario.robot.control_period)
     builder.ExportInput(v_in, "panda.velocity_commanded")
     builder.ExportOutput(q_out, "panda.position_measured")
     builder.ExportOutput(v_out, "panda.velocity_estimated")
-    age = builder.AddNamedSystem("panda.status_age", MessageAge(
-        builder.GetSubsystemByName("panda.status_subscriber"), period=scenario.robot.control_period))
-    builder.ExportOutput(age.get_output_port(), "panda.status_age")
+    builder.ExportOutput(age, "panda.status_age")   # inf while the robot's status says stop
+    builder.ExportOutput(robot_status, "panda.robot_status")
     jaw_in, jaw_out = add_jaw_drive(builder, scenario)
     builder.ExportInput(jaw_in, "gripper.position_commanded")
     builder.ExportOutput(jaw_out, "gripper.position_measured")

@@ -99,6 +99,10 @@ class SafetyEventLog(LeafSystem):
     def _add(self, t, kind, cause):
         self._events.append(SafetyEvent(float(t), kind, cause))
 
+    def add(self, t, kind, cause):
+        """An event from another system's own publish event (the LCM Panda's status monitor)."""
+        self._add(t, kind, cause)
+
     def _record(self, context):
         now = self._read(context)
         before = self._previous if self._previous is not None else now
