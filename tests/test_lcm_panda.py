@@ -226,7 +226,7 @@ def test_scripted_session_over_lcm_matches_the_pure_simulation(start_driver, cha
                f"path not reached by {not_reached.max() * 1e3:.4f} mm; {lines[-1]}")
     assert off_path.max() < 0.3e-3, context
     assert not_reached.max() < 0.1e-3, context
-    assert hardware["rcm_error"].max() < 0.1e-3, context
+    assert np.nanmax(hardware["rcm_error"]) < 0.1e-3, context      # (NaN until the RCM latches)
     # Shutdown left a zero-velocity command as the last word on the channel.
     wait_until(lambda: False, 0.2, bus)
     assert commands and np.all(np.array(commands[-1].joint_velocity) == 0.0)

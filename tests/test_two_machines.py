@@ -163,7 +163,7 @@ def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels, nan
     d_C = log["R_WC"].T @ (log["p_WF"][-1] - log["p_WF"][0])
     assert np.linalg.norm(d_C) == pytest.approx(expected, rel=0.1), (d_C, expected, edges, lines[-1])
     assert angle_between(d_C, [0.0, -1.0, 0.0]) < 0.05                  # hand right -> tip right
-    assert log["rcm_error"].max() < 0.1e-3
+    assert np.nanmax(log["rcm_error"]) < 0.1e-3                       # (NaN until the RCM latches)
 
 
 def test_lost_link_stops_the_patient_side(tmp_path, channels, nano):

@@ -275,6 +275,8 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
     if teleop.loggers and simulator.get_context().get_time() > 0:
         log = collect_log(teleop, simulator.get_context())
         summary = summarize(log, wall)
+        rcm = (f"RCM error max {summary['rcm_error_max_mm']:.3f} mm" if summary["rcm_latched"]
+               else "no RCM error (the pedals never engaged, so the RCM never latched)")
         out(f"log {save_log(log, log_path)}: {summary['duration_s']:.2f} s at {summary['realtime_factor']:.2f}x real time, "
-            f"RCM error max {summary['rcm_error_max_mm']:.3f} mm")
+            + rcm)
     return 0 if stopped_by in ("end of run", "interrupted") else 1
