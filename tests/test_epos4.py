@@ -123,7 +123,9 @@ def test_current_limit_from_the_drives_own_motor_data(channel, name):
             assert d.data == DriveData(kt, gear, 4 * motor.encoder_pulses)
             # The jaw's units come from the same data: 0.2 rad is where the drive says.
             move(d, 0.2)
-            assert sim.position == round(0.2 * 4 * motor.encoder_pulses * gear / (2 * math.pi))
+            counts = round(0.2 * 4 * motor.encoder_pulses * gear / (2 * math.pi))
+            assert sim.value(0x607A, 0) == counts                 # the set-point, exactly
+            assert abs(sim.position - counts) <= 1                # reached (move()'s own bound)
         # A lower scenario limit lowers the current limit with it.
         with Epos4Driver(config, max_output_torque=0.3) as d:
             assert sim.value(0x3001, 2) == math.floor(0.3 / (kt * gear) * 1000)

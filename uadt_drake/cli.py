@@ -429,11 +429,12 @@ def make_parser() -> argparse.ArgumentParser:
     driver.add_argument("--latch", action="store_true", help="hold the previous command while none is held")
     driver.add_argument("--low-pass-freq", type=float, default=30.0, help="libfranka's low-pass cutoff (Hz)")
     driver.add_argument("--lockstep-origin-us", type=int, default=None,
-                        help="tests: the driver's clock starts here (epoch us) and follows the command stamps")
+                        help="tests: the driver's clock starts here (epoch us) and follows the command stamps "
+                             "(default: none, the wall clock)")
     driver.add_argument("--control-mode", default="velocity", choices=["velocity", "status_only"],
                         help="the driver's --control_mode (status_only: the arm can be hand-guided)")
     driver.add_argument("--hand-channel", help="status_only: lcmt_panda_command messages whose joint_position "
-                                               "is where a hand guides the arm (kGuiding)")
+                                               "is where a hand guides the arm (kGuiding) (default: none)")
     driver.add_argument("--duration", type=float, metavar="S", help="stop after S s (default: until Ctrl-C)")
     driver.set_defaults(func=_panda_sim_driver)
     register = sub.add_parser("register", help="register the laryngoscope entrance: touch its rim with the "
@@ -445,7 +446,7 @@ def make_parser() -> argparse.ArgumentParser:
     register.set_defaults(func=_register)
     desk = sub.add_parser("franka-desk-ee", help="the forceps end-effector's mass, centre of mass, inertia and "
                                                   "flange-to-tip transform, as Franka Desk asks for them")
-    desk.add_argument("--json", help="also write them to this JSON file")
+    desk.add_argument("--json", metavar="FILE", help="also write them to this JSON file (default: none)")
     desk.set_defaults(func=_franka_desk_ee)
     bridge = sub.add_parser("surgeon-bridge", add_help=False,
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
