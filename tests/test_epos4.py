@@ -387,3 +387,45 @@ def test_system_moves_the_jaw_and_reports_output_torque(drive, driver):
     np.testing.assert_array_equal(system.GetOutputPort("gripper_status").Eval(context), [0.0, 1.0, 1.0])
     assert system.last_setpoint(context) == pytest.approx(0.15, abs=1e-4)
     assert system.GetOutputPort("jaw_output_torque").Eval(context)[0] <= 0.5
+
+
+def test_homing_and_rehoming_reach_the_sessions_safety_event_log(drive, driver, config):
+    """The drive's ``gripper_homing`` port into the SafetyEventLog: the start-up homing at
+    t = 0, the lost reference of a position-clearing fault and the reset's re-homing."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from uadt_drake.systems.cartesian_velocity_controller import NO_LIMIT
+    from uadt_drake.systems.pedal_gate import IDLE
+    from uadt_drake.systems.safety_events import SafetyEventLog
+
+    builder = DiagramBuilder()
+    jaw = builder.AddSystem(Epos4GripperSystem(driver, period=0.01))
+    log = builder.AddSystem(SafetyEventLog(period=0.01))
+    jaw_target = builder.AddSystem(ConstantVectorSource([0.2]))
+    builder.Connect(jaw_target.get_output_port(), jaw.GetInputPort("jaw_position_desired"))
+    for name, value in (("safety_state", [IDLE, 0.0, 0.0, 0.0]), ("ik_limit", [NO_LIMIT])):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), log.GetInputPort(name))
+    for port in ("gripper_status", "gripper_homing"):
+        builder.Connect(jaw.GetOutputPort(port), log.GetInputPort(port))
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+
+    def advance(seconds=0.05):
+        simulator.AdvanceTo(simulator.get_context().get_time() + seconds)
+
+    def logged(kind, text):
+        return [e for e in log.events() if e.kind == kind and text in e.cause]
+
+    assert [e.t for e in logged("recovery", "homed at start-up")] == [0.0]
+    wait_for(lambda: advance() or abs(drive.position - driver.data.to_counts(0.2)) <= 1, what="jaw at 0.2")
+    assert not logged("fault", "position reference lost")
+    drive.inject_fault(0x7320, lose_position=True)
+    wait_for(lambda: advance() or logged("fault", "position reference lost"), what="lost reference logged")
+    assert logged("fault", "EPOS4 fault") and not logged("recovery", "re-homed")
+    assert driver.reset_fault().homed
+    wait_for(lambda: advance() or logged("recovery", "re-homed"), what="re-homing logged")
+    (rehomed,) = logged("recovery", "re-homed")
+    assert "homing run 2" in rehomed.cause
+    assert rehomed.t > logged("fault", "position reference lost")[0].t

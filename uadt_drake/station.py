@@ -8,8 +8,8 @@ teleoperation controller never knows which one it drives:
 - ``gripper.position_commanded`` (in, 1): jaw angle set-point (rad).
 - ``gripper.position_measured`` (out, 1): jaw angle (rad).
 - hardware only: ``panda.status_age`` (out, 1: age of the arm's last status, s);
-  with an EPOS4 (either station): ``gripper.status`` (out, 3: [enabled, fault, heartbeat_ok])
-  and ``gripper.net_actuation`` (out, 1: the torque at the forceps, N·m, from the drive's
+  with an EPOS4 (either station): ``gripper.status`` (out, 3: [enabled, fault, heartbeat_ok]),
+  ``gripper.homing`` (out, 2: [homed, homing runs completed]) and ``gripper.net_actuation`` (out, 1: the torque at the forceps, N·m, from the drive's
   current x torque constant x gear).
 - simulation only: ``query_object``, ``body_poses``, ``plant.state``,
   ``panda.net_actuation``, ``gripper.net_actuation`` (the simulated jaw's actuator).
@@ -259,6 +259,7 @@ def add_epos4(builder: DiagramBuilder, scenario: Scenario):
         scenario.gripper_drive, period=scenario.gripper.update_period,
         max_output_torque=scenario.gripper.max_output_torque))
     builder.ExportOutput(drive.GetOutputPort("gripper_status"), "gripper.status")
+    builder.ExportOutput(drive.GetOutputPort("gripper_homing"), "gripper.homing")
     # The torque at the forceps (gearhead output) from the drive's current: the session's jaw_torque.
     builder.ExportOutput(drive.GetOutputPort("jaw_output_torque"), "gripper.net_actuation")
     return drive.GetInputPort("jaw_position_desired"), drive.GetOutputPort("jaw_position_measured")

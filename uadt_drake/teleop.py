@@ -364,6 +364,8 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
             builder.Connect(source.GetOutputPort(port), log.GetInputPort(port))
     if station.diagram.HasOutputPort("gripper.status"):
         builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
+    if station.diagram.HasOutputPort("gripper.homing"):
+        builder.Connect(station.diagram.GetOutputPort("gripper.homing"), log.GetInputPort("gripper_homing"))
     builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))
     return log
 

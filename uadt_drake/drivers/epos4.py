@@ -47,7 +47,8 @@ EMCY frames in a second are reported as a storm. The drive's heartbeat older tha
 ``heartbeat_timeout`` holds the set-points until it is back. A fault holds the jaw (no new
 set-points: the EPOS4 keeps regulating its last target, or quick-stops) until
 ``reset_fault()``; when the fault cleared the drive's position (bit 15 gone, or a reboot) the
-reset homes again before the jaw may move, and the driver's event log says so (``events()``).
+reset homes again before the jaw may move, and the driver's event log says so (``events()``);
+so does the session's safety event log, from the system's ``gripper_homing`` output.
 
 No ``from __future__ import annotations`` here: pydrake.common.yaml reads the real type hints
 of ``Epos4Gripper``.
@@ -276,6 +277,8 @@ class Epos4Status:
     """N·m at the gearhead output from the last current actual (nan before the first)."""
     statusword: int
     homed: bool
+    homings: int = 0
+    """Homing runs completed since the driver connected (start-up and re-homing)."""
 
 
 def _state_name(statusword: typing.Optional[int]) -> str:
@@ -329,6 +332,7 @@ class Epos4Driver:
         self._current: typing.Optional[int] = None
         self._tpdo_count = 0
         self._homed = False
+        self._homings = 0
         self._ready = False          # brought up: set-points may go once enabled
         self._handshake = "idle"    # idle / sent / release
         self._pending: typing.Optional[int] = None
@@ -612,6 +616,7 @@ class Epos4Driver:
                    + (f", error code 0x{self._fault_code:04X}" if self._fault_code else ""))
             raise Epos4Error(self.config, f"homing ({config.homing}) failed: {why}")
         self._homed = True
+        self._homings += 1
         self._log(f"homed ({config.homing}, method {HOMING_METHODS[config.homing]}): "
                   f"jaw at {self.data.to_angle(self._position):.4f} rad from the stop")
 
@@ -796,7 +801,8 @@ class Epos4Driver:
                 nmt_state=_NMT_NAMES.get(self._nmt_state, str(self._nmt_state)),
                 position=math.nan if self._position is None or data is None else data.to_angle(self._position),
                 output_torque=math.nan if self._current is None or data is None else data.output_torque(self._current),
-                statusword=-1 if self._statusword is None else self._statusword, homed=self._homed)
+                statusword=-1 if self._statusword is None else self._statusword, homed=self._homed,
+                homings=self._homings)
 
     def set_jaw(self, angle: float) -> bool:
         """Advances the set-point handshake by one step toward ``angle`` (rad, clamped to the
@@ -978,6 +984,7 @@ class Epos4GripperSystem(LeafSystem):
         - jaw_position_measured
         - gripper_status
         - jaw_output_torque
+        - gripper_homing
 
     - ``jaw_position_desired`` (1): jaw angle set-point (rad from home), e.g. from
       GripperController; clamped to [jaw_closed, jaw_open]. Non-finite or unconnected: no new
@@ -986,6 +993,10 @@ class Epos4GripperSystem(LeafSystem):
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] (1.0 / 0.0) at the last update.
     - ``jaw_output_torque`` (1): N·m at the gearhead output from the current actual (TxPDO2)
       x torque constant x gear reduction (0 before the first).
+    - ``gripper_homing`` (2): [homed (1.0 / 0.0), homing runs completed] at the last update:
+      the start-up homing makes it [1, 1] (or [1, 0] when the drive was already referenced),
+      a position-clearing fault drops homed to 0 and the re-homing of the reset adds a run;
+      the SafetyEventLog turns these into events.
 
     All bus traffic happens in one periodic discrete update (``period`` s): the status from
     the PDOs, then one step of the set-point handshake (``Epos4Driver.set_jaw``). The system
@@ -1004,11 +1015,13 @@ class Epos4GripperSystem(LeafSystem):
         self._status = self.DeclareDiscreteState(self._status_vector(status))
         self._setpoint = self.DeclareDiscreteState(np.array([driver.commanded_jaw]))
         self._torque = self.DeclareDiscreteState(np.zeros(1))
+        self._homing = self.DeclareDiscreteState(self._homing_vector(status))
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=float(period), offset_sec=0.0, update=self._update)
         self.DeclareInitializationPublishEvent(self._start)
         self.DeclareStateOutputPort("jaw_position_measured", self._measured)
         self.DeclareStateOutputPort("gripper_status", self._status)
         self.DeclareStateOutputPort("jaw_output_torque", self._torque)
+        self.DeclareStateOutputPort("gripper_homing", self._homing)
 
     def _start(self, context):
         """The simulation starts: the drive watches the host from now on."""
@@ -1021,6 +1034,10 @@ class Epos4GripperSystem(LeafSystem):
     @staticmethod
     def _status_vector(status: Epos4Status) -> np.ndarray:
         return np.array([float(status.enabled), float(status.fault), float(status.heartbeat_ok)])
+
+    @staticmethod
+    def _homing_vector(status: Epos4Status) -> np.ndarray:
+        return np.array([float(status.homed), float(status.homings)])
 
     def last_setpoint(self, context) -> float:
         """The last set-point sent (rad; nan before the first), from the discrete state."""
@@ -1039,6 +1056,7 @@ class Epos4GripperSystem(LeafSystem):
         discrete_state.set_value(self._measured, [measured])
         discrete_state.set_value(self._status, self._status_vector(status))
         discrete_state.set_value(self._setpoint, [setpoint])
+        discrete_state.set_value(self._homing, self._homing_vector(status))
         if math.isfinite(status.output_torque):
             discrete_state.set_value(self._torque, [status.output_torque])
 

@@ -40,6 +40,7 @@ class SafetyEventLog(LeafSystem):
         - haptic_status (optional)
         - pedal_status (optional)
         - gripper_status (optional)
+        - gripper_homing (optional)
 
     - ``safety_state`` (4): the pedal gate's [mode, ramp, fault code, dropped haptic samples].
     - ``ik_limit`` (1): the differential-IK ``limit`` code (LIMIT_NAMES).
@@ -47,6 +48,9 @@ class SafetyEventLog(LeafSystem):
     - ``corridor_status`` (3): the view corridor's [code, margins] (uadt_drake/systems/view_corridor.py).
     - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
+    - ``gripper_homing`` (2): [homed, homing runs completed] of the jaw drive
+      (uadt_drake/drivers/epos4.py): the start-up homing is logged when the simulation
+      starts, a lost position reference as a fault, each re-homing as a recovery.
 
     Every ``period`` s an event compares the inputs with the previous step and appends a
     SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
@@ -68,6 +72,7 @@ class SafetyEventLog(LeafSystem):
             "haptic_status": self.DeclareVectorInputPort("haptic_status", 2),
             "pedal_status": self.DeclareVectorInputPort("pedal_status", 2),
             "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
+            "gripper_homing": self.DeclareVectorInputPort("gripper_homing", 2),
         }
         self._events: list[SafetyEvent] = []
         self._previous = None
@@ -94,6 +99,10 @@ class SafetyEventLog(LeafSystem):
         self._events = []
         self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
         self._previous = self._read(context)
+        homing = self._previous["gripper_homing"]
+        if homing is not None and homing[0]:
+            self._add(context.get_time(), "recovery", "EPOS4 homed at start-up: the jaw range is relative to home"
+                      if homing[1] else "EPOS4 referenced at start-up (statusword bit 15; homing skipped)")
         return EventStatus.Succeeded()
 
     def _add(self, t, kind, cause):
@@ -147,6 +156,13 @@ class SafetyEventLog(LeafSystem):
                 self._add(t, "watchdog", "EPOS4 heartbeat missed: the jaw holds")
             if (fault0 and not fault1) or (beat1 and not beat0):
                 self._add(t, "recovery", "EPOS4 back to normal")
+        if now["gripper_homing"] is not None:
+            (homed0, runs0), (homed1, runs1) = before["gripper_homing"], now["gripper_homing"]
+            if homed0 and not homed1:
+                self._add(t, "fault", "EPOS4 position reference lost: the jaw holds until it is re-homed")
+            if runs1 > runs0:
+                self._add(t, "recovery", f"EPOS4 re-homed (homing run {int(runs1)}): the jaw range is "
+                          "relative to the new home")
         return EventStatus.Succeeded()
 
 
