@@ -123,3 +123,31 @@ def test_haptic_source_polls_holds_the_gripper_and_closes_with_forces_off():
     assert sdk.is_open   # the caller owns the device it passed
     device.close()
     assert not sdk.forces_enabled and not sdk.is_open
+
+
+def test_the_surgeon_bridge_calibrates_on_request_after_the_hands_off_warning(monkeypatch, capsys):
+    """``uadt-drake surgeon-bridge --haptic omega [--calibrate]`` on the SDK stand-in (the
+    SDK's loader returns it), publishing over LCM on loopback."""
+    from uadt_drake import surgeon_bridge
+    sdk = ForceDimensionSdk(initialized=False)
+    monkeypatch.setattr(omega, "load_sdk", lambda: (sdk.dhd, sdk.drd))
+    argv = ["--haptic", "omega", "--duration", "0.05", "--rate-hz", "100", "--feedback-channel", "",
+            "--lcm-url", "udpm://239.255.76.67:7667?ttl=0"]
+    assert surgeon_bridge.main(argv) == 1
+    err = capsys.readouterr().err
+    assert "not calibrated (drdIsInitialized is false)" in err and "run the bridge with --calibrate" in err
+    assert sdk.autoinit_calls == 0 and not sdk.is_open
+
+    assert surgeon_bridge.main(argv + ["--calibrate"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    warning = out.index(surgeon_bridge.CALIBRATE_WARNING)
+    assert "hands off" in out[warning]
+    assert out[warning + 1] == "haptic: Omega.7 found (Omega.7 right, calibrated now (drdAutoInit))"
+    assert sdk.autoinit_calls == 1 and sdk.initialized
+    assert not sdk.is_open and not sdk.forces_enabled and not sdk.running
+
+    assert surgeon_bridge.main(argv + ["--calibrate"]) == 0   # calibrated already: no autoInit
+    assert "haptic: Omega.7 found (Omega.7 right)" in capsys.readouterr().out.splitlines()
+    assert sdk.autoinit_calls == 1
+    assert surgeon_bridge.main(["--haptic", "zero", "--duration", "0", "--calibrate"]) == 2
+    assert "--calibrate) is for the Omega.7" in capsys.readouterr().err

@@ -8,7 +8,10 @@ It runs on the surgeon's machine; the patient-side Diagram receives the messages
 Haptic input (``haptic``):
 - ``"zero"``: the handle held still (zero twist, gripper 0).
 - ``"omega"``: the Omega.7 through the Force Dimension SDK (uadt_drake.drivers.omega). A failed
-  read publishes a zero twist with the last good gripper opening.
+  read publishes a zero twist with the last good gripper opening. An uncalibrated device
+  (drdIsInitialized false) is refused with the reason, or with ``calibrate`` (``--calibrate``)
+  calibrated at start-up by drdAutoInit, after a hands-off warning: the handle moves to its end
+  stops by itself.
 - a path to a haptic CSV (``t,vx,vy,vz,wx,wy,wz,gripper,pedal``): replayed in real time from
   the bridge's start, each row held until the next (zero twist before the first row, the last
   row held after the file ends, as ScriptedHapticSource does).
@@ -59,13 +62,20 @@ class _ScriptHaptic:
         pass
 
 
+CALIBRATE_WARNING = ("haptic: --calibrate: if the Omega.7 is not calibrated, drdAutoInit calibrates it now: "
+                     "the handle moves to its end stops by itself: hands off")
+
+
 class _OmegaHaptic:
-    def __init__(self, dhd=None, drd=None):
-        from uadt_drake.drivers.omega import OmegaDevice, OmegaReadError
+    def __init__(self, dhd=None, drd=None, *, calibrate: bool = False, say=lambda *_: None):
+        from uadt_drake.drivers.omega import OmegaConfig, OmegaDevice, OmegaReadError
         if dhd is not None and drd is None:
             drd = dhd.drd   # a stand-in SDK carries its drd calls
-        self._device = OmegaDevice(dhd=dhd, drd=drd)
-        self.line = f"haptic: Omega.7 found ({self._device.device_type})"
+        if calibrate:
+            say(CALIBRATE_WARNING)  # before the device is opened: autoInit may move it
+        self._device = OmegaDevice(OmegaConfig(calibrate=calibrate), dhd=dhd, drd=drd)
+        how = ", calibrated now (drdAutoInit)" if self._device.calibrated_here else ""
+        self.line = f"haptic: Omega.7 found ({self._device.device_type}{how})"
         self._read_error = OmegaReadError
         self._gripper = 0.0
         self.failures = 0
@@ -127,11 +137,13 @@ class _SerialPedals:
         self._reader.close()
 
 
-def _make_haptic(haptic: str, dhd=None):
+def _make_haptic(haptic: str, dhd=None, drd=None, *, calibrate: bool = False, say=lambda *_: None):
+    if calibrate and haptic != "omega":
+        raise ValueError(f"calibrate (--calibrate) is for the Omega.7 (haptic 'omega'), not haptic {haptic!r}")
     if haptic == "zero":
         return _ZeroHaptic()
     if haptic == "omega":
-        return _OmegaHaptic(dhd)
+        return _OmegaHaptic(dhd, drd, calibrate=calibrate, say=say)
     if Path(haptic).suffix.lower() == ".csv" or Path(haptic).is_file():
         return _ScriptHaptic(load_haptic_csv(haptic))
     raise ValueError(f"haptic {haptic!r}: expected 'zero', 'omega' or a haptic CSV path")
@@ -222,7 +234,7 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
                        haptic: str = "zero", pedals: Optional[str] = None,
                        duration: Optional[float] = None, lc=None, log=print,
                        feedback_channel: Optional[str] = FEEDBACK_CHANNEL, passivity: bool = True,
-                       dhd=None) -> int:
+                       dhd=None, drd=None, calibrate: bool = False) -> int:
     """Publishes haptic and pedal messages at ``rate_hz`` until ``duration`` (s) or Ctrl-C.
 
     Args:
@@ -239,7 +251,11 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
             ``haptic="omega"`` it is rendered on the device (uadt_drake.haptic_link); None: no
             feedback.
         passivity: the time-domain passivity controller on the feedback (False: observe only).
-        dhd: a stand-in for ``forcedimension_core.dhd`` (uadt_drake.standins.omega_sim).
+        dhd, drd: stand-ins for ``forcedimension_core.dhd`` and ``.drd``
+            (uadt_drake.standins.forcedimension; drd None: ``dhd.drd``, as
+            uadt_drake.standins.omega_sim carries it).
+        calibrate: with ``haptic="omega"``, an uncalibrated device is calibrated at start-up
+            (drdAutoInit; the hands-off warning is logged first) instead of refused.
 
     Returns the number of ticks published. The last message sent on Ctrl-C, SIGTERM or at the
     end is a zero twist with the pedals released, and the device's force is zeroed, on every
@@ -252,8 +268,8 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
     if lc is None:
         import lcm as lcm_module
         lc = lcm_module.LCM(lcm_url) if lcm_url else lcm_module.LCM()
-    haptic_source = _make_haptic(haptic, dhd)
     say = log or (lambda *_: None)
+    haptic_source = _make_haptic(haptic, dhd, drd, calibrate=calibrate, say=say)
     period = 1.0 / rate_hz
     bridge = None
     previous_term = _raise_on_sigterm()
@@ -339,15 +355,20 @@ def main(argv=None) -> int:
                         help="uadt.lcmt_haptic_feedback to render on the Omega.7 ('' for none)")
     parser.add_argument("--no-passivity", action="store_true",
                         help="observe the feedback's energy without the passivity controller")
+    parser.add_argument("--calibrate", action="store_true",
+                        help="with --haptic omega: calibrate an uncalibrated Omega.7 at start-up (drdAutoInit; "
+                             "the handle moves to its end stops by itself: hands off) instead of refusing it")
     args = parser.parse_args(argv)
     from uadt_drake.drivers.omega import OmegaUnavailable
     try:
         run_surgeon_bridge(lcm_url=args.lcm_url, haptic_channel=args.haptic_channel,
                            pedal_channel=args.pedal_channel, rate_hz=args.rate_hz,
                            haptic=args.haptic, pedals=args.pedals, duration=args.duration,
-                           feedback_channel=args.feedback_channel or None, passivity=not args.no_passivity)
+                           feedback_channel=args.feedback_channel or None, passivity=not args.no_passivity,
+                           calibrate=args.calibrate)
     except OmegaUnavailable as e:
-        print(f"haptic: Omega.7 missing ({e})", file=sys.stderr)
+        hint = "; run the bridge with --calibrate" if "drdIsInitialized is false" in str(e) else ""
+        print(f"haptic: Omega.7 missing ({e}){hint}", file=sys.stderr)
         return 1
     except ValueError as e:  # bad arguments, HapticScriptError
         print(f"surgeon bridge: {e}", file=sys.stderr)
