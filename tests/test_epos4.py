@@ -14,6 +14,7 @@ import math
 import time
 
 import can
+from can.interfaces.virtual import VirtualBus
 import numpy as np
 import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
@@ -429,3 +430,65 @@ def test_homing_and_rehoming_reach_the_sessions_safety_event_log(drive, driver, 
     (rehomed,) = logged("recovery", "re-homed")
     assert "homing run 2" in rehomed.cause
     assert rehomed.t > logged("fault", "position reference lost")[0].t
+
+
+class StallingBus(VirtualBus):
+    """The driver's virtual bus, whose receiving stalls for ``stall_for`` s right after the
+    driver sends a frame ``stall_when`` picks, once ``armed``: a pause of the host process (a loaded
+    machine), in which the drive's answer and its heartbeats wait in the receive queue, in
+    the order they were sent, as in a socket's buffer."""
+
+    def __init__(self, channel, stall_when, stall_for=1.5):
+        super().__init__(channel=channel, receive_own_messages=False)
+        self.stall_when, self.stall_for = stall_when, stall_for
+        self.stalls, self._until, self.armed = 0, 0.0, False
+
+    def send(self, msg, timeout=None):
+        super().send(msg, timeout)
+        if self.armed and self.stall_when(msg) and not self.stalls:
+            self.stalls, self._until = 1, time.monotonic() + self.stall_for
+
+    def _recv_internal(self, timeout):
+        while time.monotonic() < self._until:
+            time.sleep(0.005)
+        return super()._recv_internal(timeout)
+
+
+STALLS = {
+    "after the fault-reset controlword": lambda msg: msg.arbitration_id == 0x201 and msg.data[:2] == b"\x80\x00",
+    "after the SDO download of 0x6060": lambda msg: (msg.arbitration_id == 0x601 and msg.data[0] & 0xE0 == 0x20
+                                                     and msg.data[1:3] == b"\x60\x60"),
+}
+
+
+@pytest.mark.parametrize("where", STALLS)
+def test_a_reset_survives_a_pause_of_the_host_longer_than_its_bound(drive, config, where):
+    """A 1.5 s pause (the state-change bound is 1 s, an SDO's 0.5 s) stalls the drive's
+    heartbeats with its answer: the wait goes on (STALL_ALLOWANCE) instead of failing."""
+    bus = StallingBus(config.channel, STALLS[where])
+    driver = Epos4Driver(config, bus=bus)
+    try:
+        move(driver, 0.2)
+        drive.inject_fault(0x2320)
+        wait_for(lambda: driver.status().fault, what="fault")
+        bus.armed = True
+        status = driver.reset_fault()
+        assert bus.stalls == 1, "the pause did not happen in the reset"
+        assert status.enabled, status.message
+        move(driver, 0.1)
+    finally:
+        driver.close()
+
+
+def test_a_drive_alive_but_not_answering_the_reset_fails_at_the_bound(drive, driver, monkeypatch):
+    """Its heartbeats arrive while the fault reset goes unanswered: the reset fails at its
+    1 s bound, not after the allowance a pause of the host gets (made 30 s here)."""
+    from uadt_drake.drivers import epos4
+    monkeypatch.setattr(epos4, "STALL_ALLOWANCE", 30.0)
+    drive.inject_fault(0x2320)
+    wait_for(lambda: driver.status().fault, what="fault")
+    drive.drop_rpdos()
+    started = time.monotonic()
+    with pytest.raises(Epos4Error, match=r"fault reset failed \(state FAULT"):
+        driver.reset_fault()
+    assert time.monotonic() - started < 15.0  # ~1 s; 30 s would be the allowance

@@ -292,6 +292,18 @@ def _state_name(statusword: typing.Optional[int]) -> str:
 
 _SDO_ERRORS = (SdoCommunicationError, SdoAbortedError, can.CanError)
 
+STALL_ALLOWANCE = 2.0
+"""s a wait for the drive's answer (a statusword, an SDO reply) may run past its bound while
+the drive's heartbeat has not arrived twice since the wait began: the bound (1 s for a state
+change; maxon's EDS sends the statusword's TxPDO1 on every change, inhibit time 1 ms, so a
+real EPOS4 on CAN answers a controlword in milliseconds) then counts
+only once the heartbeats show the drive, the bus and this process all running. A pause of
+this process (a loaded machine; ~150 ms measured) stalls the heartbeats too and is not the
+drive's silence; a drive that really went quiet fails at the bound plus this allowance."""
+STALL_SDO_RETRIES = 2
+"""An SDO time-out with fewer than two heartbeats of the drive during the transfer is such a
+pause: the transfer is tried again, at most this many times."""
+
 
 class Epos4Driver:
     """The EPOS4 of the forceps jaw, homed and brought to OPERATION ENABLED in profile position.
@@ -386,7 +398,8 @@ class Epos4Driver:
         """An SDO read; an Epos4Error naming the object when it fails."""
         try:
             entry = self.node.sdo[index]
-            return (entry if subindex is None else entry[subindex]).raw
+            entry = entry if subindex is None else entry[subindex]
+            return self._sdo_transfer(lambda: entry.raw)
         except _SDO_ERRORS as exc:
             where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
             raise Epos4Error(self.config, f"refused: cannot read {where} {what}({exc})".replace("  ", " ")) from None
@@ -396,12 +409,27 @@ class Epos4Driver:
         entry = self.node.sdo[index]
         entry = entry if subindex is None else entry[subindex]
         try:
-            entry.raw = value
-            back = entry.raw if verify else value
+            self._sdo_transfer(lambda: setattr(entry, "raw", value))
+            back = self._sdo_transfer(lambda: entry.raw) if verify else value
         except _SDO_ERRORS as exc:
             raise Epos4Error(self.config, f"refused {where} = {value} ({exc})") from None
         if back != value:
             raise Epos4Error(self.config, f"refused {where} = {value} (read back {back})")
+
+    def _sdo_transfer(self, transfer):
+        """``transfer()``, one SDO upload or download; a time-out while the drive's heartbeat
+        arrived fewer than twice is a pause of this process and is retried (STALL_SDO_RETRIES).
+        Before the drive's heartbeat is configured a time-out is final (a missing drive)."""
+        for attempt in range(STALL_SDO_RETRIES + 1):
+            beats = self._heartbeats
+            try:
+                return transfer()
+            except SdoCommunicationError:
+                if (attempt == STALL_SDO_RETRIES or self._last_heartbeat is None
+                        or self._heartbeats - beats >= 2 or self._stop.is_set()):
+                    raise
+                logger.info("EPOS4 node %d: SDO time-out with %d heartbeats of the drive meanwhile: "
+                            "a pause of this process, tried again", self.config.node_id, self._heartbeats - beats)
 
     def _bring_up_steps(self):
         config = self.config
@@ -559,20 +587,35 @@ class Epos4Driver:
             raise
 
     def _wait_status(self, predicate, timeout) -> bool:
-        return self._wait(lambda: self._statusword is not None and predicate(self._statusword), timeout)
+        """Waits for a statusword that satisfies ``predicate``: False once ``timeout`` has passed
+        and the drive's heartbeat arrived twice meanwhile, or STALL_ALLOWANCE later."""
+        beats, deadline = self._heartbeats, time.monotonic() + max(timeout, 0.0)
+        with self._events:
+            while not (self._statusword is not None and predicate(self._statusword)):
+                if self._overdue(beats, deadline):
+                    return False
+                self._events.wait(0.01)
+        return True
+
+    def _overdue(self, beats: int, deadline: float) -> bool:
+        """The drive's answer is overdue: past ``deadline`` with two heartbeats of the drive
+        since the wait began (``beats`` then), or past it by STALL_ALLOWANCE."""
+        now = time.monotonic()
+        return now > deadline and (self._heartbeats - beats >= 2 or now > deadline + STALL_ALLOWANCE)
 
     def _walk_to(self, target_state: str, timeout: float = 1.0):
         """CiA 402 device control by RxPDO until ``target_state`` (OPERATION ENABLED or SWITCH
         ON DISABLED) is in the statusword."""
-        deadline = time.monotonic() + timeout
+        beats, deadline = self._heartbeats, time.monotonic() + timeout
         steps = {"SWITCH ON DISABLED": CW_SHUTDOWN, "READY TO SWITCH ON": CW_SWITCH_ON,
                  "SWITCHED ON": CW_ENABLE, "QUICK STOP ACTIVE": CW_ENABLE}
         while True:
             state = _state_name(self._statusword)
             if state == target_state:
                 return
-            if time.monotonic() > deadline:
-                raise Epos4Error(self.config, f"state {state}, not {target_state} after {timeout:g} s")
+            if self._overdue(beats, deadline):
+                raise Epos4Error(self.config, f"state {state}, not {target_state} after {timeout:g} s "
+                                              f"({self._heartbeats - beats} heartbeats of the drive meanwhile)")
             if target_state == "SWITCH ON DISABLED":
                 controlword = CW_DISABLE_VOLTAGE
             elif state == "FAULT":
@@ -584,7 +627,8 @@ class Epos4Driver:
 
     def _set_mode(self, mode: int):
         try:
-            self.node.sdo[0x6060].raw = mode
+            entry = self.node.sdo[0x6060]
+            self._sdo_transfer(lambda: setattr(entry, "raw", mode))
         except SdoAbortedError as exc:
             raise Epos4Error(self.config, f"wrong mode (0x6060 = {mode} refused: {exc})") from None
         shown = self._read(0x6061)
