@@ -274,7 +274,7 @@ def test_bridge_renders_the_feedback_and_zeroes_it_on_stale_release_and_stop():
     bridge.tick(0.09)
     assert dhd.applied_force()[0] == 0.5
     bridge.stop()
-    assert not dhd.force.any() and not dhd.force_enabled and not dhd._open
+    assert not dhd.force.any() and not dhd.force_enabled and not dhd.is_open
 
 
 def test_bridge_zeroes_the_force_when_it_fails(tmp_path):

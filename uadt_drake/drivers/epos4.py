@@ -300,9 +300,8 @@ real EPOS4 on CAN answers a controlword in milliseconds) then counts
 only once the heartbeats show the drive, the bus and this process all running. A pause of
 this process (a loaded machine; ~150 ms measured) stalls the heartbeats too and is not the
 drive's silence; a drive that really went quiet fails at the bound plus this allowance."""
-STALL_SDO_RETRIES = 2
 """An SDO time-out with fewer than two heartbeats of the drive during the transfer is such a
-pause: the transfer is tried again, at most this many times."""
+pause too: the transfer is tried again until this allowance has passed since the first try."""
 
 
 class Epos4Driver:
@@ -418,15 +417,17 @@ class Epos4Driver:
 
     def _sdo_transfer(self, transfer):
         """``transfer()``, one SDO upload or download; a time-out while the drive's heartbeat
-        arrived fewer than twice is a pause of this process and is retried (STALL_SDO_RETRIES).
-        Before the drive's heartbeat is configured a time-out is final (a missing drive)."""
-        for attempt in range(STALL_SDO_RETRIES + 1):
+        arrived fewer than twice is a pause of this process and is retried, for up to
+        STALL_ALLOWANCE. Before the drive's heartbeat is configured a time-out is final (a
+        missing drive)."""
+        started = time.monotonic()
+        while True:
             beats = self._heartbeats
             try:
                 return transfer()
             except SdoCommunicationError:
-                if (attempt == STALL_SDO_RETRIES or self._last_heartbeat is None
-                        or self._heartbeats - beats >= 2 or self._stop.is_set()):
+                if (self._last_heartbeat is None or self._heartbeats - beats >= 2 or self._stop.is_set()
+                        or time.monotonic() - started > STALL_ALLOWANCE):
                     raise
                 logger.info("EPOS4 node %d: SDO time-out with %d heartbeats of the drive meanwhile: "
                             "a pause of this process, tried again", self.config.node_id, self._heartbeats - beats)
