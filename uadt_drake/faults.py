@@ -342,6 +342,9 @@ def _epos4_row(name, description, inject, clear=None, *, clear_at=CLEAR_AT, kind
         simulator = rig.run(teleop)
         result = _evaluate(name, description, teleop, rig, simulator, kinds, clear_at=clear_at)
         log = collect_log(teleop, simulator.get_context())
+        result.checks["start-up homing in the safety event log"] = any(
+            kind == "recovery" and "homed at start-up" in cause
+            for kind, cause in zip(log["events_kind"], log["events_cause"]))
         if math.isfinite(result.detected_at):
             during = (log["t"] > result.detected_at + 0.05) & (log["t"] < clear_at - 0.02)
             result.checks["jaw held during the fault"] = bool(during.any() and np.ptp(log["jaw"][during]) < 1e-6)
