@@ -296,12 +296,12 @@ STALL_ALLOWANCE = 2.0
 """s a wait for the drive's answer (a statusword, an SDO reply) may run past its bound while
 the drive's heartbeat has not arrived twice since the wait began: the bound (1 s for a state
 change; maxon's EDS sends the statusword's TxPDO1 on every change, inhibit time 1 ms, so a
-real EPOS4 on CAN answers a controlword in milliseconds) then counts
-only once the heartbeats show the drive, the bus and this process all running. A pause of
-this process (a loaded machine; ~150 ms measured) stalls the heartbeats too and is not the
-drive's silence; a drive that really went quiet fails at the bound plus this allowance."""
-"""An SDO time-out with fewer than two heartbeats of the drive during the transfer is such a
-pause too: the transfer is tried again until this allowance has passed since the first try."""
+real EPOS4 on CAN answers a controlword in milliseconds) then counts only once the
+heartbeats show the drive, the bus and this process all running. A pause of this process (a
+loaded machine; ~150 ms measured) stalls the heartbeats too and is not the drive's silence; a
+drive that really went quiet fails at the bound plus this allowance. An SDO time-out with
+fewer than two heartbeats of the drive during the transfer is such a pause too: the transfer
+is tried again until this allowance has passed since the first try."""
 
 
 class Epos4Driver:
