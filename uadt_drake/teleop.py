@@ -367,6 +367,8 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
         builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
     if station.diagram.HasOutputPort("panda.robot_status"):   # the LCM Panda's monitor reports to the log
         station.diagram.GetSubsystemByName("panda.status_monitor").report_to(log.add)
+    if station.diagram.HasOutputPort("gripper.homing"):
+        builder.Connect(station.diagram.GetOutputPort("gripper.homing"), log.GetInputPort("gripper_homing"))
     builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))
     return log
 

@@ -47,7 +47,8 @@ EMCY frames in a second are reported as a storm. The drive's heartbeat older tha
 ``heartbeat_timeout`` holds the set-points until it is back. A fault holds the jaw (no new
 set-points: the EPOS4 keeps regulating its last target, or quick-stops) until
 ``reset_fault()``; when the fault cleared the drive's position (bit 15 gone, or a reboot) the
-reset homes again before the jaw may move, and the driver's event log says so (``events()``).
+reset homes again before the jaw may move, and the driver's event log says so (``events()``);
+so does the session's safety event log, from the system's ``gripper_homing`` output.
 
 No ``from __future__ import annotations`` here: pydrake.common.yaml reads the real type hints
 of ``Epos4Gripper``.
@@ -276,6 +277,8 @@ class Epos4Status:
     """N·m at the gearhead output from the last current actual (nan before the first)."""
     statusword: int
     homed: bool
+    homings: int = 0
+    """Homing runs completed since the driver connected (start-up and re-homing)."""
 
 
 def _state_name(statusword: typing.Optional[int]) -> str:
@@ -288,6 +291,17 @@ def _state_name(statusword: typing.Optional[int]) -> str:
 
 
 _SDO_ERRORS = (SdoCommunicationError, SdoAbortedError, can.CanError)
+
+STALL_ALLOWANCE = 2.0
+"""s a wait for the drive's answer (a statusword, an SDO reply) may run past its bound while
+the drive's heartbeat has not arrived twice since the wait began: the bound (1 s for a state
+change; maxon's EDS sends the statusword's TxPDO1 on every change, inhibit time 1 ms, so a
+real EPOS4 on CAN answers a controlword in milliseconds) then counts only once the
+heartbeats show the drive, the bus and this process all running. A pause of this process (a
+loaded machine; ~150 ms measured) stalls the heartbeats too and is not the drive's silence; a
+drive that really went quiet fails at the bound plus this allowance. An SDO time-out with
+fewer than two heartbeats of the drive during the transfer is such a pause too: the transfer
+is tried again until this allowance has passed since the first try."""
 
 
 class Epos4Driver:
@@ -329,6 +343,7 @@ class Epos4Driver:
         self._current: typing.Optional[int] = None
         self._tpdo_count = 0
         self._homed = False
+        self._homings = 0
         self._ready = False          # brought up: set-points may go once enabled
         self._handshake = "idle"    # idle / sent / release
         self._pending: typing.Optional[int] = None
@@ -382,7 +397,8 @@ class Epos4Driver:
         """An SDO read; an Epos4Error naming the object when it fails."""
         try:
             entry = self.node.sdo[index]
-            return (entry if subindex is None else entry[subindex]).raw
+            entry = entry if subindex is None else entry[subindex]
+            return self._sdo_transfer(lambda: entry.raw)
         except _SDO_ERRORS as exc:
             where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
             raise Epos4Error(self.config, f"refused: cannot read {where} {what}({exc})".replace("  ", " ")) from None
@@ -392,12 +408,29 @@ class Epos4Driver:
         entry = self.node.sdo[index]
         entry = entry if subindex is None else entry[subindex]
         try:
-            entry.raw = value
-            back = entry.raw if verify else value
+            self._sdo_transfer(lambda: setattr(entry, "raw", value))
+            back = self._sdo_transfer(lambda: entry.raw) if verify else value
         except _SDO_ERRORS as exc:
             raise Epos4Error(self.config, f"refused {where} = {value} ({exc})") from None
         if back != value:
             raise Epos4Error(self.config, f"refused {where} = {value} (read back {back})")
+
+    def _sdo_transfer(self, transfer):
+        """``transfer()``, one SDO upload or download; a time-out while the drive's heartbeat
+        arrived fewer than twice is a pause of this process and is retried, for up to
+        STALL_ALLOWANCE. Before the drive's heartbeat is configured a time-out is final (a
+        missing drive)."""
+        started = time.monotonic()
+        while True:
+            beats = self._heartbeats
+            try:
+                return transfer()
+            except SdoCommunicationError:
+                if (self._last_heartbeat is None or self._heartbeats - beats >= 2 or self._stop.is_set()
+                        or time.monotonic() - started > STALL_ALLOWANCE):
+                    raise
+                logger.info("EPOS4 node %d: SDO time-out with %d heartbeats of the drive meanwhile: "
+                            "a pause of this process, tried again", self.config.node_id, self._heartbeats - beats)
 
     def _bring_up_steps(self):
         config = self.config
@@ -555,20 +588,35 @@ class Epos4Driver:
             raise
 
     def _wait_status(self, predicate, timeout) -> bool:
-        return self._wait(lambda: self._statusword is not None and predicate(self._statusword), timeout)
+        """Waits for a statusword that satisfies ``predicate``: False once ``timeout`` has passed
+        and the drive's heartbeat arrived twice meanwhile, or STALL_ALLOWANCE later."""
+        beats, deadline = self._heartbeats, time.monotonic() + max(timeout, 0.0)
+        with self._events:
+            while not (self._statusword is not None and predicate(self._statusword)):
+                if self._overdue(beats, deadline):
+                    return False
+                self._events.wait(0.01)
+        return True
+
+    def _overdue(self, beats: int, deadline: float) -> bool:
+        """The drive's answer is overdue: past ``deadline`` with two heartbeats of the drive
+        since the wait began (``beats`` then), or past it by STALL_ALLOWANCE."""
+        now = time.monotonic()
+        return now > deadline and (self._heartbeats - beats >= 2 or now > deadline + STALL_ALLOWANCE)
 
     def _walk_to(self, target_state: str, timeout: float = 1.0):
         """CiA 402 device control by RxPDO until ``target_state`` (OPERATION ENABLED or SWITCH
         ON DISABLED) is in the statusword."""
-        deadline = time.monotonic() + timeout
+        beats, deadline = self._heartbeats, time.monotonic() + timeout
         steps = {"SWITCH ON DISABLED": CW_SHUTDOWN, "READY TO SWITCH ON": CW_SWITCH_ON,
                  "SWITCHED ON": CW_ENABLE, "QUICK STOP ACTIVE": CW_ENABLE}
         while True:
             state = _state_name(self._statusword)
             if state == target_state:
                 return
-            if time.monotonic() > deadline:
-                raise Epos4Error(self.config, f"state {state}, not {target_state} after {timeout:g} s")
+            if self._overdue(beats, deadline):
+                raise Epos4Error(self.config, f"state {state}, not {target_state} after {timeout:g} s "
+                                              f"({self._heartbeats - beats} heartbeats of the drive meanwhile)")
             if target_state == "SWITCH ON DISABLED":
                 controlword = CW_DISABLE_VOLTAGE
             elif state == "FAULT":
@@ -580,7 +628,8 @@ class Epos4Driver:
 
     def _set_mode(self, mode: int):
         try:
-            self.node.sdo[0x6060].raw = mode
+            entry = self.node.sdo[0x6060]
+            self._sdo_transfer(lambda: setattr(entry, "raw", mode))
         except SdoAbortedError as exc:
             raise Epos4Error(self.config, f"wrong mode (0x6060 = {mode} refused: {exc})") from None
         shown = self._read(0x6061)
@@ -612,6 +661,7 @@ class Epos4Driver:
                    + (f", error code 0x{self._fault_code:04X}" if self._fault_code else ""))
             raise Epos4Error(self.config, f"homing ({config.homing}) failed: {why}")
         self._homed = True
+        self._homings += 1
         self._log(f"homed ({config.homing}, method {HOMING_METHODS[config.homing]}): "
                   f"jaw at {self.data.to_angle(self._position):.4f} rad from the stop")
 
@@ -796,7 +846,8 @@ class Epos4Driver:
                 nmt_state=_NMT_NAMES.get(self._nmt_state, str(self._nmt_state)),
                 position=math.nan if self._position is None or data is None else data.to_angle(self._position),
                 output_torque=math.nan if self._current is None or data is None else data.output_torque(self._current),
-                statusword=-1 if self._statusword is None else self._statusword, homed=self._homed)
+                statusword=-1 if self._statusword is None else self._statusword, homed=self._homed,
+                homings=self._homings)
 
     def set_jaw(self, angle: float) -> bool:
         """Advances the set-point handshake by one step toward ``angle`` (rad, clamped to the
@@ -978,6 +1029,7 @@ class Epos4GripperSystem(LeafSystem):
         - jaw_position_measured
         - gripper_status
         - jaw_output_torque
+        - gripper_homing
 
     - ``jaw_position_desired`` (1): jaw angle set-point (rad from home), e.g. from
       GripperController; clamped to [jaw_closed, jaw_open]. Non-finite or unconnected: no new
@@ -986,6 +1038,10 @@ class Epos4GripperSystem(LeafSystem):
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] (1.0 / 0.0) at the last update.
     - ``jaw_output_torque`` (1): N·m at the gearhead output from the current actual (TxPDO2)
       x torque constant x gear reduction (0 before the first).
+    - ``gripper_homing`` (2): [homed (1.0 / 0.0), homing runs completed] at the last update:
+      the start-up homing makes it [1, 1] (or [1, 0] when the drive was already referenced),
+      a position-clearing fault drops homed to 0 and the re-homing of the reset adds a run;
+      the SafetyEventLog turns these into events.
 
     All bus traffic happens in one periodic discrete update (``period`` s): the status from
     the PDOs, then one step of the set-point handshake (``Epos4Driver.set_jaw``). The system
@@ -1004,11 +1060,13 @@ class Epos4GripperSystem(LeafSystem):
         self._status = self.DeclareDiscreteState(self._status_vector(status))
         self._setpoint = self.DeclareDiscreteState(np.array([driver.commanded_jaw]))
         self._torque = self.DeclareDiscreteState(np.zeros(1))
+        self._homing = self.DeclareDiscreteState(self._homing_vector(status))
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=float(period), offset_sec=0.0, update=self._update)
         self.DeclareInitializationPublishEvent(self._start)
         self.DeclareStateOutputPort("jaw_position_measured", self._measured)
         self.DeclareStateOutputPort("gripper_status", self._status)
         self.DeclareStateOutputPort("jaw_output_torque", self._torque)
+        self.DeclareStateOutputPort("gripper_homing", self._homing)
 
     def _start(self, context):
         """The simulation starts: the drive watches the host from now on."""
@@ -1021,6 +1079,10 @@ class Epos4GripperSystem(LeafSystem):
     @staticmethod
     def _status_vector(status: Epos4Status) -> np.ndarray:
         return np.array([float(status.enabled), float(status.fault), float(status.heartbeat_ok)])
+
+    @staticmethod
+    def _homing_vector(status: Epos4Status) -> np.ndarray:
+        return np.array([float(status.homed), float(status.homings)])
 
     def last_setpoint(self, context) -> float:
         """The last set-point sent (rad; nan before the first), from the discrete state."""
@@ -1039,6 +1101,7 @@ class Epos4GripperSystem(LeafSystem):
         discrete_state.set_value(self._measured, [measured])
         discrete_state.set_value(self._status, self._status_vector(status))
         discrete_state.set_value(self._setpoint, [setpoint])
+        discrete_state.set_value(self._homing, self._homing_vector(status))
         if math.isfinite(status.output_torque):
             discrete_state.set_value(self._torque, [status.output_torque])
 
