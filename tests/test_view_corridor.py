@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 
 from uadt_drake.systems.lumen_fixture import FixtureParams
 from uadt_drake.systems.view_corridor import VIEW_CORRIDOR, Cone, ViewCorridor

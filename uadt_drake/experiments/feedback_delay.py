@@ -28,7 +28,6 @@ observed energy's minimum and the largest force.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 import uuid
 from collections import deque
