@@ -89,7 +89,7 @@ class VelocityBox:
 
     def __call__(self, q, v_prev, a_prev=None) -> tuple[np.ndarray, np.ndarray]:
         d = self._offset + self._sign * np.concatenate((q, q))
-        if (d >= self._far).all():            # every joint farther from its limits than the
+        if np.logical_and.reduce(d >= self._far):            # every joint farther from its limits than the
             b = self._v_max                   # position bound can reach below v_max
         else:
             d = np.maximum(d, 0.0)

@@ -181,8 +181,9 @@ class CartesianVelocityController(LeafSystem):
                 if cap < 0.02:   # close enough: stop, rather than creep toward it forever
                     cap = 0.0
         if self._cartesian is not None:
-            w, v = V_WE_E[:3], V_WE_E[3:]
-            for speed, limit in ((math.sqrt(v.dot(v)), self._cartesian[0]), (math.sqrt(w.dot(w)), self._cartesian[1])):
+            wx, wy, wz, vx, vy, vz = V_WE_E.tolist()
+            for speed, limit in ((math.sqrt(vx * vx + vy * vy + vz * vz), self._cartesian[0]),
+                                 (math.sqrt(wx * wx + wy * wy + wz * wz), self._cartesian[1])):
                 if speed * cap > limit:
                     cap, code = limit / speed, CARTESIAN_SPEED
         return cap, code
@@ -217,7 +218,7 @@ class CartesianVelocityController(LeafSystem):
             cap, cap_code = self._stop_cap(v_star, V_WE_E, cap, cap_code)
         if v_star is not None:
             v_capped = v_star * cap
-            if (v_capped >= lo).all() and (v_capped <= hi).all():
+            if _all_true((v_capped >= lo) & (v_capped <= hi)):
                 return v_capped, SOLVED, cap, cap_code
         parts = velocity_bound_parts(q, v_prev, self._period, self._q_lower, self._q_upper,
                                      self._v_max, self._a_max, a_prev, self._j_max)
@@ -271,3 +272,7 @@ class CartesianVelocityController(LeafSystem):
         discrete_state.set_value(self._v_index, v_next)
         discrete_state.set_value(self._a_index, (v_next - v_prev) / self._period)
         discrete_state.set_value(self._status_index, [float(status), alpha, float(code)])
+
+
+_all_true = np.logical_and.reduce
+"""ndarray.all without numpy's Python-level wrapper (about 1 µs a call on the tick)."""

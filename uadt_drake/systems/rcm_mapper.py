@@ -141,8 +141,10 @@ class RcmMapper(LeafSystem):
                                    self.input_port_ticket(self._V_in_port.get_index()),
                                    self.input_port_ticket(self._enabled_port.get_index()),
                                    self.discrete_state_ticket(self._latched_index)})
+        # {C}'s orientation is the view's, fixed: the output is allocated with it, and each
+        # step only moves its origin (no RigidTransform built per step).
         self.DeclareAbstractOutputPort(
-            name="X_WC", alloc=lambda: AbstractValue.Make(RigidTransform()),
+            name="X_WC", alloc=lambda: AbstractValue.Make(RigidTransform(self._R_WC_rotation, np.zeros(3))),
             calc=self._calc_X_WC, prerequisites_of_calc={self._geometry_cache.ticket()})
         self.DeclareVectorOutputPort(
             name="p_W_rcm", size=3,
@@ -226,8 +228,7 @@ class RcmMapper(LeafSystem):
             map_twist(V_in, g.R_CF, g.lever, g.Delta_F, self.alpha_t, self.alpha_r, self._R_C_in_rows, self.k))
 
     def _calc_X_WC(self, context, abstract_value):
-        g = self._geometry_cache.Eval(context)
-        abstract_value.set_value(RigidTransform(self._R_WC_rotation, g.p_WC))
+        abstract_value.get_mutable_value().set_translation(self._geometry_cache.Eval(context).p_WC)
 
     def _calc_rcm_error(self, context, output: BasicVector):
         output.SetAtIndex(0, self._geometry_cache.Eval(context).rcm_error)
