@@ -28,10 +28,10 @@ from pydrake.multibody.parsing import LoadModelDirectives, Parser, ProcessModelD
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
 from pydrake.solvers import Solve
-from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.controllers import InverseDynamics, InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
-                                       DiscreteTimeIntegrator, Multiplexer, PassThrough)
+                                       DiscreteTimeIntegrator, MatrixGain, Multiplexer, PassThrough)
 
 from uadt_drake.scenario import MODELS_DIR, Scenario, ScenarioError, SimGripper
 
@@ -175,12 +175,8 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     builder.Connect(q0_source.get_output_port(), q_reference.get_input_port(1))
     builder.Connect(q_reference.get_output_port(), x_desired.get_input_port(0))
     builder.Connect(velocity_input.get_output_port(), x_desired.get_input_port(1))
-    kp = np.full(n, scenario.panda.kp)
-    controller = builder.AddNamedSystem("panda.joint_controller", InverseDynamicsController(
-        controller_plant, kp, np.full(n, scenario.panda.ki), np.full(n, scenario.panda.kd), False))
-    builder.Connect(plant.get_state_output_port(panda), controller.get_input_port_estimated_state())
-    builder.Connect(x_desired.get_output_port(), controller.get_input_port_desired_state())
-    builder.Connect(controller.get_output_port_control(), plant.get_actuation_input_port(panda))
+    add_joint_controller(builder, scenario, controller_plant, plant.get_state_output_port(panda),
+                         x_desired.get_output_port(), plant.get_actuation_input_port(panda))
     zero_jaw_ff = builder.AddNamedSystem("gripper.zero_feedforward", ConstantVectorSource(np.zeros(1)))
     builder.Connect(zero_jaw_ff.get_output_port(), plant.get_actuation_input_port(jaw_instance))
     jaw_reference = builder.AddNamedSystem("gripper.reference", Multiplexer([1, 1]))
@@ -216,6 +212,39 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     diagram = builder.Build()
     diagram.set_name("station")
     return SimulatedStation(diagram, plant, scene_graph, panda, jaw_joint)
+
+
+def add_joint_controller(builder: DiagramBuilder, scenario: Scenario, controller_plant: MultibodyPlant,
+                         x_estimated, x_desired, actuation) -> None:
+    """The Panda's joint controller: inverse dynamics on the commanded acceleration
+    vd = kp (q_d - q) + kd (v_d - v) + ki ∫(q_d - q), what Drake's InverseDynamicsController
+    computes. With ki = 0 (the default) the integral is built out: the PD acceleration is one
+    MatrixGain on [x_d; x] and InverseDynamics turns it into torques, the same torques
+    without the controller's 7 continuous states, which the Simulator would otherwise
+    integrate (three derivative evaluations of the whole Diagram per millisecond)."""
+    n = controller_plant.num_positions()
+    kp, ki, kd = (np.full(n, g) for g in (scenario.panda.kp, scenario.panda.ki, scenario.panda.kd))
+    if scenario.panda.ki != 0.0:
+        controller = builder.AddNamedSystem("panda.joint_controller", InverseDynamicsController(
+            controller_plant, kp, ki, kd, False))
+        builder.Connect(x_estimated, controller.get_input_port_estimated_state())
+        builder.Connect(x_desired, controller.get_input_port_desired_state())
+        builder.Connect(controller.get_output_port_control(), actuation)
+        return
+    states = builder.AddNamedSystem("panda.pd_states", Multiplexer([2 * n, 2 * n]))
+    Kp, Kd = np.diag(kp), np.diag(kd)
+    pd = builder.AddNamedSystem("panda.pd_acceleration", MatrixGain(np.hstack([Kp, Kd, -Kp, -Kd])))
+    dynamics = builder.AddNamedSystem("panda.inverse_dynamics", InverseDynamics(controller_plant))
+    # InverseDynamics aliases the plant and its binding does not keep it alive (the station's
+    # caller may drop its controller plant): the system's Python object, which lives as long
+    # as the system does, holds it.
+    dynamics.controller_plant = controller_plant
+    builder.Connect(x_desired, states.get_input_port(0))
+    builder.Connect(x_estimated, states.get_input_port(1))
+    builder.Connect(states.get_output_port(), pd.get_input_port())
+    builder.Connect(x_estimated, dynamics.get_input_port_estimated_state())
+    builder.Connect(pd.get_output_port(), dynamics.get_input_port_desired_acceleration())
+    builder.Connect(dynamics.get_output_port_generalized_force(), actuation)
 
 
 def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:

@@ -145,7 +145,7 @@ class PedalGate(LeafSystem):
         return not self._pedal_status.HasValue(context) or self._pedal_status.Eval(context)[0] <= self._pedal_timeout
 
     def _update(self, context, discrete_state):
-        mode, ramp, fault_code, rejected, armed, source_rejected = context.get_discrete_state(self._state).value()
+        mode, ramp, fault_code, rejected, armed, source_rejected = context.get_discrete_state(self._state).value().tolist()
         pressed, fault, sample_ok, now_rejected, _ = self._open_cache.Eval(context)
         # Only a pedal signal that is itself fresh can say "released": a silent link reads as
         # released too, but it must not count as the surgeon letting go.
@@ -175,10 +175,11 @@ class PedalGate(LeafSystem):
             elif armed and fault == NO_FAULT:
                 mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
         discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected, armed, source_rejected])
-        if mode == ENGAGED:
-            filtered = context.get_discrete_state(self._filtered).value()
-            target = V_in if sample_ok else np.zeros(6)
-            discrete_state.set_value(self._filtered, filtered + self._filter_gain * (target - filtered))
+        if mode == ENGAGED:   # the filter on floats: 6 numbers, where numpy's per-call cost would dominate
+            g = self._filter_gain
+            target = V_in.tolist() if sample_ok else _ZERO_TWIST
+            discrete_state.set_value(self._filtered, [f + g * (x - f) for f, x in zip(
+                context.get_discrete_state(self._filtered).value().tolist(), target)])
         else:
             discrete_state.set_value(self._filtered, np.zeros(6))
 
@@ -210,3 +211,6 @@ class PedalGate(LeafSystem):
 
     def _calc_enabled(self, context, output: BasicVector):
         output.SetAtIndex(0, 1.0 if self._open(context) else 0.0)
+
+
+_ZERO_TWIST = (0.0,) * 6

@@ -85,10 +85,10 @@ class SafetyEventLog(LeafSystem):
         return list(self._events)
 
     def _read(self, context) -> dict:
-        values = {}
-        for name, port in self._ports.items():
-            values[name] = port.Eval(context).copy() if port.HasValue(context) else None
-        return values
+        # As lists of floats: the comparisons below then cost Python's float compare, not
+        # numpy's scalar machinery (this runs every control step).
+        return {name: port.Eval(context).tolist() if port.HasValue(context) else None
+                for name, port in self._ports.items()}
 
     def _reset(self, context):
         self._events = []
