@@ -137,18 +137,14 @@ class CartesianVelocityController(LeafSystem):
         self._v_index = self.DeclareDiscreteState(n)
         self._a_index = self.DeclareDiscreteState(n)
         self._V_used_index = self.DeclareDiscreteState(6)
-        # [status, alpha, limit code]
-        self._status_index = self.DeclareDiscreteState(np.array([SOLVED, 1.0, NO_LIMIT]))
+        # status, alpha, limit code: one state each, so that each output is a state copy in C++.
+        self._status_indices = tuple(self.DeclareDiscreteState(np.array([x])) for x in (SOLVED, 1.0, NO_LIMIT))
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._period, offset_sec=0.0, update=self._update)
         self.DeclareStateOutputPort("v_commanded", self._v_index)
         self.DeclareStateOutputPort("V_WE_E_used", self._V_used_index)
-        for index, name in enumerate(("diff_ik_status", "twist_scaling", "limit")):
-            self.DeclareVectorOutputPort(
-                name=name, size=1,
-                calc=lambda context, out, i=index: out.SetAtIndex(
-                    0, context.get_discrete_state(self._status_index).GetAtIndex(i)),
-                prerequisites_of_calc={self.discrete_state_ticket(self._status_index)})
+        for index, name in zip(self._status_indices, ("diff_ik_status", "twist_scaling", "limit")):
+            self.DeclareStateOutputPort(name, index)
 
     @property
     def q_lower(self) -> np.ndarray:
@@ -271,7 +267,8 @@ class CartesianVelocityController(LeafSystem):
         discrete_state.set_value(self._V_used_index, V)
         discrete_state.set_value(self._v_index, v_next)
         discrete_state.set_value(self._a_index, (v_next - v_prev) / self._period)
-        discrete_state.set_value(self._status_index, [float(status), alpha, float(code)])
+        for index, value in zip(self._status_indices, (float(status), alpha, float(code))):
+            discrete_state.get_mutable_vector(index).SetAtIndex(0, value)
 
 
 _all_true = np.logical_and.reduce

@@ -91,9 +91,10 @@ class PedalGate(LeafSystem):
         self._pedal_status = self.DeclareVectorInputPort(name="pedal_status", size=2)
         self._robot_status = self.DeclareVectorInputPort(name="robot_status", size=1)
         self._gripper_status = self.DeclareVectorInputPort(name="gripper_status", size=3)
-        # [mode, ramp, fault code, rejected haptic samples, armed (released since idle),
-        #  the haptic source's own rejected count at the last step]
-        self._state = self.DeclareDiscreteState(np.array([IDLE, 0.0, NO_FAULT, 0.0, 0.0, 0.0]))
+        # [mode, ramp, fault code, rejected haptic samples] (the safety_state output)
+        self._state = self.DeclareDiscreteState(np.array([IDLE, 0.0, NO_FAULT, 0.0]))
+        # [armed (released since idle), the haptic source's own rejected count at the last step]
+        self._memory = self.DeclareDiscreteState(np.array([0.0, 0.0]))
         # The smoothed twist (first order, time constant filter_time_constant), reset when not engaged.
         self._filtered = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._period, offset_sec=0.0, update=self._update)
@@ -110,10 +111,9 @@ class PedalGate(LeafSystem):
                                                             self.input_port_ticket(self._V_in_port.get_index())})
         self.DeclareVectorOutputPort(name="enabled", size=1, calc=self._calc_enabled,
                                      prerequisites_of_calc={self._open_cache.ticket()})
-        self.DeclareVectorOutputPort(
-            name="safety_state", size=4,
-            calc=lambda context, out: out.SetFromVector(context.get_discrete_state(self._state).value()[:4]),
-            prerequisites_of_calc={self.xd_ticket()})
+        # State-backed: the event log, the session log and the console read a copy made in
+        # C++, no Python call.
+        self.DeclareStateOutputPort("safety_state", self._state)
 
     # Inputs --------------------------------------------------------------------------
     def _pressed(self, context) -> bool:
@@ -145,7 +145,8 @@ class PedalGate(LeafSystem):
         return not self._pedal_status.HasValue(context) or self._pedal_status.Eval(context)[0] <= self._pedal_timeout
 
     def _update(self, context, discrete_state):
-        mode, ramp, fault_code, rejected, armed, source_rejected = context.get_discrete_state(self._state).value().tolist()
+        mode, ramp, fault_code, rejected = context.get_discrete_state(self._state).value().tolist()
+        armed, source_rejected = context.get_discrete_state(self._memory).value().tolist()
         pressed, fault, sample_ok, now_rejected, _ = self._open_cache.Eval(context)
         # Only a pedal signal that is itself fresh can say "released": a silent link reads as
         # released too, but it must not count as the surgeon letting go.
@@ -174,7 +175,8 @@ class PedalGate(LeafSystem):
                 armed = 1.0
             elif armed and fault == NO_FAULT:
                 mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
-        discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected, armed, source_rejected])
+        discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected])
+        discrete_state.set_value(self._memory, [armed, source_rejected])
         if mode == ENGAGED:   # the filter on floats: 6 numbers, where numpy's per-call cost would dominate
             g = self._filter_gain
             target = V_in.tolist() if sample_ok else _ZERO_TWIST

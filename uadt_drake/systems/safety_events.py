@@ -70,6 +70,7 @@ class SafetyEventLog(LeafSystem):
             "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
         }
         self._events: list[SafetyEvent] = []
+        self._wired = list(self._ports.items())
         self._previous = None
         self._debounce = max(1, int(round(0.01 / period)))
         self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
@@ -86,11 +87,15 @@ class SafetyEventLog(LeafSystem):
 
     def _read(self, context) -> dict:
         # As lists of floats: the comparisons below then cost Python's float compare, not
-        # numpy's scalar machinery (this runs every control step).
-        return {name: port.Eval(context).tolist() if port.HasValue(context) else None
-                for name, port in self._ports.items()}
+        # numpy's scalar machinery (this runs every control step). Which inputs are wired is
+        # looked up once, at initialization.
+        values = dict.fromkeys(self._ports)
+        for name, port in self._wired:
+            values[name] = port.Eval(context).tolist()
+        return values
 
     def _reset(self, context):
+        self._wired = [(name, port) for name, port in self._ports.items() if port.HasValue(context)]
         self._events = []
         self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
         self._previous = self._read(context)
