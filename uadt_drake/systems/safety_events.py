@@ -75,6 +75,7 @@ class SafetyEventLog(LeafSystem):
             "gripper_homing": self.DeclareVectorInputPort("gripper_homing", 2),
         }
         self._events: list[SafetyEvent] = []
+        self._wired = list(self._ports.items())
         self._previous = None
         self._debounce = max(1, int(round(0.01 / period)))
         self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
@@ -90,12 +91,16 @@ class SafetyEventLog(LeafSystem):
         return list(self._events)
 
     def _read(self, context) -> dict:
-        values = {}
-        for name, port in self._ports.items():
-            values[name] = port.Eval(context).copy() if port.HasValue(context) else None
+        # As lists of floats: the comparisons below then cost Python's float compare, not
+        # numpy's scalar machinery (this runs every control step). Which inputs are wired is
+        # looked up once, at initialization.
+        values = dict.fromkeys(self._ports)
+        for name, port in self._wired:
+            values[name] = port.Eval(context).tolist()
         return values
 
     def _reset(self, context):
+        self._wired = [(name, port) for name, port in self._ports.items() if port.HasValue(context)]
         self._events = []
         self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
         self._previous = self._read(context)
