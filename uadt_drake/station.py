@@ -29,7 +29,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, Multibody
 from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
 from pydrake.solvers import Solve
 from pydrake.systems.controllers import InverseDynamics, InverseDynamicsController
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
                                        DiscreteTimeIntegrator, MatrixGain, Multiplexer, PassThrough)
 
@@ -292,34 +292,3 @@ def add_epos4(builder: DiagramBuilder, scenario: Scenario):
     # The torque at the forceps (gearhead output) from the drive's current: the session's jaw_torque.
     builder.ExportOutput(drive.GetOutputPort("jaw_output_torque"), "gripper.net_actuation")
     return drive.GetInputPort("jaw_position_desired"), drive.GetOutputPort("jaw_position_measured")
-
-
-class MessageAge(LeafSystem):
-    """Wall-clock age (s) of the newest message an LcmSubscriberSystem has received.
-
-    .. pydrake_system::
-
-        name: MessageAge
-        output_ports:
-        - age
-
-    Latched every ``period`` s from the subscriber's message count, in the simulation's time
-    (wall-clock time when the Diagram runs in real time, as on the robot); inf before the
-    first."""
-
-    def __init__(self, subscriber, *, period: float):
-        super().__init__()
-        self._subscriber = subscriber
-        self._count = 0
-        self._since = None
-        self._age = self.DeclareDiscreteState(np.array([np.inf]))
-        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
-        self.DeclareStateOutputPort("age", self._age)
-
-    def _update(self, context, discrete_state):
-        now = context.get_time()
-        count = self._subscriber.WaitForMessage(self._count, timeout=1e-6)  # 0 would block
-        if count != self._count:
-            self._count, self._since = count, now
-        discrete_state.set_value(self._age, [np.inf if self._since is None else now - self._since])

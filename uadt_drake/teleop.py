@@ -172,7 +172,6 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     m, r = scenario.mapping, scenario.robot
     R_WC = view_rotation(scenario)
     R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg)))
-    limits = panda_limits(controller_plant)
 
     haptic = add_haptic_source(builder, scenario, lcm_buses, console)
     pedals = add_pedal_source(builder, scenario, lcm_buses, console)
