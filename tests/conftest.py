@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from uadt_drake.scenario import ScriptedHaptic, load_scenario
+from uadt_drake.config import ScriptedHaptic, load_scenario
 from uadt_drake.systems.haptic_source import HAPTIC_CSV_COLUMNS
 
 

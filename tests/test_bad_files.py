@@ -7,7 +7,7 @@ import os
 import pytest
 
 from uadt_drake.cli import main
-from uadt_drake.scenario import MAX_YAML_VALUES
+from uadt_drake.config import MAX_YAML_VALUES
 from uadt_drake.systems.haptic_source import HAPTIC_CSV_COLUMNS, MAX_LINE_CHARACTERS
 
 HEADER = ",".join(HAPTIC_CSV_COLUMNS) + "\n"
@@ -64,7 +64,7 @@ def test_an_alias_bomb_is_refused_by_counting_not_by_expanding(tmp_path, capsys)
 def test_anchors_a_scenario_really_uses_still_load(tmp_path):
     path = tmp_path / "ok.yaml"
     path.write_text("m: &m {alpha_t: 0.3}\nx:\n  mapping: *m\n  haptic: !ZeroHaptic {}\n  pedals: !ConstantPedals {}\n")
-    from uadt_drake.scenario import load_scenario
+    from uadt_drake.config import load_scenario
 
     assert load_scenario(f"{path}:x").mapping.alpha_t == 0.3
 

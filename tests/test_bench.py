@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 
-from uadt_drake.bench import controller_tick_times, plant_only_run, run_benchmark, write_json
-from uadt_drake.scenario import load_scenario
+from uadt_drake.validation.bench import controller_tick_times, plant_only_run, run_benchmark, write_json
+from uadt_drake.config import load_scenario
 from uadt_drake.session import simulate
 from uadt_drake.teleop import build_teleop_diagram
 

@@ -10,8 +10,8 @@ import urllib.request
 import numpy as np
 import pytest
 
-from uadt_drake.console.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
-from uadt_drake.scenario import load_scenario
+from uadt_drake.validation.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
+from uadt_drake.config import load_scenario
 from uadt_drake.teleop import view_rotation
 
 DEADLINE = 60.0  # s of wall clock for anything to happen (the machine may be loaded)

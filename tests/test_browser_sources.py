@@ -7,8 +7,8 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from uadt_drake.console.channel import ConsoleChannel
-from uadt_drake.scenario import ScenarioError, load_scenario
-from uadt_drake.systems.browser_input import BrowserHapticSource, BrowserPedalSource
+from uadt_drake.config import ScenarioError, load_scenario
+from uadt_drake.console.browser_input import BrowserHapticSource, BrowserPedalSource
 from uadt_drake.teleop import build_teleop_diagram, view_rotation
 
 R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad([0.0, 0.0, 180.0])))

@@ -60,7 +60,7 @@ def test_each_command_names_itself(command, capsys):
 
 
 def test_faults_help_lists_every_row(capsys):
-    from uadt_drake.faults import FAULTS
+    from uadt_drake.validation.faults import FAULTS
 
     with pytest.raises(SystemExit):
         cli.main(["faults", "--help"])
@@ -71,7 +71,7 @@ def test_faults_help_lists_every_row(capsys):
 
 
 def test_scenario_names_in_help_are_the_scenarios():
-    from uadt_drake.scenario import scenario_names
+    from uadt_drake.config import scenario_names
 
     assert cli._scenario_names() == scenario_names()
 
@@ -91,7 +91,7 @@ def test_analysis_outputs_are_readable_by_others(tmp_path):
 
 
 def test_diagram_out_folder(tmp_path, capsys):
-    from uadt_drake.diagram_render import DIAGRAMS_DIR, default_out_dir
+    from uadt_drake.apps.diagram import DIAGRAMS_DIR, default_out_dir
 
     assert default_out_dir() == DIAGRAMS_DIR  # a checkout
     assert cli.main(["diagram", "--out", str(tmp_path)]) == 0

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from uadt_drake.scenario import load_scenario
+from uadt_drake.config import load_scenario
 from uadt_drake.session import shaft_roll, simulate
 from uadt_drake.teleop import build_teleop_diagram
 

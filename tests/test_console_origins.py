@@ -10,7 +10,7 @@ import threading
 import pytest
 from pydrake.common import FindResourceOrThrow
 
-from uadt_drake.console.browser import headless_chromium
+from uadt_drake.validation.browser import headless_chromium
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.console.server import ConsoleServer
 

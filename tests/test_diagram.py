@@ -5,7 +5,7 @@ import shutil
 import subprocess
 import xml.etree.ElementTree as ElementTree
 
-from uadt_drake.diagram_render import DIAGRAMS_DIR, teleop_dot
+from uadt_drake.apps.diagram import DIAGRAMS_DIR, teleop_dot
 
 # The blocks of the paper's Fig. 2 and the ports each must show.
 FIG2_BLOCKS = {

@@ -1,4 +1,4 @@
-"""Tests for uadt_drake.diff_ik and CartesianVelocityController, checked against Drake's
+"""Tests for uadt_drake.maths.diff_ik and CartesianVelocityController, checked against Drake's
 DoDifferentialInverseKinematics and against an independent linear program (scipy HiGHS).
 
 The program (no centering, no end-effector limits):
@@ -15,7 +15,7 @@ from pydrake.multibody.inverse_kinematics import (
 from pydrake.multibody.tree import JacobianWrtVariable
 from scipy.optimize import linprog
 
-from uadt_drake.diff_ik import (min_norm_velocity, null_space_decomposition, solve_two_variable,
+from uadt_drake.maths.diff_ik import (min_norm_velocity, null_space_decomposition, solve_two_variable,
                                 velocity_bounds)
 from uadt_drake.station import make_controller_plant, panda_limits
 from uadt_drake.systems.cartesian_velocity_controller import (NO_SOLUTION, SOLVED, STUCK,
@@ -382,7 +382,7 @@ def test_closed_loop_never_passes_a_joint_limit_braking_included(start, toward_s
     towards it and then reversed at once, so that the program is infeasible and the command
     brakes, near the limit, for hundreds of steps: q never leaves the limits. (Before the brake
     kept the position bounds, this passed them by up to 50 mrad.)"""
-    from uadt_drake.scenario import load_scenario
+    from uadt_drake.config import load_scenario
     from uadt_drake.teleop import make_cartesian_velocity_controller
 
     plant = make_controller_plant()
@@ -416,7 +416,7 @@ def test_closed_loop_never_passes_a_joint_limit_braking_included(start, toward_s
 def test_stacked_velocity_box_is_the_intersection_of_its_parts():
     """VelocityBox (the per-tick form, with its far-from-the-limits shortcut) against the
     plain intersection of velocity_bound_parts, on random states in and out of the limits."""
-    from uadt_drake.diff_ik import VelocityBox, velocity_bound_parts
+    from uadt_drake.maths.diff_ik import VelocityBox, velocity_bound_parts
 
     rng = np.random.default_rng(3)
     q_lower, q_upper = -2.0 * np.ones(7), 2.0 * np.ones(7)

@@ -1,4 +1,4 @@
-"""The fault-injection suite: one closed-loop run per fault class (see uadt_drake/faults.py).
+"""The fault-injection suite: one closed-loop run per fault class (see uadt_drake/validation/faults.py).
 
 Each row injects its fault on the real path (LCM messages, the sim driver's status, virtual
 CAN against the simulated EPOS4, a pty for the pedals' serial line) into the Diagram running
@@ -10,7 +10,7 @@ the arm slows within its acceleration limits and stops at the limit."""
 import pytest
 
 from uadt_drake.cli import main
-from uadt_drake.faults import FAULTS
+from uadt_drake.validation.faults import FAULTS
 
 
 @pytest.mark.parametrize("name", list(FAULTS))

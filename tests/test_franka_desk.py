@@ -8,8 +8,8 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from uadt_drake.cli import main
-from uadt_drake.franka_desk import tip_transform
-from uadt_drake.scenario import MODELS_DIR
+from uadt_drake.apps.franka_desk_ee import tip_transform
+from uadt_drake.config import MODELS_DIR
 from uadt_drake.station import configure_parser
 
 

@@ -9,11 +9,11 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from uadt_drake.haptic_link import FeedbackLink, feedback_message_problem
+from uadt_drake.drivers.haptic_link import FeedbackLink, feedback_message_problem
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback, lcmt_haptic_state
-from uadt_drake.passivity import PassivityController
+from uadt_drake.maths.passivity import PassivityController
 from uadt_drake.standins.omega_sim import MOTOR_SATURATED, SimulatedOmega7
-from uadt_drake.surgeon_bridge import SurgeonBridge, _ConstantPedals, _OmegaHaptic, run_surgeon_bridge
+from uadt_drake.apps.surgeon_bridge import SurgeonBridge, _ConstantPedals, _OmegaHaptic, run_surgeon_bridge
 from uadt_drake.systems.cartesian_velocity_controller import CARTESIAN_SPEED, SMOOTHING
 from uadt_drake.systems.haptic_feedback import (FeedbackParams, HapticFeedback, feedback_force, next_excess,
                                                 removed_hand_velocity)
@@ -347,7 +347,7 @@ def test_console_shows_the_feedback_as_an_arrow_at_the_tip_and_a_read_out():
     from pydrake.systems.analysis import Simulator
 
     from uadt_drake.console.channel import ConsoleChannel
-    from uadt_drake.systems.feedback_display import ARROW_SCALE, FeedbackDisplay
+    from uadt_drake.console.feedback_display import ARROW_SCALE, FeedbackDisplay
 
     meshcat, channel = Meshcat(), ConsoleChannel()
     R_W_in = np.diag([-1.0, -1.0, 1.0])            # the default mapping with the view frame = W
@@ -409,7 +409,7 @@ def test_full_diagram_pushes_the_hand_back_at_the_deepest_depth(tmp_path):
     (!HandOnHaptic) that means to insert 22.5 mm (hand) when the tip-depth bound stops it at 20."""
     from pydrake.systems.analysis import Simulator
 
-    from uadt_drake.scenario import PACKAGE_DIR, scenario_from_yaml
+    from uadt_drake.config import PACKAGE_DIR, scenario_from_yaml
     from uadt_drake.session import tip_poses
     from uadt_drake.station import scene_pose
     from uadt_drake.teleop import build_teleop_diagram

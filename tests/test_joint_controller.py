@@ -8,7 +8,7 @@ from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import PassThrough
 
-from uadt_drake.scenario import load_scenario
+from uadt_drake.config import load_scenario
 from uadt_drake.station import add_joint_controller, make_controller_plant
 
 

@@ -12,8 +12,8 @@ import pytest
 from drake import lcmt_panda_command, lcmt_panda_status
 
 from uadt_drake.hardware_run import run
-from uadt_drake.panda_lcm import LcmPanda, check_panda
-from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL, load_scenario
+from uadt_drake.drivers.panda_lcm import LcmPanda, check_panda
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
 from uadt_drake.session import simulate
 from uadt_drake.teleop import build_teleop_diagram
 
@@ -295,7 +295,7 @@ def _monitor_run(statuses, clock, *, max_overrun=None, period=0.001):
     its robot_status and gate_age at each tick and the events status_event derives."""
     from pydrake.systems.analysis import Simulator
 
-    from uadt_drake.panda_lcm import PandaStatusMonitor, status_event
+    from uadt_drake.drivers.panda_lcm import PandaStatusMonitor, status_event
 
     monitor = PandaStatusMonitor(period=period, clock=clock, max_overrun=max_overrun)
     context = monitor.CreateDefaultContext()

@@ -12,8 +12,8 @@ from pydrake.common.yaml import yaml_dump_typed
 import uadt_drake
 from uadt_drake.cli import main
 from uadt_drake.log_metadata import git_commit, scenario_from_log
-from uadt_drake.replay import load_session_log
-from uadt_drake.scenario import load_scenario
+from uadt_drake.apps.replay import load_session_log
+from uadt_drake.config import load_scenario
 from uadt_drake.session import run_session
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -71,7 +71,7 @@ def test_readme_key_table_names_every_key(recorded):
 
 def test_a_live_device_object_is_written_as_the_fields_default():
     from uadt_drake.log_metadata import scenario_yaml
-    from uadt_drake.scenario import Scenario
+    from uadt_drake.config import Scenario
 
     scenario = load_scenario("default")
     scenario.pedals = object()  # e.g. a running PedalSerialReader handed in by a rig

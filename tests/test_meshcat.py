@@ -2,7 +2,7 @@
 
 from pydrake.geometry import StartMeshcat
 
-from uadt_drake.scenario import load_scenario
+from uadt_drake.config import load_scenario
 from uadt_drake.session import simulate
 from uadt_drake.teleop import build_teleop_diagram
 

@@ -128,7 +128,7 @@ def test_haptic_source_polls_holds_the_gripper_and_closes_with_forces_off():
 def test_the_surgeon_bridge_calibrates_on_request_after_the_hands_off_warning(monkeypatch, capsys):
     """``uadt-drake surgeon-bridge --haptic omega [--calibrate]`` on the SDK stand-in (the
     SDK's loader returns it), publishing over LCM on loopback."""
-    from uadt_drake import surgeon_bridge
+    from uadt_drake.apps import surgeon_bridge
     sdk = ForceDimensionSdk(initialized=False)
     monkeypatch.setattr(omega, "load_sdk", lambda: (sdk.dhd, sdk.drd))
     argv = ["--haptic", "omega", "--duration", "0.05", "--rate-hz", "100", "--feedback-channel", "",

@@ -33,7 +33,7 @@ def test_wheel_ships_the_models_and_the_package_data(tmp_path):
 
 
 def test_models_dir_is_the_checkouts_or_the_packages():
-    from uadt_drake.scenario import MODELS_DIR, PACKAGE_DIR
+    from uadt_drake.config import MODELS_DIR, PACKAGE_DIR
 
     assert (MODELS_DIR / "package.xml").is_file()
     assert MODELS_DIR in (PACKAGE_DIR / "models", PACKAGE_DIR.parent / "models")

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from drake import lcmt_panda_status
 
-from uadt_drake.panda_lcm import zero_velocity_command
-from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL
+from uadt_drake.drivers.panda_lcm import zero_velocity_command
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL
 from uadt_drake.standins.panda_driver import (MAX_JOINT_ACCELERATION, MAX_JOINT_JERK, MAX_JOINT_VELOCITY,
                                               K_DELTA_T)
 

@@ -4,7 +4,7 @@ that names the field and what it allows, before anything is built."""
 import pytest
 
 from uadt_drake.cli import main
-from uadt_drake.scenario import (ConstantPedals, Scenario, ScenarioError, ScriptedHaptic, ZeroHaptic,
+from uadt_drake.config import (ConstantPedals, Scenario, ScenarioError, ScriptedHaptic, ZeroHaptic,
                                  load_scenario, scenario_names)
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from uadt_drake.experiments.aurora import (VirtualAurora, acceleration_rms, noise_floor, read_aurora_csv,
                                            write_aurora_csv)
-from uadt_drake.experiments.stability import (Participant, Timing, _Setup, freehand_trajectory, operator_plan,
+from uadt_drake.validation.stability import (Participant, Timing, _Setup, freehand_trajectory, operator_plan,
                                               run_stability)
 
 
@@ -122,7 +122,7 @@ def test_progress_bar_on_a_terminal(monkeypatch):
     import io
     import sys
 
-    from uadt_drake.experiments.stability import progress_bar
+    from uadt_drake.validation.stability import progress_bar
 
     class Terminal(io.StringIO):
         def isatty(self):

@@ -14,7 +14,7 @@ import pytest
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
 from uadt_drake.hardware_run import run
-from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL, load_scenario
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
 
 from conftest import angle_between, write_session
 

@@ -120,7 +120,7 @@ def test_bad_parameters_are_refused():
     ("feedback: {max_gripper_force: 2.5}", "field 'feedback.max_gripper_force' is 2.5; allowed: a force cap in (0, 2] N"),
 ])
 def test_bad_corridor_or_feedback_settings_name_the_field(text, expected):
-    from uadt_drake.scenario import PACKAGE_DIR, ScenarioError, scenario_from_yaml
+    from uadt_drake.config import PACKAGE_DIR, ScenarioError, scenario_from_yaml
 
     with pytest.raises(ScenarioError) as info:
         scenario_from_yaml(text, where="test.yaml", base_dir=PACKAGE_DIR)
@@ -131,7 +131,7 @@ def test_the_exoscope_scene_draws_the_corridor_and_the_log_records_it():
     from pydrake.geometry import Meshcat
 
     from uadt_drake.console.channel import ConsoleChannel
-    from uadt_drake.scenario import load_scenario
+    from uadt_drake.config import load_scenario
     from uadt_drake.teleop import build_teleop_diagram
 
     meshcat = Meshcat()

@@ -50,7 +50,7 @@ def _fault_rows() -> list[tuple[str, str]]:
     function hands on with its name (the first call whose first two arguments are strings:
     ``_evaluate(NAME, DESCRIPTION, ...)``, ``_fixture_row``, ``_refused``), else its
     docstring's first line."""
-    tree = ast.parse((PACKAGE_DIR / "faults.py").read_text())
+    tree = ast.parse((PACKAGE_DIR / "validation" / "faults.py").read_text())
 
     def description(function: ast.FunctionDef) -> str:
         for node in ast.walk(function):
@@ -99,7 +99,7 @@ class _Version(argparse.Action):
 
 
 def _sim(args) -> int:
-    from uadt_drake.scenario import ScenarioError, ScriptedHaptic, load_scenario
+    from uadt_drake.config import ScenarioError, ScriptedHaptic, load_scenario
     from uadt_drake.systems.haptic_source import load_haptic_csv
 
     if args.interactive:
@@ -124,7 +124,7 @@ def _sim(args) -> int:
     if args.meshcat or args.meshcat_html:
         from pydrake.geometry import StartMeshcat
 
-        from uadt_drake.interactive import EXOSCOPE_VIEW, camera_poses
+        from uadt_drake.apps.interactive import EXOSCOPE_VIEW, camera_poses
 
         meshcat = StartMeshcat()
         meshcat.SetCameraPose(*camera_poses(scenario)[EXOSCOPE_VIEW])
@@ -175,8 +175,8 @@ def _sim(args) -> int:
 
 
 def _sim_interactive(args) -> int:
-    from uadt_drake.scenario import ScenarioError, load_scenario
-    from uadt_drake.interactive import run_interactive
+    from uadt_drake.config import ScenarioError, load_scenario
+    from uadt_drake.apps.interactive import run_interactive
 
     if args.haptic is not None or args.meshcat or args.meshcat_html:
         raise ScenarioError("--interactive takes its input from the browser: drop --haptic, --meshcat "
@@ -202,7 +202,7 @@ def _sim_interactive(args) -> int:
 
 
 def _diagram(args) -> int:
-    from uadt_drake.diagram_render import default_out_dir, write_diagrams
+    from uadt_drake.apps.diagram import default_out_dir, write_diagrams
 
     dot_path, svg_path = write_diagrams(Path(args.out) if args.out else default_out_dir())
     print(f"wrote {dot_path} and {svg_path}")
@@ -210,10 +210,10 @@ def _diagram(args) -> int:
 
 
 def _bench(args) -> int:
-    from uadt_drake.bench import run_benchmark, write_json
+    from uadt_drake.validation.bench import run_benchmark, write_json
 
     if args.console:
-        from uadt_drake.console.bench import run_console_benchmark
+        from uadt_drake.validation.console_bench import run_console_benchmark
 
         try:
             results = run_console_benchmark(20.0 if args.duration is None else args.duration)
@@ -221,7 +221,7 @@ def _bench(args) -> int:
             print(f"uadt-drake bench --console: {e}", file=sys.stderr)
             return 2
     elif args.run:
-        from uadt_drake.bench import run_against_sim_driver
+        from uadt_drake.validation.bench import run_against_sim_driver
 
         try:
             results = run_against_sim_driver(10.0 if args.duration is None else args.duration)
@@ -238,7 +238,7 @@ def _bench(args) -> int:
 
 
 def _run(args) -> int:
-    from uadt_drake.scenario import ScenarioError, load_scenario
+    from uadt_drake.config import ScenarioError, load_scenario
     from uadt_drake.hardware_run import run
     from uadt_drake.session import check_log_path
 
@@ -248,7 +248,7 @@ def _run(args) -> int:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
     if not args.record_lcm:
         return run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
-    from uadt_drake.replay import LcmLogger
+    from uadt_drake.apps.replay import LcmLogger
 
     url = next(iter(scenario.lcm_bus_params().values())).lcm_url
     with LcmLogger(url, args.record_lcm):
@@ -258,8 +258,8 @@ def _run(args) -> int:
 
 
 def _panda_sim_driver(args) -> int:
-    from uadt_drake.scenario import load_scenario
-    from uadt_drake.scenario import DEFAULT_HARDWARE_LCM_URL
+    from uadt_drake.config import load_scenario
+    from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL
     from uadt_drake.standins.panda_driver import DriverOptions, main as run_driver
 
     scenario = load_scenario(args.scenario)
@@ -273,8 +273,8 @@ def _panda_sim_driver(args) -> int:
 
 
 def _register(args) -> int:
-    from uadt_drake.registration import register
-    from uadt_drake.scenario import load_scenario
+    from uadt_drake.apps.register import register
+    from uadt_drake.config import load_scenario
 
     scenario = load_scenario(args.scenario)
     text = Path(args.scenario.partition(":")[0]).read_text() if args.scenario.endswith((".yaml", ".yml")) else ""
@@ -283,14 +283,14 @@ def _register(args) -> int:
 
 
 def _franka_desk_ee(args) -> int:
-    from uadt_drake.franka_desk import main as franka_desk_main
+    from uadt_drake.apps.franka_desk_ee import main as franka_desk_main
 
     return franka_desk_main(args.json)
 
 
 def _faults(args) -> int:
-    from uadt_drake.scenario import ScenarioError
-    from uadt_drake.faults import FAULTS, run_faults
+    from uadt_drake.config import ScenarioError
+    from uadt_drake.validation.faults import FAULTS, run_faults
 
     unknown = [name for name in args.only or [] if name not in FAULTS]
     if unknown:
@@ -302,7 +302,7 @@ def _faults(args) -> int:
 
 
 def _analyze(args) -> int:
-    from uadt_drake.scenario import ScenarioError
+    from uadt_drake.config import ScenarioError
     from uadt_drake.analysis.errors import DataError
 
     try:
@@ -327,7 +327,7 @@ def _analyze(args) -> int:
 
 
 def _replay(args) -> int:
-    from uadt_drake.replay import format_report, replay
+    from uadt_drake.apps.replay import format_report, replay
 
     try:
         _, report = replay(args.log, args.out, scenario_name_or_file=args.scenario)
@@ -339,8 +339,8 @@ def _replay(args) -> int:
 
 
 def _export(args) -> int:
-    from uadt_drake.export_mcap import export_mcap
-    from uadt_drake.replay import load_session_log
+    from uadt_drake.apps.export import export_mcap
+    from uadt_drake.apps.replay import load_session_log
 
     try:
         log = load_session_log(args.log)
@@ -353,7 +353,7 @@ def _export(args) -> int:
 
 
 def _lcm_spy_jar(args) -> int:
-    from uadt_drake.lcm_spy import build_spy_jar
+    from uadt_drake.apps.lcm_spy_jar import build_spy_jar
 
     try:
         jar = build_spy_jar(args.out)
@@ -365,8 +365,8 @@ def _lcm_spy_jar(args) -> int:
 
 
 def _experiment(args) -> int:
-    from uadt_drake.scenario import ScenarioError
-    from uadt_drake.experiments.stability import run_stability
+    from uadt_drake.config import ScenarioError
+    from uadt_drake.validation.stability import run_stability
 
     if args.participants < 1:
         raise ScenarioError(f"--participants must be >= 1, got {args.participants}")
@@ -451,7 +451,7 @@ def make_parser() -> argparse.ArgumentParser:
     bridge = sub.add_parser("surgeon-bridge", add_help=False,
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
                                  "(uadt-drake surgeon-bridge --help)")
-    bridge.set_defaults(func=None)  # main() hands its arguments to uadt_drake.surgeon_bridge
+    bridge.set_defaults(func=None)  # main() hands its arguments to uadt_drake.apps.surgeon_bridge
     analyze = sub.add_parser("analyze", help="study analysis of real or example data: emg | sus | ueq")
     analyze.add_argument("what", choices=["emg", "sus", "ueq"], help="which analysis")
     analyze.add_argument("files", nargs="+", help="emg: <participant>_<freehand|teleoperated>.csv files "
@@ -511,7 +511,7 @@ def make_parser() -> argparse.ArgumentParser:
 def _user_errors() -> tuple[type, ...]:
     """The errors that mean bad input (exit code 2, one line), from the modules loaded so far."""
     found = []
-    for module, name in (("uadt_drake.scenario", "ScenarioError"),
+    for module, name in (("uadt_drake.config", "ScenarioError"),
                          ("uadt_drake.systems.haptic_source", "HapticScriptError")):
         if module in sys.modules:
             found.append(getattr(sys.modules[module], name))
@@ -521,7 +521,7 @@ def _user_errors() -> tuple[type, ...]:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["surgeon-bridge"]:
-        from uadt_drake.surgeon_bridge import main as surgeon_bridge_main
+        from uadt_drake.apps.surgeon_bridge import main as surgeon_bridge_main
 
         return surgeon_bridge_main(argv[1:])
     args = make_parser().parse_args(argv)

@@ -13,8 +13,8 @@ import time
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from uadt_drake.panda_lcm import LcmPanda, check_panda, zero_velocity_command
-from uadt_drake.scenario import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
+from uadt_drake.drivers.panda_lcm import LcmPanda, check_panda, zero_velocity_command
+from uadt_drake.config import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
                                  SimPanda, ZeroHaptic)
 
 
@@ -69,7 +69,7 @@ def _lcm_message_arrives(url: str, channel: str, timeout: float) -> bool:
 def _driver_check(config, buses) -> tuple[bool, str]:
     """The start-up line of a device that a driver talks to."""
     from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
-    from uadt_drake.scenario import Omega7
+    from uadt_drake.config import Omega7
 
     role = "haptic" if isinstance(config, (LcmHaptic, Omega7)) else (
         "pedals" if isinstance(config, LcmPedals) else "gripper")
@@ -175,8 +175,8 @@ def device_fault(watches, root_context) -> str | None:
 def _check_registered_entrance(scenario: Scenario) -> tuple[bool, str]:
     """The shaft, where the arm is now, inside the registered lumen; the RCM placed where it
     crosses the registered entrance (``scenario.mapping.rcm_distance`` set from it)."""
-    from uadt_drake.panda_lcm import wait_for_status
-    from uadt_drake.registration import shaft_in_lumen
+    from uadt_drake.drivers.panda_lcm import wait_for_status
+    from uadt_drake.apps.register import shaft_in_lumen
 
     status = wait_for_status(scenario.lcm_bus_params()[scenario.panda.lcm_bus].lcm_url,
                              scenario.panda.status_channel, scenario.panda.status_timeout)
@@ -217,7 +217,7 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
             out("not starting: the shaft must pass through the registered entrance (nothing was moved)")
             return 2
 
-    from uadt_drake.panda_lcm import PandaCommandStamper, PandaStatusMonitor
+    from uadt_drake.drivers.panda_lcm import PandaCommandStamper, PandaStatusMonitor
 
     teleop = build_teleop_diagram(scenario)
     publisher = _find(teleop, PandaCommandStamper)

@@ -76,7 +76,7 @@ def scenario_from_log(log: dict, where: str = "session log"):
     """The scenario a log was recorded with (ValueError if the log does not carry one)."""
     from pydrake.common.yaml import yaml_load_typed
 
-    from uadt_drake.scenario import Scenario
+    from uadt_drake.config import Scenario
 
     if "scenario_yaml" not in log:
         raise ValueError(f"{where}: the log carries no scenario (it predates scenario_yaml); "

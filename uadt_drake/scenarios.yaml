@@ -1,5 +1,5 @@
 # Named teleoperation scenarios. Load one with `uadt-drake sim --scenario NAME`.
-# Every field and its unit is documented in uadt_drake/scenario.py.
+# Every field and its unit is documented in uadt_drake/config/scenario.py.
 
 # The default: the forceps through the laryngoscope, the RCM at its entrance, replaying the
 # demo session (lateral pivots, insertion, roll, jaw), with the paper's controller.

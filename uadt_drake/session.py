@@ -16,7 +16,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from uadt_drake.log_metadata import log_metadata
-from uadt_drake.scenario import ScenarioError
+from uadt_drake.config import ScenarioError
 from uadt_drake.station import TIP_FRAME
 from uadt_drake.systems.safety_events import KINDS, events_to_arrays
 from uadt_drake.teleop import TeleopDiagram, build_teleop_diagram

@@ -33,7 +33,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
                                        DiscreteTimeIntegrator, MatrixGain, Multiplexer, PassThrough)
 
-from uadt_drake.scenario import MODELS_DIR, Scenario, ScenarioError, SimGripper
+from uadt_drake.config import MODELS_DIR, Scenario, ScenarioError, SimGripper
 
 CONTROLLER_DIRECTIVES = "package://uadt_drake_models/controller.dmd.yaml"
 JAW_MODEL = MODELS_DIR / "forceps" / "forceps_jaw.sdf"
@@ -250,7 +250,7 @@ def add_joint_controller(builder: DiagramBuilder, scenario: Scenario, controller
 def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
     """The real patient side behind the simulated station's port names: the Panda over LCM
     (``LcmPanda``) and the jaw drive. ``lcm_buses`` is the LcmBuses of the top builder."""
-    from uadt_drake.panda_lcm import add_lcm_panda
+    from uadt_drake.drivers.panda_lcm import add_lcm_panda
 
     builder = DiagramBuilder()
     lcm = lcm_buses.Find("panda", scenario.panda.lcm_bus)

@@ -26,19 +26,19 @@ from pydrake.systems.lcm import ApplyLcmBusConfig
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
 from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
-from uadt_drake.scenario import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
+from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
                                  ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
                                 make_simulated_station, panda_limits, solve_initial_posture)
-from uadt_drake.registration import entrance_pose, lumen_radius
+from uadt_drake.apps.register import entrance_pose, lumen_radius
 from uadt_drake.console.channel import ConsoleChannel
-from uadt_drake.systems.browser_input import BrowserHapticSource, BrowserPedalSource
+from uadt_drake.console.browser_input import BrowserHapticSource, BrowserPedalSource
 from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
 from uadt_drake.systems.ee_twist_transform import EeTwistTransform
 from uadt_drake.systems.gripper_controller import GripperController
 from uadt_drake.systems.lumen_fixture import LumenFixture
 from uadt_drake.systems.haptic_source import ScriptedHapticSource, ZeroHapticSource, load_haptic_csv
-from uadt_drake.systems.console_display import ConsoleDisplay, RcmDistanceSlider
+from uadt_drake.console.console_display import ConsoleDisplay, RcmDistanceSlider
 from uadt_drake.systems.pedal_gate import PedalGate
 from uadt_drake.systems.pedal_source import ConstantPedalSource, ScriptedPedalSource
 from uadt_drake.systems.rcm_mapper import RcmMapper
@@ -259,7 +259,7 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     DrakeLcm that serves every bus of the scenario (instead of its ``lcm_buses``).
     ``console`` plays the ``!BrowserHaptic`` / ``!BrowserPedals`` devices; with ``meshcat``
     too, the browser console's RCM slider, drawings and read-outs are added (see
-    ``uadt_drake.interactive``)."""
+    ``uadt_drake.apps.interactive``)."""
     builder = DiagramBuilder()
     controller_plant = make_controller_plant()
     if lcm is not None:
@@ -296,7 +296,7 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
         from uadt_drake.systems.view_corridor import add_view_corridor
         corridor = add_view_corridor(builder, scenario, controller, meshcat)
     if scenario.feedback is not None:
-        from uadt_drake.haptic_link import add_haptic_feedback
+        from uadt_drake.drivers.haptic_link import add_haptic_feedback
         add_haptic_feedback(builder, scenario, controller, station, lcm_buses,
                             admissible_port=corridor.GetOutputPort("V_WC_C_admissible") if corridor else None,
                             meshcat=meshcat, console=console)

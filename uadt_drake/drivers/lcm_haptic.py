@@ -1,6 +1,6 @@
 """Haptic and pedal sources fed over LCM by the surgeon-side bridge.
 
-The surgeon's machine (Omega.7 + foot pedals) runs ``uadt_drake.surgeon_bridge`` and publishes
+The surgeon's machine (Omega.7 + foot pedals) runs ``uadt_drake.apps.surgeon_bridge`` and publishes
 ``uadt.lcmt_haptic_state`` and ``uadt.lcmt_pedal_state``; the patient-side Diagram receives them
 with the sources built here. A source is an ``LcmSubscriberSystem`` followed by a receiver that
 checks and latches each new message; the receiver carries the same output ports as the other

@@ -1,6 +1,6 @@
 """The force feedback in closed loop with a simulated hand over LCM, with added delay.
 
-Surgeon side: the bridge (uadt_drake.surgeon_bridge.SurgeonBridge) with its FeedbackLink and
+Surgeon side: the bridge (uadt_drake.apps.surgeon_bridge.SurgeonBridge) with its FeedbackLink and
 passivity controller, on a simulated Omega.7 held by a mass-spring-damper hand
 (uadt_drake.standins.omega_sim), read and commanded through the driver's own dhd calls.
 Patient side: the Diagram's controller chain as teleop builds it (LCM haptic and pedal
@@ -64,7 +64,7 @@ class DelayRun:
 
 def delay_scenario(tag: str, period: float):
     """The scenario of the run: LCM devices on channels named with ``tag``, feedback on."""
-    from uadt_drake.scenario import PACKAGE_DIR, scenario_from_yaml
+    from uadt_drake.config import PACKAGE_DIR, scenario_from_yaml
     text = f"""
 duration: 10.0
 haptic: !LcmHaptic {{channel: H_{tag}}}
@@ -82,7 +82,7 @@ def build_patient_side(scenario, lcm, period: float):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from uadt_drake.haptic_link import add_haptic_feedback
+    from uadt_drake.drivers.haptic_link import add_haptic_feedback
     from uadt_drake.standins.kinematic_tool import KinematicTool
     from uadt_drake.station import make_controller_plant, scene_pose
     from uadt_drake.teleop import _OneBus, add_teleop_controller
@@ -117,11 +117,11 @@ def run_delay(delay: float, *, passivity: bool = True, duration: float = 3.5, pe
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
 
-    from uadt_drake.haptic_link import FeedbackLink
+    from uadt_drake.drivers.haptic_link import FeedbackLink
     from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
-    from uadt_drake.passivity import PassivityController
+    from uadt_drake.maths.passivity import PassivityController
     from uadt_drake.standins.omega_sim import SimulatedOmega7
-    from uadt_drake.surgeon_bridge import SurgeonBridge, _OmegaHaptic
+    from uadt_drake.apps.surgeon_bridge import SurgeonBridge, _OmegaHaptic
 
     tag = uuid.uuid4().hex[:10]
     scenario = delay_scenario(tag, period)

@@ -13,7 +13,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from uadt_drake.spatial import cross3
+from uadt_drake.maths.spatial import cross3
 
 
 class KinematicTool(LeafSystem):

@@ -1,7 +1,7 @@
 """The robot side of the teleoperation: an end-effector twist to joint velocities.
 
 On the real robot the paper uses Franka's Cartesian velocity interface. Here the twist is
-resolved by differential inverse kinematics, Drake's program (see uadt_drake.diff_ik), so
+resolved by differential inverse kinematics, Drake's program (see uadt_drake.maths.diff_ik), so
 the same joint-velocity command can drive the simulated Panda or, over LCM, the real one
 in joint-velocity mode.
 """
@@ -21,7 +21,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from uadt_drake.diff_ik import (VelocityBox, binding_bound, min_norm_velocity, null_space_decomposition,
+from uadt_drake.maths.diff_ik import (VelocityBox, binding_bound, min_norm_velocity, null_space_decomposition,
                                  position_velocity_bounds, solve_two_variable, velocity_bound_parts)
 
 SOLVED, NO_SOLUTION, STUCK = 0, 1, 2

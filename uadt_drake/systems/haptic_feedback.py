@@ -73,7 +73,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from uadt_drake.spatial import cross3
+from uadt_drake.maths.spatial import cross3
 from uadt_drake.systems.rcm_mapper import map_twist
 from uadt_drake.systems.cartesian_velocity_controller import (CARTESIAN_SPEED, JOINT_POSITION, JOINT_VELOCITY,
                                                               SINGULARITY)
@@ -122,7 +122,7 @@ class HapticFeedback(LeafSystem):
     - ``gripper_force`` (1): force on the Omega.7's gripper (N), positive opening.
     - ``excess_in`` (3): the spring's state e_in (m, in {in}).
     - ``stored_energy`` (1): K |e_in|^2 / 2 (J), the passivity observer's reference
-      (uadt_drake/passivity.py).
+      (uadt_drake/maths/passivity.py).
 
     Parameters:
         alpha_t: the translational scaling of eq. 1 (> 0).

@@ -92,7 +92,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from uadt_drake.spatial import cross3
+from uadt_drake.maths.spatial import cross3
 
 NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP, TIP_SPEED, ROLL_SPEED = range(7)
 """The ``fixture_status[0]`` codes (uadt_drake.systems.safety_events.FIXTURE_NAMES)."""

@@ -46,7 +46,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from uadt_drake.spatial import cross3
+from uadt_drake.maths.spatial import cross3
 from uadt_drake.systems.lumen_fixture import (FixtureParams, _nearest_admissible, _project, _satisfied,
                                               constraint_geometry)
 
@@ -259,8 +259,8 @@ def reduce_twist(V_WC_C, R_WC, p_WC, x_F, corridor, lumen, margin, lumen_margin,
 
 
 def corridor_points(scenario):
-    """(eye, target) in W: the scenario's, or the exoscope's (uadt_drake.interactive.camera_poses)."""
-    from uadt_drake.interactive import EXOSCOPE_VIEW, camera_poses
+    """(eye, target) in W: the scenario's, or the exoscope's (uadt_drake.apps.interactive.camera_poses)."""
+    from uadt_drake.apps.interactive import EXOSCOPE_VIEW, camera_poses
 
     config = scenario.view_corridor
     eye, target = camera_poses(scenario)[EXOSCOPE_VIEW]

@@ -171,7 +171,7 @@ def register(scenario, *, scenario_text: str, out_path: str, points: int = MIN_P
 
     from uadt_drake.drivers.lcm_haptic import LcmPedals
     from uadt_drake.lcmtypes.uadt import lcmt_pedal_state
-    from uadt_drake.panda_lcm import LcmPanda, robot_mode_name
+    from uadt_drake.drivers.panda_lcm import LcmPanda, robot_mode_name
 
     if not isinstance(scenario.panda, LcmPanda) or not isinstance(scenario.pedals, LcmPedals):
         out("register: needs a scenario with panda: !LcmPanda and pedals: !LcmPedals (the surgeon bridge)")

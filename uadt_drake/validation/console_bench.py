@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from uadt_drake.console.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
+from uadt_drake.validation.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
 
 POST_TIMER = """
 window.postTimes = [];

@@ -18,7 +18,7 @@ from pydrake.systems.analysis import Simulator
 
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.console.server import ANY_ADDRESS, ConsoleServer, ConsoleStartError, check_host, display_host
-from uadt_drake.scenario import Scenario, ScenarioError
+from uadt_drake.config import Scenario, ScenarioError
 from uadt_drake.station import scene_pose
 from uadt_drake.teleop import build_teleop_diagram
 

@@ -38,8 +38,8 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_state, lcmt_pedal_state
-from uadt_drake.panda_lcm import LcmPanda
-from uadt_drake.scenario import SimPanda, load_scenario
+from uadt_drake.drivers.panda_lcm import LcmPanda
+from uadt_drake.config import SimPanda, load_scenario
 from uadt_drake.session import collect_log, rcm_error, tip_poses
 
 FAULT_AT, CLEAR_AT, RELEASE_AT, PRESS_AT, END_AT = 0.6, 0.9, 1.1, 1.2, 1.6
@@ -163,7 +163,7 @@ class _Rig:
             lcm, self.scenario.haptic.channel,
             getattr(self.scenario.pedals, "channel", "UNUSED"), period=self.scenario.robot.control_period))
         if self.lcm_panda:
-            from uadt_drake.panda_lcm import build_panda_sim_driver
+            from uadt_drake.drivers.panda_lcm import build_panda_sim_driver
 
             driver_scenario = copy.deepcopy(self.scenario)
             driver_scenario.panda = SimPanda()
@@ -179,7 +179,7 @@ class _Rig:
 
     def run(self, teleop):
         if self.lcm_panda:   # the rig's clock is the simulation's (its in-process driver stamps with it)
-            from uadt_drake.panda_lcm import PandaStatusMonitor
+            from uadt_drake.drivers.panda_lcm import PandaStatusMonitor
 
             for system in teleop.diagram.GetSubsystemByName("station").GetSystems():
                 if isinstance(system, PandaStatusMonitor):
@@ -702,7 +702,7 @@ def tip_depth() -> FaultResult:
 def view_corridor() -> FaultResult:
     """The hand raises the tip (image up) until the shaft behind it meets the microscope's line
     of sight (the view corridor, on with its defaults: the exoscope's axis, 1 deg)."""
-    from uadt_drake.scenario import ViewCorridor
+    from uadt_drake.config import ViewCorridor
     from uadt_drake.systems.view_corridor import corridor_cone
 
     cone = []

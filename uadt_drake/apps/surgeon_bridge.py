@@ -35,8 +35,8 @@ from typing import Optional
 import numpy as np
 
 from uadt_drake.drivers.lcm_haptic import HapticPublisher, LcmHaptic, LcmPedals, PedalPublisher
-from uadt_drake.haptic_link import FEEDBACK_CHANNEL, FeedbackLink
-from uadt_drake.passivity import PassivityController
+from uadt_drake.drivers.haptic_link import FEEDBACK_CHANNEL, FeedbackLink
+from uadt_drake.maths.passivity import PassivityController
 from uadt_drake.systems.haptic_source import HapticScript, load_haptic_csv
 
 
@@ -248,7 +248,7 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
         lc: an existing ``lcm.LCM`` to publish on instead of opening ``lcm_url``.
         log: where the start-up and end lines go (None for silence).
         feedback_channel: where the patient side publishes ``uadt.lcmt_haptic_feedback``; with
-            ``haptic="omega"`` it is rendered on the device (uadt_drake.haptic_link); None: no
+            ``haptic="omega"`` it is rendered on the device (uadt_drake.drivers.haptic_link); None: no
             feedback.
         passivity: the time-domain passivity controller on the feedback (False: observe only).
         dhd, drd: stand-ins for ``forcedimension_core.dhd`` and ``.drd``
@@ -332,7 +332,7 @@ def _restore_sigterm(previous):
 
 
 def main(argv=None) -> int:
-    """``python -m uadt_drake.surgeon_bridge --haptic omega --pedals serial:/dev/ttyUSB0``"""
+    """``python -m uadt_drake.apps.surgeon_bridge --haptic omega --pedals serial:/dev/ttyUSB0``"""
     import argparse
     parser = argparse.ArgumentParser(prog="uadt-drake surgeon-bridge", description=__doc__.splitlines()[0])
     parser.add_argument("--lcm-url", default=None,

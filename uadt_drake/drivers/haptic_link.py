@@ -17,7 +17,7 @@ force the Omega.7 renders. It is zero
   counted and the force is zero until the next good one.
 
 Otherwise the message's force goes through the passivity observer and controller
-(uadt_drake/passivity.py) with the handle's measured velocity. The bridge zeroes the device's
+(uadt_drake/maths/passivity.py) with the handle's measured velocity. The bridge zeroes the device's
 forces itself on every exit path.
 """
 
@@ -35,7 +35,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem
 
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
-from uadt_drake.passivity import PassivityController
+from uadt_drake.maths.passivity import PassivityController
 from uadt_drake.systems.haptic_feedback import HapticFeedback
 
 FEEDBACK_CHANNEL = "UADT_HAPTIC_FEEDBACK"
@@ -44,7 +44,7 @@ STALE_AFTER = 0.05
 REFERENCE_WINDOW = 0.25
 """The passivity controller's floor is the largest stored energy reported over this long (s):
 longer than a round trip, so that a reference the link has delayed cannot let the spring give
-back energy it no longer holds (uadt_drake/passivity.py)."""
+back energy it no longer holds (uadt_drake/maths/passivity.py)."""
 MAX_FORCE = 3.0
 """A message's force beyond this (N) is rejected (the scenario's cap is at most this)."""
 MAX_GRIPPER_FORCE = 2.0
@@ -97,7 +97,7 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
     the twist that goes on to the robot (the fixture's, or the view corridor's);
     ``robot_limits`` False leaves differential IK's scaling out (a robot stand-in without it);
     with ``meshcat`` and the browser ``console``, the feedback is drawn and shown there
-    (uadt_drake/systems/feedback_display.py)."""
+    (uadt_drake/console/feedback_display.py)."""
     from uadt_drake.drivers.lcm_haptic import LcmHaptic
 
     config = scenario.feedback
@@ -129,7 +129,7 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
     if controller.haptic_source.HasInputPort("f_in"):       # a simulated hand feels the force
         builder.Connect(feedback.GetOutputPort("f_in"), controller.haptic_source.GetInputPort("f_in"))
     if meshcat is not None and console is not None:
-        from uadt_drake.systems.feedback_display import FeedbackDisplay
+        from uadt_drake.console.feedback_display import FeedbackDisplay
         display = builder.AddNamedSystem("feedback_display", FeedbackDisplay(
             meshcat, console, R_W_in=controller.R_W_in, max_force=config.max_force))
         builder.Connect(feedback.GetOutputPort("f_in"), display.GetInputPort("f_in"))

@@ -24,10 +24,10 @@ from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
 from uadt_drake.drivers.epos4 import Epos4Gripper
 from uadt_drake.drivers.omega import OmegaConfig
 from uadt_drake.drivers.pedal_serial import SerialPedals
-from uadt_drake.panda_lcm import LcmPanda
-from uadt_drake.registration import Entrance
+from uadt_drake.drivers.panda_lcm import LcmPanda
+from uadt_drake.apps.register import Entrance
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
 SCENARIOS_FILE = PACKAGE_DIR / "scenarios.yaml"
 # The models ship inside the package (``uadt_drake/models`` in a wheel, mapped from the
 # top-level ``models/`` by pyproject.toml); a checkout or an editable install reads them there.
@@ -265,7 +265,7 @@ class ViewCorridor:
     """The microscope's line of sight through the laryngoscope, kept clear of the shaft
     (uadt_drake/systems/view_corridor.py): a cone with its apex at ``target``, around the
     axis from ``target`` to ``eye``. None for either point: the exoscope's view (its camera
-    and target, uadt_drake.interactive.camera_poses)."""
+    and target, uadt_drake.apps.interactive.camera_poses)."""
     half_angle_deg: float = 1.0
     """Half-angle of the cone (deg)."""
     eye: typing.Optional[typing.List[float]] = None

@@ -14,7 +14,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from uadt_drake.scenario import PACKAGE_DIR, load_scenario
+from uadt_drake.config import PACKAGE_DIR, load_scenario
 from uadt_drake.teleop import build_teleop_diagram
 
 DIAGRAMS_DIR = PACKAGE_DIR.parent / "diagrams"

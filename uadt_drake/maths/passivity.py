@@ -38,7 +38,7 @@ of lcmt_haptic_feedback, one link delay old); the PC keeps E[n] >= W_stored inst
 which is passivity with that storage function (energy in >= energy now stored), and the
 energy the spring gives back is then never more than it took. Because the reference arrives a
 link delay late, the floor is the largest W_stored reported over the last 0.25 s
-(uadt_drake.haptic_link.REFERENCE_WINDOW, longer than the round trips tested): a late reference
+(uadt_drake.drivers.haptic_link.REFERENCE_WINDOW, longer than the round trips tested): a late reference
 cannot then let the spring hand back energy it no longer holds.
 
 Measured in closed loop (``python -m uadt_drake.experiments.feedback_delay``): with the PC the

@@ -11,7 +11,7 @@ Two ways to record a run and play it back:
    haptic CSV, runs the scenario on it (``!ScriptedHaptic`` + ``!ScriptedPedals``) and
    compares the replayed tip and joint trajectories with the recorded ones::
 
-       from uadt_drake.replay import replay
+       from uadt_drake.apps.replay import replay
        replayed_log, report = replay("out/session.npz", "out/session_replay.npz")
        report["max_tip_deviation_m"], report["matches"]
 
@@ -200,7 +200,7 @@ def replay(log_path: str | Path, out_path: str | Path | None = None, *,
     max_joint_deviation_rad, matches (both within tolerance_m / tolerance_rad, same
     samples), tolerance_m, tolerance_rad, samples, input_on_sample_grid, duration_s,
     recorded, replayed, script."""
-    from uadt_drake.scenario import ScriptedHaptic, ScriptedPedals, load_scenario
+    from uadt_drake.config import ScriptedHaptic, ScriptedPedals, load_scenario
     from uadt_drake.session import save_log, simulate
     from uadt_drake.teleop import build_teleop_diagram
 

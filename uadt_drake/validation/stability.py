@@ -188,7 +188,7 @@ class _Setup:
     def __init__(self, scenario_name: str = "default", n_targets: int = 6):
         from pydrake.math import RollPitchYaw
 
-        from uadt_drake.scenario import ConstantPedals, ZeroHaptic, load_scenario
+        from uadt_drake.config import ConstantPedals, ZeroHaptic, load_scenario
         from uadt_drake.session import tip_poses
         from uadt_drake.teleop import build_teleop_diagram
 
@@ -205,7 +205,7 @@ class _Setup:
         self.targets_C = (self.targets_W - self.p_W0[None]) @ self.R_WC
 
     def teleoperated_trajectory(self, plan: Plan, workdir: Path, feedback: bool = False):
-        from uadt_drake.scenario import Feedback, HandOnHaptic, ScriptedHaptic, ScriptedPedals
+        from uadt_drake.config import Feedback, HandOnHaptic, ScriptedHaptic, ScriptedPedals
         from uadt_drake.session import simulate
         from uadt_drake.systems.haptic_source import write_haptic_csv
         from uadt_drake.teleop import build_teleop_diagram

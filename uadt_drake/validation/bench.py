@@ -44,7 +44,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from uadt_drake.scenario import PACKAGE_DIR, Scenario, load_scenario
+from uadt_drake.config import PACKAGE_DIR, Scenario, load_scenario
 from uadt_drake.session import simulate, summarize
 from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant, make_simulated_station
 from uadt_drake.teleop import add_teleop_controller, build_teleop_diagram
