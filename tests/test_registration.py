@@ -17,9 +17,10 @@ from pydrake.solvers import Solve
 from uadt_drake.drivers.lcm_haptic import LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_pedal_state
 from uadt_drake.drivers.panda_lcm import LcmPanda, zero_velocity_command
-from uadt_drake.apps.register import Entrance, entrance_pose, fit_entrance, register, shaft_in_lumen
+from uadt_drake.apps.register import Entrance, fit_entrance, register
 from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
-from uadt_drake.station import TIP_FRAME, make_controller_plant, scene_pose, solve_initial_posture
+from uadt_drake.station import (TIP_FRAME, entrance_pose, make_controller_plant, scene_pose, shaft_in_lumen,
+                                solve_initial_posture)
 
 URL = DEFAULT_HARDWARE_LCM_URL
 

@@ -124,7 +124,7 @@ def _sim(args) -> int:
     if args.meshcat or args.meshcat_html:
         from pydrake.geometry import StartMeshcat
 
-        from uadt_drake.apps.interactive import EXOSCOPE_VIEW, camera_poses
+        from uadt_drake.station import EXOSCOPE_VIEW, camera_poses
 
         meshcat = StartMeshcat()
         meshcat.SetCameraPose(*camera_poses(scenario)[EXOSCOPE_VIEW])

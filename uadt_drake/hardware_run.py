@@ -176,7 +176,7 @@ def _check_registered_entrance(scenario: Scenario) -> tuple[bool, str]:
     """The shaft, where the arm is now, inside the registered lumen; the RCM placed where it
     crosses the registered entrance (``scenario.mapping.rcm_distance`` set from it)."""
     from uadt_drake.drivers.panda_lcm import wait_for_status
-    from uadt_drake.apps.register import shaft_in_lumen
+    from uadt_drake.station import shaft_in_lumen
 
     status = wait_for_status(scenario.lcm_bus_params()[scenario.panda.lcm_bus].lcm_url,
                              scenario.panda.status_channel, scenario.panda.status_timeout)

@@ -1,7 +1,9 @@
-"""The patient side: robot, forceps, laryngoscope and phantom, simulated behind device ports.
+"""The patient side: robot, forceps, laryngoscope and phantom, simulated or real behind the same ports.
 
-The simulated station exports the same port names a hardware station does, so the
-teleoperation controller never knows which one it drives:
+``make_station(scenario, ...)`` is the one builder (as manipulation's MakeHardwareStation): it
+returns a ``Station`` either way, whose Diagram exports the same port names for the
+simulated and the real devices, so the teleoperation controller never knows which one it
+drives:
 
 - ``panda.velocity_commanded`` (in, 7): joint velocity command (rad/s).
 - ``panda.position_measured`` (out, 7), ``panda.velocity_estimated`` (out, 7).
@@ -13,27 +15,32 @@ teleoperation controller never knows which one it drives:
   current x torque constant x gear).
 - simulation only: ``query_object``, ``body_poses``, ``plant.state``,
   ``panda.net_actuation``, ``gripper.net_actuation`` (the simulated jaw's actuator).
+
+The scene's poses the rest of the Diagram needs are computed once per build and carried by
+the Station: ``X_WL_scene``, the laryngoscope entrance of the scene model, and ``X_WL``, the
+entrance the controller works at (the registered one when the scenario has ``entrance``,
+``entrance_pose``). ``camera_poses`` gives the exoscope's and the room's views from it.
+Registration's geometry on the arm (``tip_pose``, ``shaft_in_lumen``) is here too.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import LoadModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
 from pydrake.solvers import Solve
 from pydrake.systems.controllers import InverseDynamics, InverseDynamicsController
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
                                        DiscreteTimeIntegrator, MatrixGain, Multiplexer, PassThrough)
 
-from uadt_drake.config import MODELS_DIR, Scenario, ScenarioError, SimGripper
+from uadt_drake.config import MODELS_DIR, Scenario, ScenarioError, SimGripper, SimPanda
 
 CONTROLLER_DIRECTIVES = "package://uadt_drake_models/controller.dmd.yaml"
 JAW_MODEL = MODELS_DIR / "forceps" / "forceps_jaw.sdf"
@@ -131,17 +138,54 @@ def solve_initial_posture(controller_plant: MultibodyPlant, X_W_entrance: RigidT
 
 
 @dataclasses.dataclass
-class SimulatedStation:
-    diagram: object
-    plant: MultibodyPlant
-    scene_graph: object
-    panda: object
-    jaw_joint: RevoluteJoint
+class Station:
+    """The patient side as ``make_station`` builds it, simulated or real: the same type and
+    the same ports (module docstring) either way.
+
+    - ``diagram``: the station's Diagram, named ``station``.
+    - ``X_WL_scene``: the laryngoscope entrance frame of the scene model (x into it), in W.
+    - ``X_WL``: the entrance the controller works at (``entrance_pose``: the registered one
+      when the scenario has ``entrance``, else ``X_WL_scene``).
+    - ``q0``: the simulated arm's initial joint positions (None on the real arm, which is
+      where it is).
+    - ``plant``, ``scene_graph``, ``panda`` (model instance), ``jaw_joint``: the simulated
+      plant's, None on hardware.
+    """
+    diagram: Diagram
+    X_WL_scene: RigidTransform
+    X_WL: RigidTransform
+    q0: np.ndarray | None = None
+    plant: MultibodyPlant | None = None
+    scene_graph: object = None
+    panda: object = None
+    jaw_joint: RevoluteJoint | None = None
 
 
-def make_simulated_station(scenario: Scenario, q0: np.ndarray,
-                           controller_plant: MultibodyPlant) -> SimulatedStation:
-    """Builds the simulated patient side as one Diagram named ``station``."""
+def make_station(scenario: Scenario, *, lcm_buses=None, hardware: bool | None = None,
+                 controller_plant: MultibodyPlant | None = None, q0: np.ndarray | None = None) -> Station:
+    """The patient side of ``scenario``, as one Diagram named ``station``.
+
+    ``hardware`` (default: the scenario's ``panda`` is not ``!SimPanda``) picks the real arm
+    over LCM (``lcm_buses``, the top builder's LcmBuses, then needed) or the simulated one.
+    ``controller_plant`` (default: a new ``make_controller_plant()``) is the simulated joint
+    controller's model. ``q0``, the simulated arm's initial posture, defaults to the one
+    ``solve_initial_posture`` finds at ``X_WL``. The scene is parsed once: the simulated
+    plant gives the entrance's pose, the hardware station parses the directives for it."""
+    if hardware is None:
+        hardware = not isinstance(scenario.panda, SimPanda)
+    if hardware:
+        if lcm_buses is None:
+            raise ScenarioError("panda: a hardware station needs the Diagram's LCM buses")
+        X_WL_scene = scene_pose(scenario.directives, "entrance")
+        return Station(_hardware_station_diagram(scenario, lcm_buses), X_WL_scene,
+                       entrance_pose(scenario, X_WL_scene))
+    if controller_plant is None:
+        controller_plant = make_controller_plant()
+    return _simulated_station(scenario, controller_plant, q0)
+
+
+def _simulated_station(scenario: Scenario, controller_plant: MultibodyPlant, q0) -> Station:
+    """The simulated patient side (``make_station``)."""
     builder = DiagramBuilder()
     config = MultibodyPlantConfig(time_step=scenario.panda.time_step,
                                   discrete_contact_approximation="sap")
@@ -159,6 +203,10 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     jaw_gains = scenario.gripper_drive if hasattr(scenario.gripper_drive, "kp") else SimGripper()
     jaw_motor.set_controller_gains(PdControllerGains(p=jaw_gains.kp, d=jaw_gains.kd))
     plant.Finalize()
+    X_WL_scene = plant.GetFrameByName("entrance").CalcPoseInWorld(plant.CreateDefaultContext())
+    X_WL = entrance_pose(scenario, X_WL_scene)
+    if q0 is None:
+        q0 = solve_initial_posture(controller_plant, X_WL, scenario)
     plant.SetDefaultPositions(panda, q0)
 
     n = plant.num_positions(panda)
@@ -211,7 +259,7 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     builder.ExportOutput(plant.get_state_output_port(), "plant.state")
     diagram = builder.Build()
     diagram.set_name("station")
-    return SimulatedStation(diagram, plant, scene_graph, panda, jaw_joint)
+    return Station(diagram, X_WL_scene, X_WL, np.asarray(q0, float), plant, scene_graph, panda, jaw_joint)
 
 
 def add_joint_controller(builder: DiagramBuilder, scenario: Scenario, controller_plant: MultibodyPlant,
@@ -247,7 +295,7 @@ def add_joint_controller(builder: DiagramBuilder, scenario: Scenario, controller
     builder.Connect(dynamics.get_output_port_generalized_force(), actuation)
 
 
-def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
+def _hardware_station_diagram(scenario: Scenario, lcm_buses) -> Diagram:
     """The real patient side behind the simulated station's port names: the Panda over LCM
     (``LcmPanda``) and the jaw drive. ``lcm_buses`` is the LcmBuses of the top builder."""
     from uadt_drake.drivers.panda_lcm import add_lcm_panda
@@ -266,7 +314,7 @@ def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
     builder.ExportOutput(jaw_out, "gripper.position_measured")
     diagram = builder.Build()
     diagram.set_name("station")
-    return SimpleNamespace(diagram=diagram, plant=None)
+    return diagram
 
 
 def add_jaw_drive(builder: DiagramBuilder, scenario: Scenario):
@@ -292,3 +340,83 @@ def add_epos4(builder: DiagramBuilder, scenario: Scenario):
     # The torque at the forceps (gearhead output) from the drive's current: the session's jaw_torque.
     builder.ExportOutput(drive.GetOutputPort("jaw_output_torque"), "gripper.net_actuation")
     return drive.GetInputPort("jaw_position_desired"), drive.GetOutputPort("jaw_position_measured")
+
+
+def entrance_pose(scenario, X_WL_scene: RigidTransform | None = None) -> RigidTransform:
+    """X_WL: the laryngoscope's entrance frame (x into it): the registered one if the scenario
+    has ``entrance``, with z the model's z made orthogonal to the axis (monitor-up kept); else
+    the model's frame ``entrance``. ``X_WL_scene``: the model's (a Station's); without it,
+    the directives are parsed for it."""
+    model = scene_pose(scenario.directives, "entrance") if X_WL_scene is None else X_WL_scene
+    entrance = getattr(scenario, "entrance", None)
+    if entrance is None:
+        return model
+    x = np.asarray(entrance.axis, float) / np.linalg.norm(entrance.axis)
+    z = model.rotation().matrix()[:, 2]
+    z = z - x * np.dot(z, x)
+    if np.linalg.norm(z) < 1e-6:
+        z = np.cross(x, [0.0, 1.0, 0.0])
+    z /= np.linalg.norm(z)
+    return RigidTransform(RotationMatrix(np.c_[x, np.cross(z, x), z]), np.asarray(entrance.center, float))
+
+
+def lumen_radius(scenario) -> float:
+    """The lumen's radius (m): the registered entrance's, else ``safety.lumen_radius``."""
+    entrance = getattr(scenario, "entrance", None)
+    return scenario.safety.lumen_radius if entrance is None else float(entrance.radius)
+
+
+EXOSCOPE_VIEW, ROOM_VIEW = "Exoscope view", "Room view"
+
+
+def camera_poses(scenario: Scenario, X_WL_scene: RigidTransform | None = None
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Camera position and target in W for each view. The exoscope looks down the
+    laryngoscope from outside its entrance, just above the shaft, at the phantom.
+    ``X_WL_scene``: the model's entrance (a Station's); without it, the directives are parsed."""
+    X_WL = scene_pose(scenario.directives, "entrance") if X_WL_scene is None else X_WL_scene
+    x, z = X_WL.rotation().matrix()[:, 0], X_WL.rotation().matrix()[:, 2]
+    p = X_WL.translation()
+    depth = scenario.safety.lumen_length + 0.02
+    exoscope = (p - 0.05 * x + 0.008 * z, p + depth * x)
+    room = (p + np.array([0.9, -0.9, 0.5]), p + 0.5 * depth * x)
+    return {EXOSCOPE_VIEW: exoscope, ROOM_VIEW: room}
+
+
+_CONTROLLER_PLANT = []
+
+
+def tip_pose(q) -> RigidTransform:
+    """X_WF of the forceps tip at joint positions q (the controller's model, built once)."""
+    if not _CONTROLLER_PLANT:
+        _CONTROLLER_PLANT.append(make_controller_plant())
+    plant = _CONTROLLER_PLANT[0]
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.asarray(q, float))
+    return plant.GetFrameByName(TIP_FRAME).CalcPoseInWorld(context)
+
+
+def shaft_in_lumen(scenario, q, X_WL: RigidTransform | None = None) -> tuple[bool, str, float]:
+    """Whether the shaft (the tip's x axis, back from the tip) crosses the registered entrance
+    inside the lumen with its radius and clearance to spare. Returns (ok, line, rcm_distance):
+    the distance back from the tip where the shaft crosses the entrance plane (the RCM).
+    ``X_WL``: the entrance (default ``entrance_pose(scenario)``)."""
+    X_WF = tip_pose(q)
+    X_WL = entrance_pose(scenario) if X_WL is None else X_WL
+    x_L, p_WL = X_WL.rotation().matrix()[:, 0], X_WL.translation()
+    shaft = X_WF.rotation().matrix()[:, 0]
+    p_tip = X_WF.translation()
+    along = np.dot(shaft, x_L)
+    if along < 0.2:
+        return False, (f"entrance: the shaft is {np.degrees(np.arccos(np.clip(along, -1, 1))):.0f} deg off the "
+                       "registered laryngoscope axis: not inside the registered lumen"), np.nan
+    s = np.dot(p_tip - p_WL, x_L) / along             # back from the tip to the entrance plane
+    crossing = p_tip - s * shaft
+    distance = float(np.linalg.norm(crossing - p_WL))
+    allowance = lumen_radius(scenario) - scenario.safety.shaft_radius - scenario.safety.lumen_clearance
+    if distance > allowance or s <= 0:
+        return False, (f"entrance: the shaft is not inside the registered lumen: it crosses the entrance "
+                       f"{distance * 1e3:.1f} mm from its centre (at most {allowance * 1e3:.1f} mm allowed)"
+                       + ("" if s > 0 else "; the tip is not inside the laryngoscope")), float(s)
+    return True, (f"entrance: registered (residual {scenario.entrance.residual_mm:.2f} mm), the shaft crosses "
+                  f"it {distance * 1e3:.2f} mm from its centre, RCM {s * 1e3:.1f} mm behind the tip"), float(s)

@@ -22,15 +22,18 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from pydrake.systems.lcm import ApplyLcmBusConfig
+from pydrake.systems.lcm import ApplyLcmBusConfig, LcmBuses, LcmPublisherSystem
 
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
 from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
 from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
-                                 ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
-from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
-                                make_simulated_station, panda_limits, solve_initial_posture)
-from uadt_drake.apps.register import entrance_pose, lumen_radius
+                                 ScriptedHaptic, ScriptedPedals, ZeroHaptic)
+from uadt_drake.drivers.haptic_link import FeedbackMessageSender
+from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
+from uadt_drake.station import (EE_FRAME, EXOSCOPE_VIEW, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, Station,
+                                camera_poses, entrance_pose, lumen_radius, make_controller_plant, make_station,
+                                panda_limits)
+from uadt_drake.systems.haptic_feedback import HapticFeedback
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.console.browser_input import BrowserHapticSource, BrowserPedalSource
 from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
@@ -84,7 +87,7 @@ class TeleopDiagram:
     diagram: Diagram
     scenario: Scenario
     controller: TeleopController
-    station: object
+    station: Station
     plant: MultibodyPlant | None
     controller_plant: MultibodyPlant
     q0: np.ndarray | None
@@ -94,10 +97,11 @@ class TeleopDiagram:
     safety_events: SafetyEventLog | None = None
 
 
-def view_rotation(scenario: Scenario) -> RotationMatrix:
-    """R_WC: the view frame {C} in W (the laryngoscope frame unless the scenario says)."""
+def view_rotation(scenario: Scenario, X_WL: RigidTransform | None = None) -> RotationMatrix:
+    """R_WC: the view frame {C} in W (the laryngoscope frame ``X_WL``, default
+    ``entrance_pose(scenario)``, unless the scenario says)."""
     if scenario.mapping.view_rpy_deg is None:
-        return entrance_pose(scenario).rotation()
+        return (entrance_pose(scenario) if X_WL is None else X_WL).rotation()
     return RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.view_rpy_deg)))
 
 
@@ -165,12 +169,15 @@ def _needs_console(console):
 
 def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
                           controller_plant: MultibodyPlant, lcm_buses=None,
-                          console: ConsoleChannel | None = None) -> TeleopController:
+                          console: ConsoleChannel | None = None,
+                          X_WL: RigidTransform | None = None) -> TeleopController:
     """Adds and wires the controller chain: haptic and pedal sources, gate, RCM mapper, EE
     twist transform, differential IK and gripper controller. Its open inputs are
-    ``tool_kinematics.q`` and ``cartesian_velocity_controller.q`` (measured joints)."""
+    ``tool_kinematics.q`` and ``cartesian_velocity_controller.q`` (measured joints).
+    ``X_WL``: the laryngoscope entrance (the station's; default ``entrance_pose(scenario)``)."""
     m, r = scenario.mapping, scenario.robot
-    R_WC = view_rotation(scenario)
+    X_WL = entrance_pose(scenario) if X_WL is None else X_WL
+    R_WC = view_rotation(scenario, X_WL)
     R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg)))
 
     haptic = add_haptic_source(builder, scenario, lcm_buses, console)
@@ -187,7 +194,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
         alpha_t=m.alpha_t, alpha_r=m.alpha_r, R_C_in=R_C_in, R_WC=R_WC,
         rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever, period=r.control_period))
     fixture = builder.AddNamedSystem("lumen_fixture", LumenFixture(
-        X_WL=entrance_pose(scenario), lumen_radius=lumen_radius(scenario),
+        X_WL=X_WL, lumen_radius=lumen_radius(scenario),
         shaft_radius=sf.shaft_radius, clearance=sf.lumen_clearance, lumen_length=sf.lumen_length,
         tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
         margin=sf.fixture_margin, period=r.control_period, max_tip_speed=sf.max_tip_speed,
@@ -239,14 +246,16 @@ def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: Mul
         brake_a_max=limits.a_max, jacobian_input=True)
 
 
-class _OneBus:
-    """Every LCM bus name served by one DrakeLcm (what LcmBuses.Find answers)."""
-
-    def __init__(self, lcm):
-        self._lcm = lcm
-
-    def Find(self, description, bus_name):
-        return self._lcm
+def one_lcm_buses(scenario: Scenario, lcm) -> LcmBuses:
+    """Drake's LcmBuses with one DrakeLcm ``lcm`` under every bus name the scenario uses
+    (its ``lcm_buses``, each LCM device's ``lcm_bus``, and "default")."""
+    names = {"default", *scenario.lcm_bus_params()}
+    names |= {device.lcm_bus for device in (scenario.haptic, scenario.pedals, scenario.panda)
+              if hasattr(device, "lcm_bus")}
+    buses = LcmBuses()
+    for name in sorted(names):
+        buses.Add(name, lcm)
+    return buses
 
 
 def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
@@ -266,19 +275,16 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
         from pydrake.systems.lcm import LcmInterfaceSystem
 
         builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
-        lcm_buses = _OneBus(lcm)
+        lcm_buses = one_lcm_buses(scenario, lcm)
     else:
         lcm_buses = ApplyLcmBusConfig(scenario.lcm_bus_params(), builder) if scenario.uses_lcm() else None
     if add_extras is not None:
         add_extras(builder, lcm_buses)
-    if isinstance(scenario.panda, SimPanda):
-        q0 = solve_initial_posture(controller_plant, entrance_pose(scenario), scenario)
-        station = make_simulated_station(scenario, q0, controller_plant)
-    else:
-        q0 = None  # the real robot is where it is; the mapper latches the RCM from its pose
-        station = make_hardware_station(scenario, lcm_buses)
+    # The real robot is where it is (q0 None): the mapper latches the RCM from its pose.
+    station = make_station(scenario, lcm_buses=lcm_buses, controller_plant=controller_plant)
+    q0 = station.q0
     builder.AddSystem(station.diagram)
-    controller = add_teleop_controller(builder, scenario, controller_plant, lcm_buses, console)
+    controller = add_teleop_controller(builder, scenario, controller_plant, lcm_buses, console, X_WL=station.X_WL)
 
     q_measured = station.diagram.GetOutputPort("panda.position_measured")
     builder.Connect(q_measured, controller.tool_kinematics.GetInputPort("q"))
@@ -294,9 +300,9 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     corridor = None
     if scenario.view_corridor is not None:
         from uadt_drake.systems.view_corridor import add_view_corridor
-        corridor = add_view_corridor(builder, scenario, controller, meshcat)
+        corridor = add_view_corridor(builder, scenario, controller, meshcat, X_WL=station.X_WL_scene,
+                                     exoscope=camera_poses(scenario, station.X_WL_scene)[EXOSCOPE_VIEW])
     if scenario.feedback is not None:
-        from uadt_drake.drivers.haptic_link import add_haptic_feedback
         add_haptic_feedback(builder, scenario, controller, station, lcm_buses,
                             admissible_port=corridor.GetOutputPort("V_WC_C_admissible") if corridor else None,
                             meshcat=meshcat, console=console)
@@ -370,6 +376,68 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
         builder.Connect(station.diagram.GetOutputPort("gripper.homing"), log.GetInputPort("gripper_homing"))
     builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))
     return log
+
+
+def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, admissible_port=None,
+                        robot_limits: bool = True, meshcat=None, console=None):
+    """Adds HapticFeedback (named ``haptic_feedback``) fed by the controller chain, and, when
+    the haptic device is ``!LcmHaptic``, its publisher. ``admissible_port``: the output carrying
+    the twist that goes on to the robot (the fixture's, or the view corridor's);
+    ``robot_limits`` False leaves differential IK's scaling out (a robot stand-in without it);
+    with ``meshcat`` and the browser ``console``, the feedback is drawn and shown there
+    (uadt_drake/console/feedback_display.py)."""
+    config = scenario.feedback
+    m = scenario.mapping
+    feedback = builder.AddNamedSystem("haptic_feedback", HapticFeedback(
+        alpha_t=m.alpha_t, R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg))),
+        stiffness=config.stiffness, damping=config.damping, max_force=config.max_force,
+        gripper_force_per_torque=config.gripper_force_per_torque,
+        max_gripper_force=config.max_gripper_force, period=scenario.robot.control_period,
+        min_lever=m.min_lever))
+    gate, mapper = controller.pedal_gate, controller.rcm_mapper
+    builder.Connect(gate.GetOutputPort("V_in_gated"), feedback.GetInputPort("V_in"))
+    builder.Connect(gate.GetOutputPort("enabled"), feedback.GetInputPort("enabled"))
+    builder.Connect(mapper.GetOutputPort("V_WC_C"), feedback.GetInputPort("V_WC_C"))
+    # The command goes on to the robot through the feedback's hold (see HapticFeedback).
+    admissible = admissible_port or controller.lumen_fixture.GetOutputPort("V_WC_C_admissible")
+    onward = controller.ee_twist_transform.GetInputPort("V_WC_C")
+    builder.Disconnect(admissible, onward)
+    builder.Connect(feedback.GetOutputPort("V_WC_C_held"), onward)
+    builder.Connect(admissible, feedback.GetInputPort("V_WC_C_admissible"))
+    builder.Connect(mapper.GetOutputPort("X_WC"), feedback.GetInputPort("X_WC"))
+    builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), feedback.GetInputPort("X_WF"))
+    if robot_limits:
+        ik = controller.cartesian_velocity_controller
+        builder.Connect(ik.GetOutputPort("twist_scaling"), feedback.GetInputPort("twist_scaling"))
+        builder.Connect(ik.GetOutputPort("limit"), feedback.GetInputPort("ik_limit"))
+    if station is not None and station.diagram.HasOutputPort("gripper.net_actuation"):
+        builder.Connect(station.diagram.GetOutputPort("gripper.net_actuation"), feedback.GetInputPort("jaw_torque"))
+    if controller.haptic_source.HasInputPort("f_in"):       # a simulated hand feels the force
+        builder.Connect(feedback.GetOutputPort("f_in"), controller.haptic_source.GetInputPort("f_in"))
+    if meshcat is not None and console is not None:
+        from uadt_drake.console.feedback_display import FeedbackDisplay
+        display = builder.AddNamedSystem("feedback_display", FeedbackDisplay(
+            meshcat, console, R_W_in=controller.R_W_in, max_force=config.max_force))
+        builder.Connect(feedback.GetOutputPort("f_in"), display.GetInputPort("f_in"))
+        builder.Connect(feedback.GetOutputPort("gripper_force"), display.GetInputPort("gripper_force"))
+        builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))
+    if isinstance(scenario.haptic, LcmHaptic) and lcm_buses is not None:
+        add_feedback_publisher(builder, feedback, gate, lcm_buses.Find("haptic feedback", scenario.haptic.lcm_bus),
+                               config.channel, config.publish_period)
+    return feedback
+
+
+def add_feedback_publisher(builder, feedback, gate, lcm, channel: str, period: float):
+    """Adds FeedbackMessageSender and an LcmPublisherSystem for ``feedback``'s outputs."""
+    sender = builder.AddNamedSystem("haptic_feedback_sender", FeedbackMessageSender())
+    publisher = builder.AddNamedSystem("haptic_feedback_publisher", LcmPublisherSystem.Make(
+        channel=channel, lcm_type=lcmt_haptic_feedback, lcm=lcm, publish_period=period))
+    builder.Connect(feedback.GetOutputPort("f_in"), sender.GetInputPort("f_in"))
+    builder.Connect(feedback.GetOutputPort("gripper_force"), sender.GetInputPort("gripper_force"))
+    builder.Connect(gate.GetOutputPort("enabled"), sender.GetInputPort("enabled"))
+    builder.Connect(feedback.GetOutputPort("stored_energy"), sender.GetInputPort("stored_energy"))
+    builder.Connect(sender.get_output_port(0), publisher.get_input_port())
+    return publisher
 
 
 def _context_at(plant: MultibodyPlant, q: np.ndarray):

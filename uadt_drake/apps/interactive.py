@@ -11,7 +11,6 @@ from __future__ import annotations
 import signal
 import time
 
-import numpy as np
 from pydrake.common import FindResourceOrThrow
 from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
@@ -19,23 +18,10 @@ from pydrake.systems.analysis import Simulator
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.console.server import ANY_ADDRESS, ConsoleServer, ConsoleStartError, check_host, display_host
 from uadt_drake.config import Scenario, ScenarioError
-from uadt_drake.station import scene_pose
+from uadt_drake.station import EXOSCOPE_VIEW, camera_poses
 from uadt_drake.teleop import build_teleop_diagram
 
-EXOSCOPE_VIEW, ROOM_VIEW = "Exoscope view", "Room view"
 STEP = 0.02  # the loop's chunk of simulated time between checks for a stop or a view button (s)
-
-
-def camera_poses(scenario: Scenario) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Camera position and target in W for each view. The exoscope looks down the
-    laryngoscope from outside its entrance, just above the shaft, at the phantom."""
-    X_WL = scene_pose(scenario.directives, "entrance")
-    x, z = X_WL.rotation().matrix()[:, 0], X_WL.rotation().matrix()[:, 2]
-    p = X_WL.translation()
-    depth = scenario.safety.lumen_length + 0.02
-    exoscope = (p - 0.05 * x + 0.008 * z, p + depth * x)
-    room = (p + np.array([0.9, -0.9, 0.5]), p + 0.5 * depth * x)
-    return {EXOSCOPE_VIEW: exoscope, ROOM_VIEW: room}
 
 
 def run_interactive(scenario: Scenario, *, host: str = "localhost", port: int = 0,
@@ -64,7 +50,7 @@ def run_interactive(scenario: Scenario, *, host: str = "localhost", port: int = 
                                 f"{':' + str(meshcat_port) if meshcat_port else ''}: {exc}") from exc
     channel = ConsoleChannel()
     teleop = build_teleop_diagram(scenario, meshcat=meshcat, log=False, console=channel)
-    views = camera_poses(scenario)
+    views = camera_poses(scenario, teleop.station.X_WL_scene)
     meshcat.SetCameraPose(*views[EXOSCOPE_VIEW])
     for name in views:
         meshcat.AddButton(name)

@@ -13,9 +13,9 @@ entrance is then fitted:
 
 The result is a scenario overlay: the input scenario file with an ``entrance:`` block (centre,
 axis, radius, residual). With it, the lumen fixture and the view take the registered entrance
-in place of the model's (``entrance_pose``; the lumen's radius is the fitted one), and
-``run`` places the RCM where the shaft crosses the registered entrance, refusing to start
-when the shaft is not inside the registered lumen (``shaft_in_lumen``).
+in place of the model's (``uadt_drake.station.entrance_pose``; the lumen's radius is the fitted
+one), and ``run`` places the RCM where the shaft crosses the registered entrance, refusing to
+start when the shaft is not inside the registered lumen (``uadt_drake.station.shaft_in_lumen``).
 """
 
 
@@ -24,7 +24,6 @@ import time
 import typing
 
 import numpy as np
-from pydrake.math import RigidTransform, RotationMatrix
 
 MIN_POINTS = 4
 
@@ -70,76 +69,6 @@ def fit_entrance(points_W, shaft_directions_W=None) -> Entrance:
                     residual_mm=residual * 1e3)
 
 
-def entrance_pose(scenario) -> RigidTransform:
-    """X_WL: the laryngoscope's entrance frame (x into it): the registered one if the scenario
-    has ``entrance``, with z the model's z made orthogonal to the axis (monitor-up kept); else
-    the model's frame ``entrance``."""
-    from uadt_drake.station import scene_pose
-
-    model = scene_pose(scenario.directives, "entrance")
-    entrance = getattr(scenario, "entrance", None)
-    if entrance is None:
-        return model
-    x = np.asarray(entrance.axis, float) / np.linalg.norm(entrance.axis)
-    z = model.rotation().matrix()[:, 2]
-    z = z - x * np.dot(z, x)
-    if np.linalg.norm(z) < 1e-6:
-        z = np.cross(x, [0.0, 1.0, 0.0])
-    z /= np.linalg.norm(z)
-    return RigidTransform(RotationMatrix(np.c_[x, np.cross(z, x), z]), np.asarray(entrance.center, float))
-
-
-def lumen_radius(scenario) -> float:
-    entrance = getattr(scenario, "entrance", None)
-    return scenario.safety.lumen_radius if entrance is None else float(entrance.radius)
-
-
-def tip_pose(q) -> RigidTransform:
-    """X_WF of the forceps tip at joint positions q (the controller's model)."""
-    from uadt_drake.station import TIP_FRAME
-
-    plant = _plant()
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, np.asarray(q, float))
-    return plant.GetFrameByName(TIP_FRAME).CalcPoseInWorld(context)
-
-
-_PLANT = []
-
-
-def _plant():
-    from uadt_drake.station import make_controller_plant
-
-    if not _PLANT:
-        _PLANT.append(make_controller_plant())
-    return _PLANT[0]
-
-
-def shaft_in_lumen(scenario, q) -> tuple[bool, str, float]:
-    """Whether the shaft (the tip's x axis, back from the tip) crosses the registered entrance
-    inside the lumen with its radius and clearance to spare. Returns (ok, line, rcm_distance):
-    the distance back from the tip where the shaft crosses the entrance plane (the RCM)."""
-    X_WF = tip_pose(q)
-    X_WL = entrance_pose(scenario)
-    x_L, p_WL = X_WL.rotation().matrix()[:, 0], X_WL.translation()
-    shaft = X_WF.rotation().matrix()[:, 0]
-    p_tip = X_WF.translation()
-    along = np.dot(shaft, x_L)
-    if along < 0.2:
-        return False, (f"entrance: the shaft is {np.degrees(np.arccos(np.clip(along, -1, 1))):.0f} deg off the "
-                       "registered laryngoscope axis: not inside the registered lumen"), np.nan
-    s = np.dot(p_tip - p_WL, x_L) / along             # back from the tip to the entrance plane
-    crossing = p_tip - s * shaft
-    distance = float(np.linalg.norm(crossing - p_WL))
-    allowance = lumen_radius(scenario) - scenario.safety.shaft_radius - scenario.safety.lumen_clearance
-    if distance > allowance or s <= 0:
-        return False, (f"entrance: the shaft is not inside the registered lumen: it crosses the entrance "
-                       f"{distance * 1e3:.1f} mm from its centre (at most {allowance * 1e3:.1f} mm allowed)"
-                       + ("" if s > 0 else "; the tip is not inside the laryngoscope")), float(s)
-    return True, (f"entrance: registered (residual {scenario.entrance.residual_mm:.2f} mm), the shaft crosses "
-                  f"it {distance * 1e3:.2f} mm from its centre, RCM {s * 1e3:.1f} mm behind the tip"), float(s)
-
-
 def overlay_text(scenario_text: str, entrance: Entrance) -> str:
     """The scenario file's text with the registered ``entrance:`` block (replacing one)."""
     lines = scenario_text.rstrip("\n").splitlines()
@@ -172,6 +101,7 @@ def register(scenario, *, scenario_text: str, out_path: str, points: int = MIN_P
     from uadt_drake.drivers.lcm_haptic import LcmPedals
     from uadt_drake.lcmtypes.uadt import lcmt_pedal_state
     from uadt_drake.drivers.panda_lcm import LcmPanda, robot_mode_name
+    from uadt_drake.station import tip_pose
 
     if not isinstance(scenario.panda, LcmPanda) or not isinstance(scenario.pedals, LcmPedals):
         out("register: needs a scenario with panda: !LcmPanda and pedals: !LcmPedals (the surgeon bridge)")

@@ -1,9 +1,9 @@
 """The force feedback across the LCM link: published by the patient side, rendered by the bridge.
 
-Patient side: ``add_haptic_feedback`` adds the HapticFeedback system
-(uadt_drake/systems/haptic_feedback.py) to the teleoperation Diagram and, when the haptic
-device is on LCM, a ``uadt.lcmt_haptic_feedback`` publisher on the scenario's
-``feedback.channel`` (every ``feedback.publish_period``).
+Patient side: ``FeedbackMessageSender`` packs the HapticFeedback system's outputs
+(uadt_drake/systems/haptic_feedback.py) into ``uadt.lcmt_haptic_feedback``; the teleoperation
+builder (``uadt_drake.teleop.add_haptic_feedback``) adds both and, when the haptic device is on
+LCM, a publisher on the scenario's ``feedback.channel`` (every ``feedback.publish_period``).
 
 Surgeon side: ``FeedbackLink`` receives those messages and says, each tick of the bridge, what
 force the Omega.7 renders. It is zero
@@ -30,13 +30,10 @@ from typing import Optional
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import LeafSystem
-from pydrake.systems.lcm import LcmPublisherSystem
 
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
 from uadt_drake.maths.passivity import PassivityController
-from uadt_drake.systems.haptic_feedback import HapticFeedback
 
 FEEDBACK_CHANNEL = "UADT_HAPTIC_FEEDBACK"
 STALE_AFTER = 0.05
@@ -88,70 +85,6 @@ class FeedbackMessageSender(LeafSystem):
         message.engaged = bool(self._enabled.Eval(context)[0] == 1.0)
         message.stored_energy = float(self._stored.Eval(context)[0])
         abstract_value.set_value(message)
-
-
-def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, admissible_port=None,
-                        robot_limits: bool = True, meshcat=None, console=None):
-    """Adds HapticFeedback (named ``haptic_feedback``) fed by the controller chain, and, when
-    the haptic device is ``!LcmHaptic``, its publisher. ``admissible_port``: the output carrying
-    the twist that goes on to the robot (the fixture's, or the view corridor's);
-    ``robot_limits`` False leaves differential IK's scaling out (a robot stand-in without it);
-    with ``meshcat`` and the browser ``console``, the feedback is drawn and shown there
-    (uadt_drake/console/feedback_display.py)."""
-    from uadt_drake.drivers.lcm_haptic import LcmHaptic
-
-    config = scenario.feedback
-    m = scenario.mapping
-    feedback = builder.AddNamedSystem("haptic_feedback", HapticFeedback(
-        alpha_t=m.alpha_t, R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg))),
-        stiffness=config.stiffness, damping=config.damping, max_force=config.max_force,
-        gripper_force_per_torque=config.gripper_force_per_torque,
-        max_gripper_force=config.max_gripper_force, period=scenario.robot.control_period,
-        min_lever=m.min_lever))
-    gate, mapper = controller.pedal_gate, controller.rcm_mapper
-    builder.Connect(gate.GetOutputPort("V_in_gated"), feedback.GetInputPort("V_in"))
-    builder.Connect(gate.GetOutputPort("enabled"), feedback.GetInputPort("enabled"))
-    builder.Connect(mapper.GetOutputPort("V_WC_C"), feedback.GetInputPort("V_WC_C"))
-    # The command goes on to the robot through the feedback's hold (see HapticFeedback).
-    admissible = admissible_port or controller.lumen_fixture.GetOutputPort("V_WC_C_admissible")
-    onward = controller.ee_twist_transform.GetInputPort("V_WC_C")
-    builder.Disconnect(admissible, onward)
-    builder.Connect(feedback.GetOutputPort("V_WC_C_held"), onward)
-    builder.Connect(admissible, feedback.GetInputPort("V_WC_C_admissible"))
-    builder.Connect(mapper.GetOutputPort("X_WC"), feedback.GetInputPort("X_WC"))
-    builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), feedback.GetInputPort("X_WF"))
-    if robot_limits:
-        ik = controller.cartesian_velocity_controller
-        builder.Connect(ik.GetOutputPort("twist_scaling"), feedback.GetInputPort("twist_scaling"))
-        builder.Connect(ik.GetOutputPort("limit"), feedback.GetInputPort("ik_limit"))
-    if station is not None and station.diagram.HasOutputPort("gripper.net_actuation"):
-        builder.Connect(station.diagram.GetOutputPort("gripper.net_actuation"), feedback.GetInputPort("jaw_torque"))
-    if controller.haptic_source.HasInputPort("f_in"):       # a simulated hand feels the force
-        builder.Connect(feedback.GetOutputPort("f_in"), controller.haptic_source.GetInputPort("f_in"))
-    if meshcat is not None and console is not None:
-        from uadt_drake.console.feedback_display import FeedbackDisplay
-        display = builder.AddNamedSystem("feedback_display", FeedbackDisplay(
-            meshcat, console, R_W_in=controller.R_W_in, max_force=config.max_force))
-        builder.Connect(feedback.GetOutputPort("f_in"), display.GetInputPort("f_in"))
-        builder.Connect(feedback.GetOutputPort("gripper_force"), display.GetInputPort("gripper_force"))
-        builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))
-    if isinstance(scenario.haptic, LcmHaptic) and lcm_buses is not None:
-        add_feedback_publisher(builder, feedback, gate, lcm_buses.Find("haptic feedback", scenario.haptic.lcm_bus),
-                               config.channel, config.publish_period)
-    return feedback
-
-
-def add_feedback_publisher(builder, feedback, gate, lcm, channel: str, period: float):
-    """Adds FeedbackMessageSender and an LcmPublisherSystem for ``feedback``'s outputs."""
-    sender = builder.AddNamedSystem("haptic_feedback_sender", FeedbackMessageSender())
-    publisher = builder.AddNamedSystem("haptic_feedback_publisher", LcmPublisherSystem.Make(
-        channel=channel, lcm_type=lcmt_haptic_feedback, lcm=lcm, publish_period=period))
-    builder.Connect(feedback.GetOutputPort("f_in"), sender.GetInputPort("f_in"))
-    builder.Connect(feedback.GetOutputPort("gripper_force"), sender.GetInputPort("gripper_force"))
-    builder.Connect(gate.GetOutputPort("enabled"), sender.GetInputPort("enabled"))
-    builder.Connect(feedback.GetOutputPort("stored_energy"), sender.GetInputPort("stored_energy"))
-    builder.Connect(sender.get_output_port(0), publisher.get_input_port())
-    return publisher
 
 
 def feedback_message_problem(message) -> Optional[str]:

@@ -14,11 +14,9 @@ mode:
   overran, so the pedal gate latches) and its ``robot_status`` as ``panda.robot_status``;
 - ``check_panda``: the start-up check on what the driver really publishes.
 
-The stand-in for the driver, written from its source, is ``uadt_drake.standins.panda_driver``
-(``uadt-drake panda-sim-driver``). ``build_panda_sim_driver`` here is a lighter in-process
-driver Diagram for the fault-injection rigs, which run in simulated time: it runs the latest
-command, zero once none arrived for ``expire_sec`` of simulated time, and refuses a wrong mode
-or size (PandaDriverError).
+The stand-ins for the driver are in ``uadt_drake.standins``: ``panda_driver`` (the process
+``uadt-drake panda-sim-driver``, written from the driver's source) and ``panda_emulator``
+(``build_panda_sim_driver``, in process, for the fault-injection rigs).
 """
 
 import dataclasses
@@ -32,7 +30,6 @@ from pydrake.common.value import AbstractValue
 from pydrake.manipulation import PandaControlMode
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
-from pydrake.systems.primitives import ConstantVectorSource
 
 NUM_JOINTS = 7
 VELOCITY_MODE = int(PandaControlMode.kVelocity)
@@ -52,10 +49,6 @@ class LcmPanda:
     min_status_rate: float = 500.0
     """Start-up refuses a status slower than this (Hz; the driver publishes at 1 kHz). 0: not
     checked (only for a stand-in in lockstep with a test's clock, which is not real time)."""
-
-
-class PandaDriverError(RuntimeError):
-    """The driver refused a command (wrong mode or array size), as drake-franka-driver does."""
 
 
 def wall_clock(context=None) -> float:
@@ -348,167 +341,3 @@ def check_panda(lcm_url: str, config: LcmPanda, *, clock=None, window: float = 0
                        f"(chrony or PTP) before running, or the driver expires every command")
     return True, (f"panda: found ({where}, robot_mode kMove, {rate:.0f} Hz, clock offset "
                   f"{offset * 1e3:+.1f} ms)")
-
-
-class FrankaDriverEmulator(LeafSystem):
-    """What drake-franka-driver does with a velocity command, for the simulated arm.
-
-    .. pydrake_system::
-
-        name: FrankaDriverEmulator
-        input_ports:
-        - lcmt_panda_command
-        output_ports:
-        - velocity
-
-    - ``lcmt_panda_command`` (abstract): the latest command message received.
-    - ``velocity`` (7): joint velocity the arm runs (rad/s): the command's, or zero when no
-      command arrived within ``expire_sec`` (the driver's watchdog; measured in the
-      simulation's time, which is wall-clock time when it runs in real time).
-
-    A command whose ``control_mode_expected`` is not velocity, or whose joint_velocity has
-    the wrong size, stops the simulation with PandaDriverError, as the driver throws.
-    """
-
-    def __init__(self, *, expire_sec: float = 0.1, period: float = 0.001):
-        super().__init__()
-        self._expire_sec = float(expire_sec)
-        self._message_port = self.DeclareAbstractInputPort(
-            "lcmt_panda_command", AbstractValue.Make(lcmt_panda_command()))
-        self._v_index = self.DeclareDiscreteState(NUM_JOINTS)
-        self._last_utime = None
-        self._last_arrival = -np.inf
-        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
-        self.DeclareStateOutputPort("velocity", self._v_index)
-
-    def _update(self, context, discrete_state):
-        message = self._message_port.Eval(context)
-        now = context.get_time()
-        if message.utime != self._last_utime and (message.num_joint_velocity or message.control_mode_expected):
-            self._last_utime = message.utime
-            self._last_arrival = now
-            if message.control_mode_expected != VELOCITY_MODE:
-                raise PandaDriverError(
-                    f"command control_mode_expected={message.control_mode_expected}, driver is in "
-                    f"velocity mode ({VELOCITY_MODE})")
-            if message.num_joint_velocity != NUM_JOINTS or len(message.joint_velocity) != NUM_JOINTS:
-                raise PandaDriverError(
-                    f"command has {message.num_joint_velocity} joint velocities, expected {NUM_JOINTS}")
-        if now - self._last_arrival > self._expire_sec:
-            discrete_state.set_value(self._v_index, np.zeros(NUM_JOINTS))
-        else:
-            discrete_state.set_value(self._v_index, np.asarray(message.joint_velocity, dtype=float))
-        return EventStatus.Succeeded()
-
-
-def build_panda_sim_driver(scenario, lcm, *, command_channel: str = "PANDA_COMMAND",
-                           status_channel: str = "PANDA_STATUS", expire_sec: float = 0.1):
-    """The stand-in driver process's Diagram: the simulated station, commanded over LCM,
-    reporting status over LCM at 1 kHz. Returns (diagram, station)."""
-    from pydrake.systems.lcm import LcmInterfaceSystem
-
-    from uadt_drake.station import make_controller_plant, make_simulated_station, scene_pose, solve_initial_posture
-
-    builder = DiagramBuilder()
-    builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
-    controller_plant = make_controller_plant()
-    q0 = solve_initial_posture(controller_plant, scene_pose(scenario.directives, "entrance"), scenario)
-    station = make_simulated_station(scenario, q0, controller_plant)
-    builder.AddSystem(station.diagram)
-    subscriber = builder.AddNamedSystem("panda.command_subscriber", LcmSubscriberSystem.Make(
-        channel=command_channel, lcm_type=lcmt_panda_command, lcm=lcm))
-    emulator = builder.AddNamedSystem("panda.driver", FrankaDriverEmulator(
-        expire_sec=expire_sec, period=scenario.robot.control_period))
-    builder.Connect(subscriber.get_output_port(), emulator.get_input_port())
-    builder.Connect(emulator.get_output_port(), station.diagram.GetInputPort("panda.velocity_commanded"))
-    jaw_hold = builder.AddNamedSystem("gripper.hold", ConstantVectorSource(np.zeros(1)))
-    builder.Connect(jaw_hold.get_output_port(), station.diagram.GetInputPort("gripper.position_commanded"))
-
-    encoder = builder.AddNamedSystem("panda.status_encoder", PandaStatusEncoder())
-    builder.Connect(station.diagram.GetOutputPort("panda.position_measured"), encoder.GetInputPort("q"))
-    builder.Connect(station.diagram.GetOutputPort("panda.velocity_estimated"), encoder.GetInputPort("v"))
-    builder.Connect(emulator.get_output_port(), encoder.GetInputPort("v_commanded"))
-    status_publisher = builder.AddNamedSystem("panda.status_publisher", StatusPublisher(
-        lcm, status_channel, period=scenario.robot.control_period))
-    builder.Connect(encoder.get_output_port(), status_publisher.get_input_port())
-    builder.ExportOutput(station.diagram.GetOutputPort("panda.position_measured"), "panda.position_measured")
-    return builder.Build(), station
-
-
-class StatusPublisher(LeafSystem):
-    """Publishes the status message every ``period`` s; ``silence(t0, t1)`` keeps it quiet
-    between simulation times t0 and t1 (fault injection: the driver or its network goes
-    quiet, then comes back)."""
-
-    def __init__(self, lcm, channel: str, *, period: float):
-        super().__init__()
-        self._lcm = lcm
-        self._channel = channel
-        self._silent = (np.inf, np.inf)
-        self._in = self.DeclareAbstractInputPort("lcmt_panda_status", AbstractValue.Make(lcmt_panda_status()))
-        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish)
-
-    def silence(self, t0: float, t1: float = np.inf) -> None:
-        self._silent = (t0, t1)
-
-    def _publish(self, context):
-        if not self._silent[0] <= context.get_time() < self._silent[1]:
-            self._lcm.Publish(self._channel, self._in.Eval(context).encode())
-        return EventStatus.Succeeded()
-
-
-class PandaStatusEncoder(LeafSystem):
-    """Encodes the simulated arm's state as drake-franka-driver's lcmt_panda_status, for the
-    in-process fault rigs.
-
-    .. pydrake_system::
-
-        name: PandaStatusEncoder
-        input_ports:
-        - q
-        - v
-        - v_commanded
-        output_ports:
-        - lcmt_panda_status
-
-    As the driver fills it (franka_driver.cc 690-739): ``robot_mode`` kMove, ``control_mode``
-    never filled (0), a full command success rate; ``utime`` is the simulation's time here (the
-    rig's clock). ``override(t0, t1, robot_mode=..., success_rate=...)`` reports something else
-    between simulation times t0 and t1 (fault injection: a reflex, lost packets).
-    """
-
-    def __init__(self):
-        super().__init__()
-        self._q = self.DeclareVectorInputPort("q", NUM_JOINTS)
-        self._v = self.DeclareVectorInputPort("v", NUM_JOINTS)
-        self._v_commanded = self.DeclareVectorInputPort("v_commanded", NUM_JOINTS)
-        self._overrides = []
-        self.DeclareAbstractOutputPort(
-            "lcmt_panda_status", lambda: AbstractValue.Make(lcmt_panda_status()), self._calc)
-
-    def override(self, t0: float, t1: float, **fields) -> None:
-        self._overrides.append((t0, t1, fields))
-
-    def _calc(self, context, value):
-        message = lcmt_panda_status()
-        message.utime = int(round(context.get_time() * 1e6))
-        message.num_joints = NUM_JOINTS
-        q = list(self._q.Eval(context))
-        v = list(self._v.Eval(context))
-        zeros = [0.0] * NUM_JOINTS
-        message.joint_position = q
-        message.joint_position_desired = q
-        message.joint_velocity = v
-        message.joint_velocity_desired = list(self._v_commanded.Eval(context))
-        message.joint_acceleration_desired = zeros
-        message.joint_torque = zeros
-        message.joint_torque_desired = zeros
-        message.joint_torque_external = zeros
-        message.control_command_success_rate = 1.0
-        message.robot_mode = lcmt_panda_status.kMove
-        message.robot_utime = message.utime
-        for t0, t1, fields in self._overrides:
-            if t0 <= context.get_time() < t1:
-                for name, field_value in fields.items():
-                    setattr(message, name, field_value)
-        value.set_value(message)

@@ -82,14 +82,13 @@ def build_patient_side(scenario, lcm, period: float):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from uadt_drake.drivers.haptic_link import add_haptic_feedback
     from uadt_drake.standins.kinematic_tool import KinematicTool
     from uadt_drake.station import make_controller_plant, scene_pose
-    from uadt_drake.teleop import _OneBus, add_teleop_controller
+    from uadt_drake.teleop import add_haptic_feedback, add_teleop_controller, one_lcm_buses
 
     builder = DiagramBuilder()
     plant = make_controller_plant()
-    buses = _OneBus(lcm)
+    buses = one_lcm_buses(scenario, lcm)
     controller = add_teleop_controller(builder, scenario, plant, buses)
     feedback = add_haptic_feedback(builder, scenario, controller, None, buses, robot_limits=False)
     # The tip is where the initial posture puts it: on the laryngoscope axis, the RCM at the entrance.

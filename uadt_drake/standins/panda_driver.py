@@ -79,6 +79,7 @@ status is repeated every ms of wall time, with the clock standing still.
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import math
 import signal
@@ -153,6 +154,39 @@ class LibfrankaVelocityFilter:
         return dq_c
 
 
+def check_control_mode(command: lcmt_panda_command) -> None:
+    """DFD 377-381 (``DRAKE_THROW_UNLESS``): a velocity-mode command, no positions, no torques;
+    raises ControlLoopException otherwise."""
+    if command.control_mode_expected != VELOCITY:                       # DFD 377-379
+        raise ControlLoopException(
+            f"Failure at franka_driver.cc:377 in DoVelocityControl(): condition "
+            f"'command_->control_mode_expected == CONTROL_MODE_VELOCITY' failed "
+            f"(control_mode_expected = {command.control_mode_expected})")
+    if command.num_joint_position != 0:                                 # DFD 380
+        raise ControlLoopException("condition 'command_->num_joint_position == 0' failed "
+                                   f"(num_joint_position = {command.num_joint_position})")
+    if command.num_joint_torque != 0:                                   # DFD 381
+        raise ControlLoopException("condition 'command_->num_joint_torque == 0' failed "
+                                   f"(num_joint_torque = {command.num_joint_torque})")
+
+
+def check_joint_velocities(command: lcmt_panda_command) -> None:
+    """DFD 392-395 (``std::runtime_error``): 7 joint velocities; raises ControlLoopException
+    otherwise."""
+    if command.num_joint_velocity != NUM_JOINTS:
+        raise ControlLoopException(
+            f"Received command with unexpected num_joint_velocity ({command.num_joint_velocity})")
+
+
+def arm_scenario(scenario):
+    """The scenario the stand-in's simulated arm is built from: the scene as modelled, the
+    registered entrance (``entrance``, the controller's) left out, so the arm starts with the
+    shaft in the modelled laryngoscope it is simulated in."""
+    arm = copy.copy(scenario)
+    arm.entrance = None
+    return arm
+
+
 class VelocityDriver:
     """DFD ``DoVelocityControl`` (361-407) and ``HandleCommandMessage`` (684-688): the command
     held, checked and expired as the driver does. ``handle(data)`` takes one datagram;
@@ -185,24 +219,12 @@ class VelocityDriver:
         command = self.command
         if command is None:                                             # DFD 373-375
             return zero
-        if command.control_mode_expected != VELOCITY:                   # DFD 377-379
-            raise ControlLoopException(
-                f"Failure at franka_driver.cc:377 in DoVelocityControl(): condition "
-                f"'command_->control_mode_expected == CONTROL_MODE_VELOCITY' failed "
-                f"(control_mode_expected = {command.control_mode_expected})")
-        if command.num_joint_position != 0:                             # DFD 380
-            raise ControlLoopException("condition 'command_->num_joint_position == 0' failed "
-                                       f"(num_joint_position = {command.num_joint_position})")
-        if command.num_joint_torque != 0:                               # DFD 381
-            raise ControlLoopException("condition 'command_->num_joint_torque == 0' failed "
-                                       f"(num_joint_torque = {command.num_joint_torque})")
+        check_control_mode(command)                                     # DFD 377-381
         if abs(now_us - command.utime) > self.expire_usec:              # DFD 383-390
             self.expired += 1
             self.command = self.command_prev = None
             return zero
-        if command.num_joint_velocity != NUM_JOINTS:                    # DFD 392-395
-            raise ControlLoopException(
-                f"Received command with unexpected num_joint_velocity ({command.num_joint_velocity})")
+        check_joint_velocities(command)                                 # DFD 392-395
         self.command_prev = command                                     # DFD 405
         return np.asarray(command.joint_velocity, dtype=float)         # DFD 397-399
 
@@ -215,12 +237,11 @@ class SimulatedArm:
     def __init__(self, scenario):
         from pydrake.systems.analysis import Simulator
 
-        from uadt_drake.station import (make_controller_plant, make_simulated_station, scene_pose,
-                                        solve_initial_posture)
+        from uadt_drake.station import make_controller_plant, make_station
 
         controller_plant = make_controller_plant()
-        q0 = solve_initial_posture(controller_plant, scene_pose(scenario.directives, "entrance"), scenario)
-        self.station = make_simulated_station(scenario, q0, controller_plant)
+        self.station = make_station(arm_scenario(scenario), hardware=False, controller_plant=controller_plant)
+        q0 = self.station.q0
         diagram = self.station.diagram
         self.q_lower = controller_plant.GetPositionLowerLimits()
         self.q_upper = controller_plant.GetPositionUpperLimits()

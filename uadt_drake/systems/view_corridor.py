@@ -258,39 +258,40 @@ def reduce_twist(V_WC_C, R_WC, p_WC, x_F, corridor, lumen, margin, lumen_margin,
     return np.asarray(V_WC_C, dtype=float) + dV, True
 
 
-def corridor_points(scenario):
-    """(eye, target) in W: the scenario's, or the exoscope's (uadt_drake.apps.interactive.camera_poses)."""
-    from uadt_drake.apps.interactive import EXOSCOPE_VIEW, camera_poses
-
+def corridor_points(scenario, exoscope):
+    """(eye, target) in W: the scenario's, or ``exoscope``'s, the exoscope camera's (eye,
+    target) (uadt_drake.station.camera_poses)."""
     config = scenario.view_corridor
-    eye, target = camera_poses(scenario)[EXOSCOPE_VIEW]
+    eye, target = exoscope
     return (np.asarray(config.eye if config.eye is not None else eye, dtype=float),
             np.asarray(config.target if config.target is not None else target, dtype=float))
 
 
-def corridor_cone(scenario) -> Cone:
-    """The scenario's corridor geometry (what ViewCorridor checks)."""
+def corridor_cone(scenario, exoscope) -> Cone:
+    """The scenario's corridor geometry (what ViewCorridor checks); ``exoscope`` as in
+    ``corridor_points``."""
     from uadt_drake.systems.rcm_mapper import MAX_RCM_DISTANCE
 
-    eye, target = corridor_points(scenario)
+    eye, target = corridor_points(scenario, exoscope)
     axis = eye - target
     return Cone(target, axis / np.linalg.norm(axis), math.radians(scenario.view_corridor.half_angle_deg),
                 scenario.view_corridor.tip_length, MAX_RCM_DISTANCE, h_max=float(np.linalg.norm(axis)))
 
 
-def add_view_corridor(builder, scenario, controller, meshcat=None):
+def add_view_corridor(builder, scenario, controller, meshcat=None, *, X_WL, exoscope):
     """Inserts the corridor (named ``view_corridor``) between the lumen fixture and the EE twist
-    transform; returns it. With ``meshcat``, draws the cone (``view_corridor/cone``)."""
-    from uadt_drake.station import scene_pose
+    transform; returns it. ``X_WL``: the laryngoscope entrance of the scene; ``exoscope``: the
+    exoscope camera's (eye, target) (both from the station). With ``meshcat``, draws the cone
+    (``view_corridor/cone``)."""
     from uadt_drake.systems.rcm_mapper import MAX_RCM_DISTANCE
 
     config = scenario.view_corridor
-    eye, target = corridor_points(scenario)
+    eye, target = corridor_points(scenario, exoscope)
     fixture = controller.lumen_fixture
     corridor = builder.AddNamedSystem("view_corridor", ViewCorridor(
         p_W_target=target, p_W_eye=eye, half_angle=math.radians(config.half_angle_deg),
         tip_length=config.tip_length, shaft_length=MAX_RCM_DISTANCE, margin=config.margin,
-        period=scenario.robot.control_period, X_WL=scene_pose(scenario.directives, "entrance"),
+        period=scenario.robot.control_period, X_WL=X_WL,
         fixture=fixture.params))
     admissible = fixture.GetOutputPort("V_WC_C_admissible")
     onward = controller.ee_twist_transform.GetInputPort("V_WC_C")

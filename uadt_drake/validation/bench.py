@@ -46,7 +46,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from uadt_drake.config import PACKAGE_DIR, Scenario, load_scenario
 from uadt_drake.session import simulate, summarize
-from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant, make_simulated_station
+from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant, make_station
 from uadt_drake.teleop import add_teleop_controller, build_teleop_diagram
 
 
@@ -96,7 +96,7 @@ def plant_only_run(scenario: Scenario, q0: np.ndarray, log: dict) -> tuple[float
     """The station alone replaying a run's joint-velocity and jaw commands: (wall time, final
     joint positions), the latter to show it reproduces the same motion."""
     builder = DiagramBuilder()
-    station = make_simulated_station(scenario, q0, make_controller_plant())
+    station = make_station(scenario, hardware=False, q0=q0)
     builder.AddSystem(station.diagram)
     t = log["t"]
     for port_name, values in (("panda.velocity_commanded", log["v_cmd"]),

@@ -163,7 +163,7 @@ class _Rig:
             lcm, self.scenario.haptic.channel,
             getattr(self.scenario.pedals, "channel", "UNUSED"), period=self.scenario.robot.control_period))
         if self.lcm_panda:
-            from uadt_drake.drivers.panda_lcm import build_panda_sim_driver
+            from uadt_drake.standins.panda_emulator import build_panda_sim_driver
 
             driver_scenario = copy.deepcopy(self.scenario)
             driver_scenario.panda = SimPanda()
@@ -582,8 +582,7 @@ def singularity() -> FaultResult:
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from uadt_drake.station import (PANDA_CARTESIAN_SPEED_LIMITS, make_controller_plant, make_simulated_station,
-                                    panda_limits)
+    from uadt_drake.station import PANDA_CARTESIAN_SPEED_LIMITS, make_controller_plant, make_station, panda_limits
     from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
     from uadt_drake.systems.safety_events import SafetyEventLog
 
@@ -599,7 +598,7 @@ def singularity() -> FaultResult:
                                           plant.world_frame(), frame_E)
     V = J @ (0.3 * np.eye(7)[3])          # the twist that straightens the elbow at 0.3 rad/s
     builder = DiagramBuilder()
-    station = make_simulated_station(scenario, q_start, plant)
+    station = make_station(scenario, hardware=False, controller_plant=plant, q0=q_start)
     builder.AddSystem(station.diagram)
     controller = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
         plant, frame_E, period=r.control_period, q_lower=limits.q_lower + r.position_limit_margin,
@@ -646,8 +645,6 @@ def _fixture_row(name, description, hand, measure, bound, code_text, configure=N
     to its admissible part, the approach to the boundary stops (below 1 mm/s; a part along
     the boundary may go on) without passing it by more than 0.05 mm, and the RCM holds.
     ``configure(scenario)`` changes the rig's scenario first."""
-    from uadt_drake.station import scene_pose
-
     rig = _Rig()
     if configure is not None:
         configure(rig.scenario)
@@ -656,7 +653,7 @@ def _fixture_row(name, description, hand, measure, bound, code_text, configure=N
     rig.surgeon.pedals = lambda t: t >= 0.05          # held down throughout
     simulator = rig.run(teleop)
     t, p, R, log = _tool_track(teleop, rig, simulator)
-    X_WL = scene_pose(rig.scenario.directives, "entrance")
+    X_WL = teleop.station.X_WL_scene
     values = np.array([measure(X_WL, rig.scenario.safety, p_i, R_i) for p_i, R_i in zip(p, R)])
     speed = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)]
     events = list(zip(log["events_t"], log["events_kind"], log["events_cause"]))
@@ -703,13 +700,14 @@ def view_corridor() -> FaultResult:
     """The hand raises the tip (image up) until the shaft behind it meets the microscope's line
     of sight (the view corridor, on with its defaults: the exoscope's axis, 1 deg)."""
     from uadt_drake.config import ViewCorridor
+    from uadt_drake.station import EXOSCOPE_VIEW, camera_poses
     from uadt_drake.systems.view_corridor import corridor_cone
 
     cone = []
 
     def configure(scenario):
         scenario.view_corridor = ViewCorridor()
-        cone.append(corridor_cone(scenario))
+        cone.append(corridor_cone(scenario, camera_poses(scenario)[EXOSCOPE_VIEW]))
 
     def depth_into_corridor(X_WL, safety, p_WF, R_WF):
         return -cone[0].nearest(p_WF, R_WF[:, 0])[0]
