@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from uadt_drake.experiments.aurora import (VirtualAurora, acceleration_rms, noise_floor, read_aurora_csv,
+from uadt_drake.standins.aurora import (VirtualAurora, acceleration_rms, noise_floor, read_aurora_csv,
                                            write_aurora_csv)
 from uadt_drake.validation.stability import (Participant, Timing, _Setup, freehand_trajectory, operator_plan,
                                               run_stability)

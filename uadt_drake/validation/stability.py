@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uadt_drake.experiments.aurora import DEFAULT_OFFSETS_F, VirtualAurora, acceleration_rms
+from uadt_drake.standins.aurora import DEFAULT_OFFSETS_F, VirtualAurora, acceleration_rms
 
 CONDITIONS = ("freehand", "teleoperated")
 FEEDBACK_CONDITION = "teleoperated_feedback"
