@@ -99,11 +99,18 @@ def panda_limits(plant: MultibodyPlant) -> JointLimits:
 
 
 def scene_pose(directives: str, frame_name: str) -> RigidTransform:
-    """Pose in W of a frame of the scene (e.g. ``entrance``), from the directives alone."""
+    """Pose in W of a frame of the scene (e.g. ``entrance``), from the directives alone (one
+    parse: a Station carries the entrance's, ``X_WL_scene``)."""
+    return scene_poses(directives, frame_name)[frame_name]
+
+
+def scene_poses(directives: str, *frame_names: str) -> dict[str, RigidTransform]:
+    """Poses in W of frames of the scene, by name, from one parse of the directives."""
     plant = MultibodyPlant(0.0)
     _load_directives(plant, directives)
     plant.Finalize()
-    return plant.GetFrameByName(frame_name).CalcPoseInWorld(plant.CreateDefaultContext())
+    context = plant.CreateDefaultContext()
+    return {name: plant.GetFrameByName(name).CalcPoseInWorld(context) for name in frame_names}
 
 
 def solve_initial_posture(controller_plant: MultibodyPlant, X_W_entrance: RigidTransform,

@@ -83,16 +83,16 @@ def build_patient_side(scenario, lcm, period: float):
     from pydrake.systems.primitives import ConstantVectorSource
 
     from uadt_drake.standins.kinematic_tool import KinematicTool
-    from uadt_drake.station import make_controller_plant, scene_pose
+    from uadt_drake.station import entrance_pose, make_controller_plant, scene_pose
     from uadt_drake.teleop import add_haptic_feedback, add_teleop_controller, one_lcm_buses
 
     builder = DiagramBuilder()
     plant = make_controller_plant()
     buses = one_lcm_buses(scenario, lcm)
-    controller = add_teleop_controller(builder, scenario, plant, buses)
+    X_WL = scene_pose(scenario.directives, "entrance")   # parsed once for this build
+    controller = add_teleop_controller(builder, scenario, plant, buses, X_WL=entrance_pose(scenario, X_WL))
     feedback = add_haptic_feedback(builder, scenario, controller, None, buses, robot_limits=False)
     # The tip is where the initial posture puts it: on the laryngoscope axis, the RCM at the entrance.
-    X_WL = scene_pose(scenario.directives, "entrance")
     X_WF0 = X_WL.multiply(RigidTransform([scenario.mapping.rcm_distance, 0.0, 0.0]))
     tool = builder.AddNamedSystem("kinematic_tool", KinematicTool(X_WF0, period=scenario.robot.control_period))
     X_WF = controller.tool_kinematics.GetOutputPort("X_WF")

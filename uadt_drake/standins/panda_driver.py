@@ -12,7 +12,9 @@ below names where it comes from:
   with ``limit_rate = true`` and ``--low_pass_freq`` (DFD 274, 282-285).
 
 Behaviours (``VelocityDriver`` and ``LibfrankaVelocityFilter`` hold the logic; ``PandaSimDriver``
-the loop, the simulated arm and LCM):
+the loop, the simulated arm and LCM; the command checks ``check_control_mode`` and
+``check_joint_velocities`` and the status ``status_message`` are shared with the in-process
+stand-in, uadt_drake/standins/panda_emulator.py):
 
 1. One control tick every 1 ms (libfranka's ``kDeltaT = 1e-3``). Each tick first publishes the
    status (DFD 363, ``PublishRobotState``), then polls every queued command
@@ -178,6 +180,30 @@ def check_joint_velocities(command: lcmt_panda_command) -> None:
             f"Received command with unexpected num_joint_velocity ({command.num_joint_velocity})")
 
 
+def status_message(utime: int, q, q_d, dq, dq_d, ddq_d, *, success_rate: float, robot_mode: int,
+                   robot_utime: int) -> lcmt_panda_status:
+    """The status as DFD fills it (690-739): ``utime`` the driver host's clock (µs, 692-693),
+    the measured and desired joint positions and velocities, the desired acceleration, zero
+    torques (not simulated here), the command success rate, ``robot_mode`` and the robot's
+    clock ``robot_utime`` (737). ``control_mode`` is never filled: it stays 0."""
+    message = lcmt_panda_status()
+    message.utime = int(utime)
+    message.num_joints = NUM_JOINTS
+    message.joint_position = [float(x) for x in q]
+    message.joint_position_desired = [float(x) for x in q_d]
+    message.joint_velocity = [float(x) for x in dq]
+    message.joint_velocity_desired = [float(x) for x in dq_d]
+    message.joint_acceleration_desired = [float(x) for x in ddq_d]
+    zeros = [0.0] * NUM_JOINTS
+    message.joint_torque = zeros
+    message.joint_torque_desired = zeros
+    message.joint_torque_external = zeros
+    message.control_command_success_rate = float(success_rate)
+    message.robot_mode = robot_mode
+    message.robot_utime = int(robot_utime)
+    return message
+
+
 def arm_scenario(scenario):
     """The scenario the stand-in's simulated arm is built from: the scene as modelled, the
     registered entrance (``entrance``, the controller's) left out, so the arm starts with the
@@ -317,23 +343,10 @@ class PandaSimDriver:
 
     # One tick -----------------------------------------------------------------------------
     def status(self) -> lcmt_panda_status:
-        message = lcmt_panda_status()
-        message.utime = self.now_us()
-        message.num_joints = NUM_JOINTS
-        message.joint_position = list(self.arm.q() if self.hand_q is None else self.hand_q)
-        message.joint_position_desired = list(self.arm.q_d)
-        message.joint_velocity = list(self.arm.dq())
-        message.joint_velocity_desired = list(self.filter.dq_d)
-        message.joint_acceleration_desired = list(self.filter.ddq_d)
-        zeros = [0.0] * NUM_JOINTS
-        message.joint_torque = zeros
-        message.joint_torque_desired = zeros
-        message.joint_torque_external = zeros
-        message.control_command_success_rate = float(self._on_time.mean())
-        message.robot_mode = self.robot_mode
-        message.robot_utime = self.arm.ticks * 1000   # DFD 737: robot time in ms, times 1000
-        # DFD never sets control_mode: it stays 0.
-        return message
+        return status_message(
+            self.now_us(), self.arm.q() if self.hand_q is None else self.hand_q, self.arm.q_d, self.arm.dq(),
+            self.filter.dq_d, self.filter.ddq_d, success_rate=float(self._on_time.mean()),
+            robot_mode=self.robot_mode, robot_utime=self.arm.ticks * 1000)   # DFD 737: robot ms, times 1000
 
     def publish_status(self) -> None:
         self._lcm.publish(self._status_channel, self.status().encode())

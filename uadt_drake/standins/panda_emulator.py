@@ -23,7 +23,7 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from uadt_drake.standins.panda_driver import (NUM_JOINTS, arm_scenario, check_control_mode,
-                                              check_joint_velocities)
+                                              check_joint_velocities, status_message)
 from uadt_drake.station import make_station
 
 
@@ -109,7 +109,8 @@ def build_panda_sim_driver(scenario, lcm, *, command_channel: str = "PANDA_COMMA
 class StatusPublisher(LeafSystem):
     """Publishes the status message every ``period`` s; ``silence(t0, t1)`` keeps it quiet
     between simulation times t0 and t1 (fault injection: the driver or its network goes
-    quiet, then comes back)."""
+    quiet, then comes back). The window is a fault schedule set before the simulation starts
+    (like a scripted source's table); the system has no state."""
 
     def __init__(self, lcm, channel: str, *, period: float):
         super().__init__()
@@ -145,7 +146,8 @@ class PandaStatusEncoder(LeafSystem):
     As the driver fills it (franka_driver.cc 690-739): ``robot_mode`` kMove, ``control_mode``
     never filled (0), a full command success rate; ``utime`` is the simulation's time here (the
     rig's clock). ``override(t0, t1, robot_mode=..., success_rate=...)`` reports something else
-    between simulation times t0 and t1 (fault injection: a reflex, lost packets).
+    between simulation times t0 and t1 (fault injection: a reflex, lost packets), a fault
+    schedule set before the simulation starts; the system has no state.
     """
 
     def __init__(self):
@@ -161,23 +163,11 @@ class PandaStatusEncoder(LeafSystem):
         self._overrides.append((t0, t1, fields))
 
     def _calc(self, context, value):
-        message = lcmt_panda_status()
-        message.utime = int(round(context.get_time() * 1e6))
-        message.num_joints = NUM_JOINTS
-        q = list(self._q.Eval(context))
-        v = list(self._v.Eval(context))
-        zeros = [0.0] * NUM_JOINTS
-        message.joint_position = q
-        message.joint_position_desired = q
-        message.joint_velocity = v
-        message.joint_velocity_desired = list(self._v_commanded.Eval(context))
-        message.joint_acceleration_desired = zeros
-        message.joint_torque = zeros
-        message.joint_torque_desired = zeros
-        message.joint_torque_external = zeros
-        message.control_command_success_rate = 1.0
-        message.robot_mode = lcmt_panda_status.kMove
-        message.robot_utime = message.utime
+        utime = int(round(context.get_time() * 1e6))
+        q = self._q.Eval(context)
+        message = status_message(utime, q, q, self._v.Eval(context), self._v_commanded.Eval(context),
+                                 np.zeros(NUM_JOINTS), success_rate=1.0, robot_mode=lcmt_panda_status.kMove,
+                                 robot_utime=utime)
         for t0, t1, fields in self._overrides:
             if t0 <= context.get_time() < t1:
                 for name, field_value in fields.items():

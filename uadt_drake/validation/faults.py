@@ -269,7 +269,7 @@ def robot_status_stale() -> FaultResult:
     rig = _Rig(lcm_panda=True)
     teleop = _build(rig)
     publisher = rig.driver.GetSubsystemByName("panda.status_publisher")
-    rig.actions.append((0.0, lambda c: publisher.silence(FAULT_AT, CLEAR_AT)))
+    publisher.silence(FAULT_AT, CLEAR_AT)
     return _evaluate("robot status stale", "the Panda's status stops for 0.3 s (LCM, sim driver)",
                      teleop, rig, rig.run(teleop), ("watchdog",))
 
@@ -1037,7 +1037,7 @@ def several_at_once() -> FaultResult:
     rig.surgeon.haptic_bad = (FAULT_AT, CLEAR_AT, lambda t: [math.nan, 0, 0, 0, 0.02, 0])
     rig.surgeon.pedals_silent = (FAULT_AT, CLEAR_AT)
     publisher = rig.driver.GetSubsystemByName("panda.status_publisher")
-    rig.actions.append((0.0, lambda c: publisher.silence(FAULT_AT, CLEAR_AT)))
+    publisher.silence(FAULT_AT, CLEAR_AT)
     return _evaluate("several at once", "haptic NaN, pedals silent and the Panda's status stopped together",
                      teleop, rig, rig.run(teleop), ("watchdog", "rejected_input"))
 

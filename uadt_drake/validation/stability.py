@@ -129,12 +129,13 @@ class Plan:
 
 def grasp_targets(scenario, n_targets: int = 6, max_radial: float = 0.0045):
     """(K, 3) grasp points in the entrance frame L (x along the lumen) and the entrance pose."""
-    from uadt_drake.station import scene_pose
+    from uadt_drake.station import scene_poses
 
-    X_WL = scene_pose(scenario.directives, "entrance")
+    poses = scene_poses(scenario.directives, "entrance", *POLYPS[:n_targets])
+    X_WL = poses["entrance"]
     out = []
     for name in POLYPS[:n_targets]:
-        p_L = X_WL.inverse().multiply(scene_pose(scenario.directives, name).translation())
+        p_L = X_WL.inverse().multiply(poses[name].translation())
         r = np.hypot(p_L[1], p_L[2])
         if r > max_radial:
             p_L[1:] *= max_radial / r
