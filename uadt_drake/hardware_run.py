@@ -13,7 +13,8 @@ import time
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from uadt_drake.drivers.panda_lcm import LcmPanda, check_panda, zero_velocity_command
+from uadt_drake.drivers.panda_lcm import (LcmPanda, PandaCommandStamper, PandaStatusMonitor, check_panda,
+                                          wait_for_status, zero_velocity_command)
 from uadt_drake.config import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
                                  SimPanda, ZeroHaptic)
 
@@ -175,7 +176,6 @@ def device_fault(watches, root_context) -> str | None:
 def _check_registered_entrance(scenario: Scenario) -> tuple[bool, str]:
     """The shaft, where the arm is now, inside the registered lumen; the RCM placed where it
     crosses the registered entrance (``scenario.mapping.rcm_distance`` set from it)."""
-    from uadt_drake.drivers.panda_lcm import wait_for_status
     from uadt_drake.station import shaft_in_lumen
 
     status = wait_for_status(scenario.lcm_bus_params()[scenario.panda.lcm_bus].lcm_url,
@@ -216,8 +216,6 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
         if not ok:
             out("not starting: the shaft must pass through the registered entrance (nothing was moved)")
             return 2
-
-    from uadt_drake.drivers.panda_lcm import PandaCommandStamper, PandaStatusMonitor
 
     teleop = build_teleop_diagram(scenario)
     publisher = _find(teleop, PandaCommandStamper)

@@ -41,6 +41,7 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplex
                                        DiscreteTimeIntegrator, MatrixGain, Multiplexer, PassThrough)
 
 from uadt_drake.config import MODELS_DIR, Scenario, ScenarioError, SimGripper, SimPanda
+from uadt_drake.drivers.panda_lcm import add_lcm_panda
 
 CONTROLLER_DIRECTIVES = "package://uadt_drake_models/controller.dmd.yaml"
 JAW_MODEL = MODELS_DIR / "forceps" / "forceps_jaw.sdf"
@@ -305,8 +306,6 @@ def add_joint_controller(builder: DiagramBuilder, scenario: Scenario, controller
 def _hardware_station_diagram(scenario: Scenario, lcm_buses) -> Diagram:
     """The real patient side behind the simulated station's port names: the Panda over LCM
     (``LcmPanda``) and the jaw drive. ``lcm_buses`` is the LcmBuses of the top builder."""
-    from uadt_drake.drivers.panda_lcm import add_lcm_panda
-
     builder = DiagramBuilder()
     lcm = lcm_buses.Find("panda", scenario.panda.lcm_bus)
     v_in, q_out, v_out, age, robot_status = add_lcm_panda(
