@@ -4,7 +4,7 @@ The laryngoscope is wherever the surgeon put it. With the arm hand-guided (the d
 ``robot_mode == kGuiding``), the surgeon touches at least four points of the entrance rim with
 the forceps tip and presses the pedals once on each; the tip position of each touch (forward
 kinematics of the status's joint positions, in the robot's world frame W) is captured. The
-entrance is then fitted:
+entrance is then fitted (uadt_drake/maths/rim_fit.py):
 
 - the rim's plane by least squares (the smallest singular vector of the centred points is
   its normal: the laryngoscope's axis, signed to point the way the shaft pointed, into it);
@@ -25,7 +25,7 @@ import typing
 
 import numpy as np
 
-MIN_POINTS = 4
+from uadt_drake.maths.rim_fit import MIN_POINTS, fit_rim
 
 
 @dataclasses.dataclass
@@ -43,30 +43,10 @@ class Entrance:
 
 
 def fit_entrance(points_W, shaft_directions_W=None) -> Entrance:
-    """Fits the rim circle to >= 4 points (N x 3, m); see the module docstring."""
-    p = np.asarray(points_W, dtype=float)
-    if p.ndim != 2 or p.shape[1] != 3 or len(p) < MIN_POINTS or not np.isfinite(p).all():
-        raise ValueError(f"registration needs at least {MIN_POINTS} finite 3-D points, got {p.shape}")
-    mean = p.mean(axis=0)
-    _, singular, vt = np.linalg.svd(p - mean)
-    axis = vt[2]
-    if singular[1] < 1e-3 * max(singular[0], 1e-12):
-        raise ValueError("the touched points lie on a line: touch points spread around the rim")
-    if shaft_directions_W is not None and np.dot(np.mean(shaft_directions_W, axis=0), axis) < 0:
-        axis = -axis
-    u, v = vt[0], vt[1]
-    x, y = (p - mean) @ u, (p - mean) @ v
-    # x^2 + y^2 = 2 a x + 2 b y + c, c = r^2 - a^2 - b^2.
-    A = np.c_[2 * x, 2 * y, np.ones_like(x)]
-    (a, b, c), *_ = np.linalg.lstsq(A, x * x + y * y, rcond=None)
-    radius = float(np.sqrt(c + a * a + b * b))
-    center = mean + a * u + b * v
-    d = p - center
-    out_of_plane = d @ axis
-    in_plane = np.linalg.norm(d - np.outer(out_of_plane, axis), axis=1)
-    residual = float(np.sqrt(np.mean(out_of_plane ** 2 + (in_plane - radius) ** 2)))
-    return Entrance(center=[float(c) for c in center], axis=[float(a) for a in axis], radius=radius,
-                    residual_mm=residual * 1e3)
+    """The Entrance fitted to >= 4 touched points (N x 3, m; uadt_drake.maths.rim_fit)."""
+    fit = fit_rim(points_W, shaft_directions_W)
+    return Entrance(center=[float(c) for c in fit.center], axis=[float(a) for a in fit.axis],
+                    radius=float(fit.radius), residual_mm=fit.residual * 1e3)
 
 
 def overlay_text(scenario_text: str, entrance: Entrance) -> str:

@@ -80,7 +80,7 @@ class FrankaDriverEmulator(LeafSystem):
 
 def build_panda_sim_driver(scenario, lcm, *, command_channel: str = "PANDA_COMMAND",
                            status_channel: str = "PANDA_STATUS", expire_sec: float = 0.1):
-    """The stand-in driver process's Diagram: the simulated station, commanded over LCM,
+    """The in-process stand-in driver's Diagram: the simulated station, commanded over LCM,
     reporting status over LCM at 1 kHz. Returns (diagram, station)."""
     builder = DiagramBuilder()
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
