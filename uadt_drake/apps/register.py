@@ -19,28 +19,15 @@ when the shaft is not inside the registered lumen (``shaft_in_lumen``).
 """
 
 
-import dataclasses
 import time
 import typing
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
+from uadt_drake.config import Entrance
+
 MIN_POINTS = 4
-
-
-@dataclasses.dataclass
-class Entrance:
-    """The registered laryngoscope entrance, in the robot's world frame W (written by
-    ``uadt-drake register``)."""
-    center: typing.List[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    """Centre of the entrance rim (m)."""
-    axis: typing.List[float] = dataclasses.field(default_factory=lambda: [1.0, 0.0, 0.0])
-    """Unit vector along the laryngoscope, pointing into it."""
-    radius: float = 0.008
-    """Inner radius of the entrance (m); the lumen fixture uses it."""
-    residual_mm: float = 0.0
-    """RMS distance of the touched points from the fitted rim (mm), as registered."""
 
 
 def fit_entrance(points_W, shaft_directions_W=None) -> Entrance:
@@ -169,9 +156,9 @@ def register(scenario, *, scenario_text: str, out_path: str, points: int = MIN_P
     import lcm as lcm_module
     from drake import lcmt_panda_status
 
-    from uadt_drake.drivers.lcm_haptic import LcmPedals
+    from uadt_drake.config import LcmPanda, LcmPedals
     from uadt_drake.lcmtypes.uadt import lcmt_pedal_state
-    from uadt_drake.drivers.panda_lcm import LcmPanda, robot_mode_name
+    from uadt_drake.drivers.panda_lcm import robot_mode_name
 
     if not isinstance(scenario.panda, LcmPanda) or not isinstance(scenario.pedals, LcmPedals):
         out("register: needs a scenario with panda: !LcmPanda and pedals: !LcmPedals (the surgeon bridge)")

@@ -2,7 +2,7 @@
 
 Layers:
 
-- ``Epos4Gripper``: the configuration (Drake's yaml loader reads it; SI units at the jaw).
+- ``Epos4Gripper`` (uadt_drake.config): the configuration (SI units at the jaw).
 - ``DriveData``: what the drive itself says about its motor, read at start-up: the torque
   constant (0x3001 sub 5, uN·m/A), the gear reduction (0x3003 sub 1 / sub 2) and the encoder
   (0x3010 sub 1 lines, x4 increments). All unit conversions and the current limit come from it.
@@ -49,9 +49,6 @@ set-points: the EPOS4 keeps regulating its last target, or quick-stops) until
 ``reset_fault()``; when the fault cleared the drive's position (bit 15 gone, or a reboot) the
 reset homes again before the jaw may move, and the driver's event log says so (``events()``);
 so does the session's safety event log, from the system's ``gripper_homing`` output.
-
-No ``from __future__ import annotations`` here: pydrake.common.yaml reads the real type hints
-of ``Epos4Gripper``.
 """
 
 import collections
@@ -71,20 +68,20 @@ from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from uadt_drake.config import HOMING_METHODS, PAPER_TORQUE_LIMIT, Epos4Gripper
+
 logger = logging.getLogger(__name__)
 
 EPOS4_EDS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "epos4.eds")
 """The EPOS4 object dictionary (the objects used, with maxon's indices, types and defaults)."""
 
-MAX_OUTPUT_TORQUE = 0.5
+MAX_OUTPUT_TORQUE = PAPER_TORQUE_LIMIT
 """The paper's limit: 0.5 N·m at the gearhead output (the forceps)."""
 TORQUE_CONSTANT_RANGE = (1e-3, 2.0)
 """N·m/A a motor of an EPOS4 50/5 plausibly has."""
 GEAR_RANGE = (1.0, 5000.0)
 
 PROFILE_POSITION, HOMING = 1, 6
-HOMING_METHODS = {"current_threshold": -4, "index": 33}
-"""maxon's current threshold (negative direction) and CiA 402 index pulse (negative)."""
 CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE = 0x06, 0x07, 0x0F
 CW_NEW_SETPOINT = 0x3F   # enable + new set-point + change immediately
 CW_SETPOINT_DONE = 0x2F  # enable + change immediately, bit 4 cleared
@@ -97,99 +94,6 @@ _NMT_NAMES = {0: "BOOT-UP", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONA
 RXPDO1 = [(0x6040, 0), (0x607A, 0)]
 TXPDO1 = [(0x6041, 0), (0x6064, 0)]
 TXPDO2 = [(0x6041, 0), (0x30D1, 2)]
-
-
-@dataclasses.dataclass
-class Epos4Gripper:
-    """The forceps jaw on a maxon EPOS4 (CANopen node ``node_id``) on a python-can interface.
-
-    Angles are jaw radians from home (0 = the closed jaw's mechanical stop)."""
-    interface: str = "socketcan"
-    """python-can interface name (``socketcan``, ``pcan``, ``virtual``, ...)."""
-    channel: str = "can0"
-    bitrate: int = 1000000
-    """bit/s (ignored by socketcan, whose bitrate is set with ``ip link``)."""
-    node_id: int = 1
-    host_node_id: int = 127
-    """The host's node id for its heartbeat (COB-ID 0x700 + id), consumed by the drive."""
-    jaw_closed: float = 0.0
-    """Jaw angle (rad) at the closed end: software position limit min (0x607D sub 1)."""
-    jaw_open: float = 0.35
-    """Jaw angle (rad) at the open end: software position limit max (0x607D sub 2)."""
-    homing: str = "current_threshold"
-    """"current_threshold" (against the closed jaw's stop, maxon method -4) or "index"
-    (the encoder's index pulse in the closing direction, method 33)."""
-    homing_torque: float = 0.15
-    """Output torque (N·m) at which current-threshold homing takes the stop (0x30B2, mA)."""
-    homing_speed: float = 0.3
-    """Jaw rad/s of the homing search (0x6099 sub 1 and 2, motor rpm)."""
-    homing_acceleration: float = 5.0
-    """Jaw rad/s² of homing (0x609A)."""
-    home_offset: float = 0.02
-    """Jaw rad the drive moves away from the stop after homing (0x30B1); that point is then
-    ``home_offset`` (0x30B0), so 0 is the stop."""
-    homing_timeout: float = 10.0
-    """s."""
-    profile_velocity: float = 2.0
-    """Jaw rad/s of the position profile (0x6081, motor rpm)."""
-    profile_acceleration: float = 20.0
-    """Jaw rad/s² of the profile's acceleration and deceleration (0x6083, 0x6084)."""
-    quick_stop_deceleration: float = 50.0
-    """Jaw rad/s² of the quick stop (0x6085)."""
-    following_error_window: float = 0.05
-    """Jaw rad of following error at which the drive faults (0x6065)."""
-    heartbeat_timeout: float = 0.1
-    """Seconds without the drive's heartbeat after which set-points stop; the drive beats
-    every heartbeat_timeout / 4 (0x1017)."""
-    host_heartbeat_period: float = 0.025
-    """s between the host's heartbeats."""
-    host_heartbeat_timeout: float = 0.1
-    """s without the host's heartbeat after which the drive quick-stops (0x1016 sub 1)."""
-    ack_timeout: float = 0.1
-    """s to wait for statusword bit 12 before a set-point is sent again."""
-    ack_retries: int = 3
-    """Re-sends of an unacknowledged set-point before it is a fault."""
-    sdo_timeout: float = 0.3
-    """s for an SDO answer (canopen's RESPONSE_TIMEOUT)."""
-    supervision_period: float = 0.2
-    """s between the supervision reads of 0x1001 (SDO)."""
-    emcy_storm: int = 10
-    """More EMCY frames than this in one second are a storm."""
-    connect_timeout: float = 0.5
-    """How long start-up waits for the drive (heartbeat, first PDOs) (s)."""
-    eds: str = ""
-    """Object dictionary file; empty: the bundled epos4.eds."""
-
-    def validate(self):
-        """Raises ValueError on an inconsistent configuration."""
-        problems = []
-        if not 1 <= self.node_id <= 127:
-            problems.append(f"node_id must be 1..127, got {self.node_id}")
-        if not 1 <= self.host_node_id <= 127 or self.host_node_id == self.node_id:
-            problems.append(f"host_node_id must be 1..127 and not node_id, got {self.host_node_id}")
-        if not self.jaw_open > self.jaw_closed >= 0:
-            problems.append(f"need jaw_open ({self.jaw_open}) > jaw_closed ({self.jaw_closed}) >= 0")
-        if self.homing not in HOMING_METHODS:
-            problems.append(f"homing must be one of {sorted(HOMING_METHODS)}, got {self.homing!r}")
-        for name in ("homing_torque", "homing_speed", "homing_acceleration", "homing_timeout",
-                     "profile_velocity", "profile_acceleration", "quick_stop_deceleration",
-                     "following_error_window", "heartbeat_timeout", "host_heartbeat_period",
-                     "host_heartbeat_timeout", "ack_timeout", "sdo_timeout", "supervision_period",
-                     "connect_timeout"):
-            if not getattr(self, name) > 0:
-                problems.append(f"{name} must be > 0, got {getattr(self, name)}")
-        if not 0 <= self.home_offset <= self.jaw_open:
-            problems.append(f"home_offset must be in [0, jaw_open], got {self.home_offset}")
-        if not self.host_heartbeat_timeout >= 2 * self.host_heartbeat_period:
-            problems.append("host_heartbeat_timeout must be at least twice host_heartbeat_period")
-        if self.ack_retries < 0 or self.emcy_storm < 1:
-            problems.append("ack_retries must be >= 0 and emcy_storm >= 1")
-        if problems:
-            raise ValueError("Epos4Gripper: " + "; ".join(problems))
-
-    @property
-    def heartbeat_period_ms(self) -> int:
-        return max(1, int(self.heartbeat_timeout * 1000.0 / 4.0))
 
 
 class Epos4Error(RuntimeError):

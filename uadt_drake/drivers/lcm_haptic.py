@@ -36,11 +36,9 @@ watch ``haptic_status[0]`` / ``pedal_status[0]`` (age of the latched message, in
 pass ``timeout_s`` so that a stale message reads as zero twist / released pedals. A context-time
 timeout is only meaningful when the Simulator runs at real-time rate 1.
 
-No ``from __future__ import annotations`` here: Drake's yaml loader reads the config dataclasses'
-field types at run time.
+The configs ``LcmHaptic`` and ``LcmPedals`` (channel, bus, timeouts) are in uadt_drake.config.
 """
 
-import dataclasses
 import math
 import struct
 import time
@@ -51,6 +49,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.systems.lcm import LcmSubscriberSystem
 
+from uadt_drake.config import LcmHaptic, LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_state, lcmt_pedal_state
 
 #: A haptic message whose linear speed |v| exceeds this (m/s) is rejected.
@@ -62,30 +61,6 @@ DEFAULT_PERIOD = 1e-3
 #: Consecutive increasing messages below the last accepted ``utime`` after which the receiver
 #: takes them as the sender's new time line (its clock stepped back).
 RESYNC_MESSAGES = 100
-
-
-@dataclasses.dataclass
-class LcmHaptic:
-    """Haptic device on the LCM link (the surgeon-side bridge publishes lcmt_haptic_state)."""
-
-    channel: str = "UADT_HAPTIC"
-    lcm_bus: str = "default"
-    timeout: float = 0.05
-    """A twist older than this (s) reads as zero: a dead link stops the motion."""
-    frozen_timeout: float = 0.0
-    """A nonzero twist repeated bit for bit for longer than this (s) is flagged as a frozen
-    stream and stops the motion; 0: not checked (a scripted session replayed through the
-    bridge holds its values between rows, as a real device never does)."""
-
-
-@dataclasses.dataclass
-class LcmPedals:
-    """Foot pedals on the LCM link (the surgeon-side bridge publishes lcmt_pedal_state)."""
-
-    channel: str = "UADT_PEDALS"
-    lcm_bus: str = "default"
-    timeout: float = 0.1
-    """A pedal message older than this (s) reads as released."""
 
 
 def haptic_message_problem(twist, gripper) -> Optional[str]:

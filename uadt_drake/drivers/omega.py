@@ -25,7 +25,7 @@ Ctrl-C or a fault that ends the run.
 What is read (dhd calls): getLinearVelocity (m/s, the SDK's estimate over its velocity window),
 getAngularVelocityRad (rad/s), the gripper gap (getGripperGap, m) or angle (getGripperAngleRad,
 rad, sign depends on left/right handed devices so its magnitude is used) mapped linearly to
-0 (closed) .. 1 (open) with ``OmegaConfig``'s closed/open values, and getButtonMask. Velocities
+0 (closed) .. 1 (open) with ``OmegaConfig``'s (uadt_drake.config) closed/open values, and getButtonMask. Velocities
 are in the device base frame, which is {in}. This driver commands no force unless
 ``OmegaConfig.zero_force`` asks for it (then the SDK's gravity compensation holds the handle);
 that path and the default gripper range are untested on hardware here: calibrate them.
@@ -47,6 +47,7 @@ from typing import Optional
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from uadt_drake.config import OmegaConfig
 from uadt_drake.drivers.lcm_haptic import haptic_message_problem
 
 PIP_PACKAGE = "forcedimension-core"
@@ -65,28 +66,6 @@ class OmegaUnavailable(RuntimeError):
 
 class OmegaReadError(RuntimeError):
     """A dhd read call failed (returned -1)."""
-
-
-@dataclasses.dataclass
-class OmegaConfig:
-    """How to open and read the Omega.7.
-
-    ``device_index`` -1 opens the first available device (dhd.open), otherwise dhd.openID.
-    ``gripper_source`` is "gap" (closed/open in m) or "angle" (closed/open in rad, magnitude);
-    the opening is (value - gripper_closed) / (gripper_open - gripper_closed), clipped to
-    [0, 1]. The defaults (0 .. 25 mm) are unverified: measure your device.
-    ``zero_force`` enables forces and commands zero force/torque/gripper force at every read,
-    so the SDK's gravity compensation holds the handle (untested here).
-    ``calibrate``: when the device is not calibrated (drd.isInitialized false), run
-    drd.autoInit, which moves the handle to its end stops by itself; False refuses the device.
-    """
-
-    device_index: int = -1
-    gripper_source: str = "gap"
-    gripper_closed: float = 0.0
-    gripper_open: float = 0.025
-    zero_force: bool = False
-    calibrate: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,7 +21,6 @@ command, zero once none arrived for ``expire_sec`` of simulated time, and refuse
 or size (PandaDriverError).
 """
 
-import dataclasses
 import math
 import time
 import typing
@@ -34,24 +33,10 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
+from uadt_drake.config import LcmPanda
+
 NUM_JOINTS = 7
 VELOCITY_MODE = int(PandaControlMode.kVelocity)
-
-
-@dataclasses.dataclass
-class LcmPanda:
-    """The real Panda (or `uadt-drake panda-sim-driver`) over LCM in joint-velocity mode."""
-    lcm_bus: str = "default"
-    """Name of the LCM bus (a key of the scenario's ``lcm_buses``)."""
-    command_channel: str = "PANDA_COMMAND"
-    status_channel: str = "PANDA_STATUS"
-    status_timeout: float = 2.0
-    """How long start-up waits for the first status message (s)."""
-    status_loss_timeout: float = 0.1
-    """During a run, no new status for this long (s, wall time) is a device error."""
-    min_status_rate: float = 500.0
-    """Start-up refuses a status slower than this (Hz; the driver publishes at 1 kHz). 0: not
-    checked (only for a stand-in in lockstep with a test's clock, which is not real time)."""
 
 
 class PandaDriverError(RuntimeError):

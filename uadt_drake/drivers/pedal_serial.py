@@ -15,8 +15,7 @@ last valid value stays latched but still goes stale), and everything received du
 first ``reset_grace`` seconds after opening (the Nano resets when the port is opened and
 its bootloader may print noise), including the rest of a line begun during that time.
 
-No ``from __future__ import annotations`` here: pydrake.common.yaml reads the real type
-hints of ``SerialPedals``.
+The config, ``SerialPedals`` (port, baud rate, the times above), is in uadt_drake.config.
 """
 
 import dataclasses
@@ -31,31 +30,13 @@ import numpy as np
 import serial
 from pydrake.systems.framework import LeafSystem
 
+from uadt_drake.config import SerialPedals
+
 _READ_TIMEOUT = 0.05
 """pyserial read timeout (s): the longest the thread waits before it checks for close()."""
 _MAX_LINE = 32
 """Bytes without a newline after which the pending line is dropped as malformed."""
 _MISSING_ERRNOS = (errno.ENOENT, errno.ENODEV, errno.ENXIO)
-
-
-@dataclasses.dataclass
-class SerialPedals:
-    """Both foot pedals on an Arduino Nano over USB serial (firmware/foot_pedals).
-
-    ``port`` is a device path (e.g. ``/dev/ttyUSB0``, or better a stable
-    ``/dev/serial/by-id/...`` link) or a pyserial URL (``socket://host:port``, ``loop://``)."""
-    port: str = "/dev/ttyUSB0"
-    baudrate: int = 115200
-    stale_after: float = 0.1
-    """Seconds without a valid line after which the pedals read released (the Nano sends
-    every 0.05 s)."""
-    reset_grace: float = 1.5
-    """Seconds after opening during which all input is discarded (the Nano's reset and
-    bootloader)."""
-    reconnect_initial: float = 0.1
-    """First delay (s) before re-opening after a failed open or a lost port."""
-    reconnect_max: float = 2.0
-    """The re-open delay doubles after each failure up to this (s)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,298 @@
+"""The devices' configurations: each is a tagged config (``!ScriptedHaptic {...}``) that says
+which device plays a role of the Scenario (``haptic``, ``pedals``, ``panda``,
+``gripper_drive``), with its settings. The drivers (uadt_drake/drivers/) and stand-ins take
+these; the Diagram's ports stay the same whichever device plays.
+
+Each field's unit and meaning is in its docstring; a field declared with ``bounded``,
+``checked`` or ``one_of`` (uadt_drake/config/fields.py) carries the range the loader checks.
+
+No ``from __future__ import annotations`` here: pydrake.common.yaml reads the real type hints.
+"""
+
+import dataclasses as dc
+
+from uadt_drake.config.fields import bounded, one_of
+
+
+# The haptic device (Scenario.haptic). ----------------------------------------------------
+
+@dc.dataclass
+class ScriptedHaptic:
+    """An Omega.7 stand-in replaying a haptic CSV (t,vx,vy,vz,wx,wy,wz,gripper,pedal).
+    A relative path is taken from the folder of the file that names it."""
+    file: str = "sessions/demo.csv"
+
+
+@dc.dataclass
+class HandOnHaptic:
+    """The operator's hand holding the Omega.7 (uadt_drake/standins/hand.py): a haptic CSV says
+    how the hand means to move, the handle follows it through the grip (a spring-damper) and
+    the feedback force (``feedback``) pushes it back. A relative path is taken from the folder
+    of the file that names it."""
+    file: str = "sessions/demo.csv"
+    mass: float = bounded(0.3, gt=0, le=5, what="a mass", unit="kg")
+    """Handle and hand (kg)."""
+    stiffness: float = bounded(150.0, gt=0, le=5000, what="a stiffness", unit="N/m")
+    """The grip (N/m)."""
+    damping: float = bounded(5.0, ge=0, le=100, what="a damping", unit="N·s/m")
+    """The grip (N·s/m)."""
+
+
+@dc.dataclass
+class ZeroHaptic:
+    """The haptic device held still, its gripper at ``gripper_opening`` (0 closed, 1 open)."""
+    gripper_opening: float = bounded(0.0, ge=0, le=1, what="an opening")
+
+
+@dc.dataclass
+class OmegaConfig:
+    """How to open and read the Omega.7 (uadt_drake/drivers/omega.py).
+
+    ``device_index`` -1 opens the first available device (dhd.open), otherwise dhd.openID.
+    ``gripper_source`` is "gap" (closed/open in m) or "angle" (closed/open in rad, magnitude);
+    the opening is (value - gripper_closed) / (gripper_open - gripper_closed), clipped to
+    [0, 1]. The defaults (0 .. 25 mm) are unverified: measure your device.
+    ``zero_force`` enables forces and commands zero force/torque/gripper force at every read,
+    so the SDK's gravity compensation holds the handle (untested here).
+    ``calibrate``: when the device is not calibrated (drd.isInitialized false), run
+    drd.autoInit, which moves the handle to its end stops by itself; False refuses the device.
+    """
+
+    device_index: int = -1
+    gripper_source: str = one_of("gap", "gap", "angle")
+    gripper_closed: float = 0.0
+    gripper_open: float = 0.025
+    zero_force: bool = False
+    calibrate: bool = False
+
+
+@dc.dataclass
+class Omega7(OmegaConfig):
+    """The Force Dimension Omega.7 on this machine, through the Force Dimension SDK
+    (optional extra: pip install forcedimension-core, and the SDK's libdrd.so)."""
+
+
+@dc.dataclass
+class BrowserHaptic:
+    """The keyboard and a gamepad of the browser console (``uadt-drake sim --interactive``).
+    A key or a full stick deflection moves the hand at ``linear_speed`` / ``angular_speed``
+    in the direction it names on the monitor; the mapping then scales it like the Omega.7's."""
+    linear_speed: float = bounded(0.03, gt=0, le=0.2, what="a hand speed", unit="m/s")
+    """Hand speed of one motion key (m/s), before the translational scaling."""
+    angular_speed: float = bounded(1.0, gt=0, le=3, what="a roll rate", unit="rad/s")
+    """Hand roll rate of one roll key (rad/s), before the rotational scaling."""
+    gripper_speed: float = bounded(1.5, gt=0, le=10, what="a rate", unit="openings/s")
+    """Rate at which a jaw key opens or closes the gripper (full range per s)."""
+    gripper_opening: float = bounded(0.5, ge=0, le=1, what="an opening")
+    """Gripper opening at start-up (0 closed, 1 open)."""
+    sample_period: float = bounded(0.01, gt=0, le=0.05, what="a period", unit="s")
+    """How often the browser's latest input is sampled into the Diagram (s)."""
+
+
+@dc.dataclass
+class LcmHaptic:
+    """Haptic device on the LCM link (the surgeon-side bridge publishes lcmt_haptic_state;
+    uadt_drake/drivers/lcm_haptic.py receives it)."""
+
+    channel: str = "UADT_HAPTIC"
+    lcm_bus: str = "default"
+    timeout: float = bounded(0.05, gt=0, le=1, what="a timeout", unit="s")
+    """A twist older than this (s) reads as zero: a dead link stops the motion."""
+    frozen_timeout: float = bounded(0.0, ge=0, le=5, what="a time", unit="s", note="0: not checked")
+    """A nonzero twist repeated bit for bit for longer than this (s) is flagged as a frozen
+    stream and stops the motion; 0: not checked (a scripted session replayed through the
+    bridge holds its values between rows, as a real device never does)."""
+
+
+# The foot pedals (Scenario.pedals). ------------------------------------------------------
+
+@dc.dataclass
+class BrowserPedals:
+    """The browser console's pedals: both held (the hold button, keys Z and X together,
+    or a gamepad's two shoulder buttons). A page silent for ``timeout`` reads as released."""
+    timeout: float = bounded(0.75, gt=0, le=1, what="a timeout", unit="s")
+    """Wall-clock age after which the console's last input no longer counts as held (s)."""
+
+
+@dc.dataclass
+class ScriptedPedals:
+    """The pedals as recorded in the ``pedal`` column of the scripted haptic CSV."""
+
+
+@dc.dataclass
+class ConstantPedals:
+    """Both pedals held (``pressed: true``) or released for the whole run."""
+    pressed: bool = False
+
+
+@dc.dataclass
+class LcmPedals:
+    """Foot pedals on the LCM link (the surgeon-side bridge publishes lcmt_pedal_state)."""
+
+    channel: str = "UADT_PEDALS"
+    lcm_bus: str = "default"
+    timeout: float = bounded(0.1, gt=0, le=1, what="a timeout", unit="s")
+    """A pedal message older than this (s) reads as released."""
+
+
+@dc.dataclass
+class SerialPedals:
+    """Both foot pedals on an Arduino Nano over USB serial (firmware/foot_pedals;
+    uadt_drake/drivers/pedal_serial.py reads it).
+
+    ``port`` is a device path (e.g. ``/dev/ttyUSB0``, or better a stable
+    ``/dev/serial/by-id/...`` link) or a pyserial URL (``socket://host:port``, ``loop://``)."""
+    port: str = "/dev/ttyUSB0"
+    baudrate: int = 115200
+    stale_after: float = 0.1
+    """Seconds without a valid line after which the pedals read released (the Nano sends
+    every 0.05 s)."""
+    reset_grace: float = 1.5
+    """Seconds after opening during which all input is discarded (the Nano's reset and
+    bootloader)."""
+    reconnect_initial: float = 0.1
+    """First delay (s) before re-opening after a failed open or a lost port."""
+    reconnect_max: float = 2.0
+    """The re-open delay doubles after each failure up to this (s)."""
+
+
+# The arm (Scenario.panda). ---------------------------------------------------------------
+
+@dc.dataclass
+class SimPanda:
+    """A simulated Panda in joint-velocity mode: the velocity command is integrated to a
+    joint reference that an inverse-dynamics controller (the Panda's own joint controller,
+    with gravity compensation) tracks on a discrete MultibodyPlant."""
+    time_step: float = bounded(0.001, gt=0, le=0.002, what="a plant time step", unit="s")
+    kp: float = bounded(2500.0, gt=0, what="a gain")
+    kd: float = bounded(100.0, gt=0, what="a gain")
+    ki: float = bounded(0.0, ge=0, what="a gain")
+
+
+@dc.dataclass
+class LcmPanda:
+    """The real Panda (or `uadt-drake panda-sim-driver`) over LCM in joint-velocity mode
+    (uadt_drake/drivers/panda_lcm.py)."""
+    lcm_bus: str = "default"
+    """Name of the LCM bus (a key of the scenario's ``lcm_buses``)."""
+    command_channel: str = "PANDA_COMMAND"
+    status_channel: str = "PANDA_STATUS"
+    status_timeout: float = bounded(2.0, gt=0, le=60, what="a timeout", unit="s")
+    """How long start-up waits for the first status message (s)."""
+    status_loss_timeout: float = bounded(0.1, gt=0, le=1, what="a timeout", unit="s")
+    """During a run, no new status for this long (s, wall time) is a device error."""
+    min_status_rate: float = bounded(500.0, ge=0, le=1000, what="a rate", unit="Hz")
+    """Start-up refuses a status slower than this (Hz; the driver publishes at 1 kHz). 0: not
+    checked (only for a stand-in in lockstep with a test's clock, which is not real time)."""
+
+
+# The jaw drive (Scenario.gripper_drive). -------------------------------------------------
+
+@dc.dataclass
+class SimGripper:
+    """A simulated jaw drive: a PD position servo limited to ``max_motor_torque``."""
+    kp: float = bounded(2.0, gt=0, what="a gain")
+    kd: float = bounded(0.05, ge=0, what="a gain")
+
+
+HOMING_METHODS = {"current_threshold": -4, "index": 33}
+"""``Epos4Gripper.homing``'s names and their CiA 402 homing methods (0x6098): maxon's current
+threshold (negative direction) and the index pulse (negative)."""
+
+
+@dc.dataclass
+class Epos4Gripper:
+    """The forceps jaw on a maxon EPOS4 (CANopen node ``node_id``) on a python-can interface
+    (uadt_drake/drivers/epos4.py).
+
+    Angles are jaw radians from home (0 = the closed jaw's mechanical stop)."""
+    interface: str = "socketcan"
+    """python-can interface name (``socketcan``, ``pcan``, ``virtual``, ...)."""
+    channel: str = "can0"
+    bitrate: int = 1000000
+    """bit/s (ignored by socketcan, whose bitrate is set with ``ip link``)."""
+    node_id: int = 1
+    host_node_id: int = 127
+    """The host's node id for its heartbeat (COB-ID 0x700 + id), consumed by the drive."""
+    jaw_closed: float = 0.0
+    """Jaw angle (rad) at the closed end: software position limit min (0x607D sub 1)."""
+    jaw_open: float = 0.35
+    """Jaw angle (rad) at the open end: software position limit max (0x607D sub 2)."""
+    homing: str = "current_threshold"
+    """"current_threshold" (against the closed jaw's stop, maxon method -4) or "index"
+    (the encoder's index pulse in the closing direction, method 33)."""
+    homing_torque: float = 0.15
+    """Output torque (N·m) at which current-threshold homing takes the stop (0x30B2, mA)."""
+    homing_speed: float = 0.3
+    """Jaw rad/s of the homing search (0x6099 sub 1 and 2, motor rpm)."""
+    homing_acceleration: float = 5.0
+    """Jaw rad/s² of homing (0x609A)."""
+    home_offset: float = 0.02
+    """Jaw rad the drive moves away from the stop after homing (0x30B1); that point is then
+    ``home_offset`` (0x30B0), so 0 is the stop."""
+    homing_timeout: float = 10.0
+    """s."""
+    profile_velocity: float = 2.0
+    """Jaw rad/s of the position profile (0x6081, motor rpm)."""
+    profile_acceleration: float = 20.0
+    """Jaw rad/s² of the profile's acceleration and deceleration (0x6083, 0x6084)."""
+    quick_stop_deceleration: float = 50.0
+    """Jaw rad/s² of the quick stop (0x6085)."""
+    following_error_window: float = 0.05
+    """Jaw rad of following error at which the drive faults (0x6065)."""
+    heartbeat_timeout: float = 0.1
+    """Seconds without the drive's heartbeat after which set-points stop; the drive beats
+    every heartbeat_timeout / 4 (0x1017)."""
+    host_heartbeat_period: float = 0.025
+    """s between the host's heartbeats."""
+    host_heartbeat_timeout: float = 0.1
+    """s without the host's heartbeat after which the drive quick-stops (0x1016 sub 1)."""
+    ack_timeout: float = 0.1
+    """s to wait for statusword bit 12 before a set-point is sent again."""
+    ack_retries: int = 3
+    """Re-sends of an unacknowledged set-point before it is a fault."""
+    sdo_timeout: float = 0.3
+    """s for an SDO answer (canopen's RESPONSE_TIMEOUT)."""
+    supervision_period: float = 0.2
+    """s between the supervision reads of 0x1001 (SDO)."""
+    emcy_storm: int = 10
+    """More EMCY frames than this in one second are a storm."""
+    connect_timeout: float = 0.5
+    """How long start-up waits for the drive (heartbeat, first PDOs) (s)."""
+    eds: str = ""
+    """Object dictionary file; empty: the bundled epos4.eds."""
+
+    def validate(self):
+        """Raises ValueError on an inconsistent configuration."""
+        problems = []
+        if not 1 <= self.node_id <= 127:
+            problems.append(f"node_id must be 1..127, got {self.node_id}")
+        if not 1 <= self.host_node_id <= 127 or self.host_node_id == self.node_id:
+            problems.append(f"host_node_id must be 1..127 and not node_id, got {self.host_node_id}")
+        if not self.jaw_open > self.jaw_closed >= 0:
+            problems.append(f"need jaw_open ({self.jaw_open}) > jaw_closed ({self.jaw_closed}) >= 0")
+        if self.homing not in HOMING_METHODS:
+            problems.append(f"homing must be one of {sorted(HOMING_METHODS)}, got {self.homing!r}")
+        for name in ("homing_torque", "homing_speed", "homing_acceleration", "homing_timeout",
+                     "profile_velocity", "profile_acceleration", "quick_stop_deceleration",
+                     "following_error_window", "heartbeat_timeout", "host_heartbeat_period",
+                     "host_heartbeat_timeout", "ack_timeout", "sdo_timeout", "supervision_period",
+                     "connect_timeout"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 <= self.home_offset <= self.jaw_open:
+            problems.append(f"home_offset must be in [0, jaw_open], got {self.home_offset}")
+        if not self.host_heartbeat_timeout >= 2 * self.host_heartbeat_period:
+            problems.append("host_heartbeat_timeout must be at least twice host_heartbeat_period")
+        if self.ack_retries < 0 or self.emcy_storm < 1:
+            problems.append("ack_retries must be >= 0 and emcy_storm >= 1")
+        if problems:
+            raise ValueError("Epos4Gripper: " + "; ".join(problems))
+
+    @property
+    def heartbeat_period_ms(self) -> int:
+        return max(1, int(self.heartbeat_timeout * 1000.0 / 4.0))
+
+
+LCM_DEVICES = (LcmHaptic, LcmPedals, LcmPanda)
+"""The device configs that talk LCM: a scenario using one needs a real LCM bus."""

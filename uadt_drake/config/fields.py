@@ -1,0 +1,62 @@
+"""Fields that carry their own check: each range is declared once, with its field.
+
+``bounded(0.005, gt=0, le=0.01, what="a period", unit="s")`` is a ``dataclasses.field`` with
+that default whose metadata holds the check (``0 < x <= 0.01``) and the text of what it allows
+("a period in (0, 0.01] s"); ``checked`` takes any predicate with its text, ``one_of`` a set of
+strings. The loader (``uadt_drake.config.loading``) reads the metadata: a value of the right
+type that the check refuses stops the load with "field 'PATH' is VALUE; allowed: TEXT".
+The metadata does not change the dataclass otherwise (pydrake.common.yaml ignores it).
+"""
+
+import dataclasses as dc
+import typing
+
+CHECK = "uadt_drake.check"
+"""The metadata key of a field's check: a pair (predicate, what is allowed)."""
+
+
+def checked(default=dc.MISSING, *, default_factory=dc.MISSING, check: typing.Callable[[typing.Any], bool],
+            allowed: str):
+    """A dataclass field whose values must satisfy ``check``; ``allowed`` says which do."""
+    return dc.field(default=default, default_factory=default_factory, metadata={CHECK: (check, allowed)})
+
+
+def _number(x) -> str:
+    return f"{x:g}"
+
+
+def bounded(default, *, what: str, unit: str = "", gt=None, ge=None, lt=None, le=None, note: str = ""):
+    """A number field with bounds: ``gt``/``ge`` below, ``lt``/``le`` above (at most one of each).
+    ``what`` names the value ("a period"), ``unit`` its unit, ``note`` a remark in parentheses;
+    the text of what is allowed is made from them ("a period in (0, 0.01] s")."""
+    if (gt is not None and ge is not None) or (lt is not None and le is not None):
+        raise ValueError("bounded: at most one lower and one upper bound")
+    low, high = (gt if gt is not None else ge), (lt if lt is not None else le)
+    if low is not None and high is not None:
+        text = (f"{what} in {'(' if gt is not None else '['}{_number(low)}, "
+                f"{_number(high)}{')' if lt is not None else ']'}")
+    elif low is not None:
+        text = f"{what} {'>' if gt is not None else '>='} {_number(low)}"
+    elif high is not None:
+        text = f"{what} {'<' if lt is not None else '<='} {_number(high)}"
+    else:
+        raise ValueError("bounded: needs a bound")
+    text += f" {unit}" if unit else ""
+    text += f" ({note})" if note else ""
+
+    def check(x) -> bool:
+        return ((gt is None or x > gt) and (ge is None or x >= ge)
+                and (lt is None or x < lt) and (le is None or x <= le))
+    return checked(default, check=check, allowed=text)
+
+
+def one_of(default: str, *choices: str):
+    """A string field that takes one of ``choices`` ("'gap' or 'angle'")."""
+    quoted = [f"'{c}'" for c in choices]
+    text = quoted[0] if len(quoted) == 1 else ", ".join(quoted[:-1]) + " or " + quoted[-1]
+    return checked(default, check=lambda x: x in choices, allowed=text)
+
+
+def check_of(field: dc.Field) -> typing.Optional[tuple]:
+    """The (predicate, allowed text) declared with ``field``, or None."""
+    return field.metadata.get(CHECK)
