@@ -13,8 +13,8 @@ import time
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from uadt_drake.drivers.panda_lcm import LcmPanda, check_panda, zero_velocity_command
-from uadt_drake.config import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
+from uadt_drake.drivers.panda_lcm import check_panda, zero_velocity_command
+from uadt_drake.config import (ConstantPedals, LcmPanda, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
                                  SimPanda, ZeroHaptic)
 
 
@@ -68,8 +68,7 @@ def _lcm_message_arrives(url: str, channel: str, timeout: float) -> bool:
 
 def _driver_check(config, buses) -> tuple[bool, str]:
     """The start-up line of a device that a driver talks to."""
-    from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
-    from uadt_drake.config import Omega7
+    from uadt_drake.config import LcmHaptic, LcmPedals, Omega7
 
     role = "haptic" if isinstance(config, (LcmHaptic, Omega7)) else (
         "pedals" if isinstance(config, LcmPedals) else "gripper")

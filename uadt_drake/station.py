@@ -191,7 +191,7 @@ def make_simulated_station(scenario: Scenario, q0: np.ndarray,
     builder.ExportInput(velocity_input.get_input_port(), "panda.velocity_commanded")
     builder.ExportOutput(positions.get_output_port(0), "panda.position_measured")
     builder.ExportOutput(positions.get_output_port(1), "panda.velocity_estimated")
-    from uadt_drake.drivers.epos4 import Epos4Gripper
+    from uadt_drake.config import Epos4Gripper
 
     if isinstance(scenario.gripper_drive, Epos4Gripper):
         # A real jaw drive beside the simulated arm: the drive takes the set-point, the
@@ -272,7 +272,7 @@ def make_hardware_station(scenario: Scenario, lcm_buses) -> SimpleNamespace:
 def add_jaw_drive(builder: DiagramBuilder, scenario: Scenario):
     """The jaw drive of a station without a simulated plant: (set-point input, measured
     output). A simulated drive here is ideal (the jaw is where it was told to be)."""
-    from uadt_drake.drivers.epos4 import Epos4Gripper
+    from uadt_drake.config import Epos4Gripper
 
     if isinstance(scenario.gripper_drive, Epos4Gripper):
         return add_epos4(builder, scenario)

@@ -24,10 +24,10 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from pydrake.systems.lcm import ApplyLcmBusConfig
 
-from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
-from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
-from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
-                                 ScriptedHaptic, ScriptedPedals, SimPanda, ZeroHaptic)
+from uadt_drake.drivers.lcm_haptic import add_lcm_haptic_source, add_lcm_pedal_source
+from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedalSource
+from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, LcmHaptic, Scenario,
+                               ScenarioError, ScriptedHaptic, ScriptedPedals, SerialPedals, SimPanda, ZeroHaptic)
 from uadt_drake.station import (EE_FRAME, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, make_controller_plant, make_hardware_station,
                                 make_simulated_station, panda_limits, solve_initial_posture)
 from uadt_drake.apps.register import entrance_pose, lumen_radius

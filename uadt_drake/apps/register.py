@@ -20,7 +20,6 @@ when the shaft is not inside the registered lumen (``shaft_in_lumen``).
 
 
 import time
-import typing
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix

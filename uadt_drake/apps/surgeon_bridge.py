@@ -34,7 +34,8 @@ from typing import Optional
 
 import numpy as np
 
-from uadt_drake.drivers.lcm_haptic import HapticPublisher, LcmHaptic, LcmPedals, PedalPublisher
+from uadt_drake.config import LcmHaptic, LcmPedals
+from uadt_drake.drivers.lcm_haptic import HapticPublisher, PedalPublisher
 from uadt_drake.drivers.haptic_link import FEEDBACK_CHANNEL, FeedbackLink
 from uadt_drake.maths.passivity import PassivityController
 from uadt_drake.systems.haptic_source import HapticScript, load_haptic_csv
@@ -68,7 +69,8 @@ CALIBRATE_WARNING = ("haptic: --calibrate: if the Omega.7 is not calibrated, drd
 
 class _OmegaHaptic:
     def __init__(self, dhd=None, drd=None, *, calibrate: bool = False, say=lambda *_: None):
-        from uadt_drake.drivers.omega import OmegaConfig, OmegaDevice, OmegaReadError
+        from uadt_drake.config import OmegaConfig
+        from uadt_drake.drivers.omega import OmegaDevice, OmegaReadError
         if dhd is not None and drd is None:
             drd = dhd.drd   # a stand-in SDK carries its drd calls
         if calibrate:
@@ -126,7 +128,8 @@ class _ScriptPedals:
 
 class _SerialPedals:
     def __init__(self, port: str):
-        from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals
+        from uadt_drake.config import SerialPedals
+        from uadt_drake.drivers.pedal_serial import PedalSerialReader
         self._reader = PedalSerialReader(SerialPedals(port=port))
 
     def sample(self, t):

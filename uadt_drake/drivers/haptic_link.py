@@ -98,7 +98,7 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
     ``robot_limits`` False leaves differential IK's scaling out (a robot stand-in without it);
     with ``meshcat`` and the browser ``console``, the feedback is drawn and shown there
     (uadt_drake/console/feedback_display.py)."""
-    from uadt_drake.drivers.lcm_haptic import LcmHaptic
+    from uadt_drake.config import LcmHaptic
 
     config = scenario.feedback
     m = scenario.mapping

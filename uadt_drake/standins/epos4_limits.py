@@ -12,7 +12,8 @@ import time
 
 import can
 
-from uadt_drake.drivers.epos4 import Epos4Driver, Epos4Gripper
+from uadt_drake.config import Epos4Gripper
+from uadt_drake.drivers.epos4 import Epos4Driver
 from uadt_drake.standins.epos4 import MotorData, SimulatedEpos4
 
 DEFAULT_MOTORS = ("30200:84/1", "13600:157/2")

@@ -36,10 +36,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
-from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_state, lcmt_pedal_state
-from uadt_drake.drivers.panda_lcm import LcmPanda
-from uadt_drake.config import SimPanda, load_scenario
+from uadt_drake.config import LcmHaptic, LcmPanda, LcmPedals, SimPanda, load_scenario
 from uadt_drake.session import collect_log, rcm_error, tip_poses
 
 FAULT_AT, CLEAR_AT, RELEASE_AT, PRESS_AT, END_AT = 0.6, 0.9, 1.1, 1.2, 1.6
@@ -342,7 +340,7 @@ def _epos4_rig():
     (the drive's and the host's) keep wall-clock time."""
     import can
 
-    from uadt_drake.drivers.epos4 import Epos4Gripper
+    from uadt_drake.config import Epos4Gripper
     from uadt_drake.standins.epos4 import SimulatedEpos4
 
     channel = f"epos4-fault-{uuid.uuid4().hex[:8]}"
@@ -481,7 +479,8 @@ def pedal_malformed() -> FaultResult:
     virtual machine was measured to stall a busy loop for up to 142 ms in 3 min) or of the
     reader's thread would read as a silent Arduino and fail this row for the wrong reason; the
     reader's wall-clock staleness has its own tests (test_pedal_serial.py)."""
-    from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals
+    from uadt_drake.config import SerialPedals
+    from uadt_drake.drivers.pedal_serial import PedalSerialReader
 
     master, slave = os.openpty()
     now = [0.0]
@@ -1126,7 +1125,8 @@ def pedal_unplugged() -> FaultResult:
     the reader keeps the simulation's time."""
     import tempfile
 
-    from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals
+    from uadt_drake.config import SerialPedals
+    from uadt_drake.drivers.pedal_serial import PedalSerialReader
 
     folder = tempfile.mkdtemp(prefix="uadt-pedals-")
     link = os.path.join(folder, "ttyPEDALS")
