@@ -14,8 +14,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from uadt_drake.drivers.panda_lcm import check_panda, zero_velocity_command
-from uadt_drake.config import (ConstantPedals, LcmPanda, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
-                                 SimPanda, ZeroHaptic)
+from uadt_drake.config import (FORCEPS_SHAFT_LENGTH, ConstantPedals, LcmPanda, Scenario, ScriptedHaptic,
+                               ScriptedPedals, SimGripper, SimPanda, ZeroHaptic)
 
 
 def device_checks(scenario: Scenario, clock=None) -> list[tuple[bool, str]]:
@@ -183,7 +183,7 @@ def _check_registered_entrance(scenario: Scenario) -> tuple[bool, str]:
         return False, "entrance: no status of the arm to check the shaft against"
     ok, line, rcm_distance = shaft_in_lumen(scenario, status.joint_position)
     if ok:
-        scenario.mapping.rcm_distance = min(max(rcm_distance, 0.01), 0.22)
+        scenario.mapping.rcm_distance = min(max(rcm_distance, 0.01), FORCEPS_SHAFT_LENGTH)
     return ok, line
 
 

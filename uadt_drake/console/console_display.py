@@ -11,11 +11,12 @@ from pydrake.geometry import Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from uadt_drake.config import FORCEPS_SHAFT_LENGTH
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, LATCHED
 
 RCM_SLIDER = "RCM from tip (mm)"
-SHAFT_LENGTH = 0.22  # drawn from the tip back along the shaft (m)
+SHAFT_LENGTH = FORCEPS_SHAFT_LENGTH  # drawn from the tip back along the shaft (m)
 ERROR_MAGNIFICATION = 100.0
 """The RCM error segment is drawn this many times its length (a tenth of a millimetre is
 invisible at the scene's scale)."""

@@ -12,14 +12,14 @@ import time
 
 import can
 
-from uadt_drake.config import Epos4Gripper
+from uadt_drake.config import PAPER_TORQUE_LIMIT, Epos4Gripper
 from uadt_drake.drivers.epos4 import Epos4Driver
 from uadt_drake.standins.epos4 import MotorData, SimulatedEpos4
 
 DEFAULT_MOTORS = ("30200:84/1", "13600:157/2")
 
 
-def measure(motor: MotorData, channel: str, max_output_torque: float = 0.5) -> str:
+def measure(motor: MotorData, channel: str, max_output_torque: float = PAPER_TORQUE_LIMIT) -> str:
     sim = SimulatedEpos4(can.Bus(interface="virtual", channel=channel, receive_own_messages=False), motor=motor)
     sim.start_thread()
     try:

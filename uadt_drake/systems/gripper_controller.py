@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from uadt_drake.config import PAPER_TORQUE_LIMIT
+
 # The paper's Maxon motor: 0.5 N·m maximum output torque (section II-A).
-MAX_MOTOR_TORQUE = 0.5
+MAX_MOTOR_TORQUE = PAPER_TORQUE_LIMIT
 
 
 class GripperController(LeafSystem):

@@ -52,8 +52,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
+from uadt_drake.config import FORCEPS_SHAFT_LENGTH
 
-MAX_RCM_DISTANCE = 0.22
+
+MAX_RCM_DISTANCE = FORCEPS_SHAFT_LENGTH
 """The forceps shaft's length (m): the RCM must lie on it."""
 
 
