@@ -1,5 +1,7 @@
 # Named teleoperation scenarios. Load one with `uadt-drake sim --scenario NAME`.
-# Every field and its unit is documented in uadt_drake/config/scenario.py.
+# Every field, its unit and its range is documented where it is declared: the sections
+# (mapping, robot, gripper, safety, ...) in uadt_drake/config/scenario.py, the device configs
+# (!ScriptedHaptic, !LcmPanda, !Epos4Gripper, ...) in uadt_drake/config/devices.py.
 
 # The default: the forceps through the laryngoscope, the RCM at its entrance, replaying the
 # demo session (lateral pivots, insertion, roll, jaw), with the paper's controller.
