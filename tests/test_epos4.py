@@ -20,8 +20,8 @@ import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from pydrake.common.yaml import yaml_load_typed
 
-from uadt_drake.drivers.epos4 import (
-    DriveData, Epos4Driver, Epos4Error, Epos4Gripper, Epos4GripperSystem, check)
+from uadt_drake.config import Epos4Gripper
+from uadt_drake.drivers.epos4 import DriveData, Epos4Driver, Epos4Error, Epos4GripperSystem, check
 from uadt_drake.standins.epos4 import MotorData, SimulatedEpos4
 
 _channels = itertools.count()

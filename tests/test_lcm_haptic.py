@@ -27,11 +27,10 @@ from pydrake.systems.lcm import LcmInterfaceSystem
 
 import uadt_drake
 from uadt_drake.drivers import omega
+from uadt_drake.config import LcmHaptic, LcmPedals
 from uadt_drake.drivers.lcm_haptic import (
-    LcmHaptic,
     LcmHapticReceiver,
     LcmPedalReceiver,
-    LcmPedals,
     add_lcm_haptic_source,
     add_lcm_pedal_source,
 )

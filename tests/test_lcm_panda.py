@@ -12,8 +12,8 @@ import pytest
 from drake import lcmt_panda_command, lcmt_panda_status
 
 from uadt_drake.hardware_run import run
-from uadt_drake.drivers.panda_lcm import LcmPanda, check_panda
-from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
+from uadt_drake.drivers.panda_lcm import check_panda
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, LcmPanda, load_scenario
 from uadt_drake.session import simulate
 from uadt_drake.teleop import build_teleop_diagram
 

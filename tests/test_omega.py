@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from uadt_drake.config import OmegaConfig
 from uadt_drake.drivers import omega
 from uadt_drake.standins.forcedimension import ForceDimensionSdk
 
 
 def open_device(sdk, **config):
-    return omega.OmegaDevice(omega.OmegaConfig(**config), dhd=sdk.dhd, drd=sdk.drd)
+    return omega.OmegaDevice(OmegaConfig(**config), dhd=sdk.dhd, drd=sdk.drd)
 
 
 def test_reads_and_normalizes_a_calibrated_omega7():
@@ -42,13 +43,13 @@ def test_an_uncalibrated_device_is_refused_with_the_reason_or_calibrated_on_requ
                                                      r"set 'calibrate: true'"):
         open_device(sdk)
     assert sdk.autoinit_calls == 0 and not sdk.is_open and not sdk.forces_enabled
-    ok, line = omega.check(omega.OmegaConfig(), dhd=sdk.dhd, drd=sdk.drd)
+    ok, line = omega.check(OmegaConfig(), dhd=sdk.dhd, drd=sdk.drd)
     assert not ok and "not calibrated" in line
-    ok, line = omega.check(omega.OmegaConfig(calibrate=True), dhd=sdk.dhd, drd=sdk.drd)
+    ok, line = omega.check(OmegaConfig(calibrate=True), dhd=sdk.dhd, drd=sdk.drd)
     assert ok and line == "haptic: Omega.7 found (Omega.7 right, calibrated now (drdAutoInit))"
     assert sdk.autoinit_calls == 1 and sdk.initialized
     assert not sdk.forces_enabled and not sdk.running   # autoInit's regulation stopped, forces off
-    ok, line = omega.check(omega.OmegaConfig(calibrate=True), dhd=sdk.dhd, drd=sdk.drd)
+    ok, line = omega.check(OmegaConfig(calibrate=True), dhd=sdk.dhd, drd=sdk.drd)
     assert line.endswith("(Omega.7 right, calibrated)") and sdk.autoinit_calls == 1
     failing = ForceDimensionSdk(autoinit_works=False)
     with pytest.raises(omega.OmegaUnavailable, match=r"calibration failed \(drdAutoInit: initialization failed"):

@@ -16,8 +16,8 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from uadt_drake.drivers.pedal_serial import (PedalSerialReader, PedalState, SerialPedalSource, SerialPedals,
-                                             check)
+from uadt_drake.config import SerialPedals
+from uadt_drake.drivers.pedal_serial import PedalSerialReader, PedalState, SerialPedalSource, check
 
 TIMEOUT = 3.0  # generous for a loaded 2-core machine; a passing wait returns in milliseconds
 

@@ -14,11 +14,10 @@ import pytest
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import Solve
 
-from uadt_drake.drivers.lcm_haptic import LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_pedal_state
-from uadt_drake.drivers.panda_lcm import LcmPanda, zero_velocity_command
-from uadt_drake.apps.register import Entrance, entrance_pose, fit_entrance, register, shaft_in_lumen
-from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
+from uadt_drake.drivers.panda_lcm import zero_velocity_command
+from uadt_drake.apps.register import entrance_pose, fit_entrance, register, shaft_in_lumen
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, Entrance, LcmPanda, LcmPedals, load_scenario
 from uadt_drake.station import TIP_FRAME, make_controller_plant, scene_pose, solve_initial_posture
 
 URL = DEFAULT_HARDWARE_LCM_URL
