@@ -14,11 +14,10 @@ import pytest
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import Solve
 
-from uadt_drake.drivers.lcm_haptic import LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_pedal_state
-from uadt_drake.drivers.panda_lcm import LcmPanda, zero_velocity_command
-from uadt_drake.apps.register import Entrance, fit_entrance, register
-from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
+from uadt_drake.drivers.panda_lcm import zero_velocity_command
+from uadt_drake.apps.register import fit_entrance, register
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, Entrance, LcmPanda, LcmPedals, load_scenario
 from uadt_drake.station import (TIP_FRAME, entrance_pose, make_controller_plant, scene_pose, shaft_in_lumen,
                                 solve_initial_posture)
 

@@ -11,9 +11,8 @@ from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.lcm import LcmBuses
 
-from uadt_drake.apps.register import Entrance
-from uadt_drake.config import LcmHaptic, LcmPedals, load_scenario
-from uadt_drake.drivers.panda_lcm import LcmPanda, zero_velocity_command
+from uadt_drake.config import Entrance, LcmHaptic, LcmPanda, LcmPedals, load_scenario
+from uadt_drake.drivers.panda_lcm import zero_velocity_command
 from uadt_drake.standins.panda_driver import ControlLoopException
 from uadt_drake.standins.panda_emulator import FrankaDriverEmulator
 from uadt_drake.station import Station, make_station, scene_pose

@@ -24,10 +24,10 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from pydrake.systems.lcm import ApplyLcmBusConfig, LcmBuses, LcmPublisherSystem
 
-from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
-from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
-from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
-                                 ScriptedHaptic, ScriptedPedals, ZeroHaptic)
+from uadt_drake.drivers.lcm_haptic import add_lcm_haptic_source, add_lcm_pedal_source
+from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedalSource
+from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, LcmHaptic, Scenario,
+                               ScenarioError, ScriptedHaptic, ScriptedPedals, SerialPedals, ZeroHaptic)
 from uadt_drake.drivers.haptic_link import FeedbackMessageSender
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
 from uadt_drake.station import (EE_FRAME, EXOSCOPE_VIEW, PANDA_CARTESIAN_SPEED_LIMITS, TIP_FRAME, Station,

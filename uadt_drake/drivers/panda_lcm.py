@@ -19,7 +19,6 @@ The stand-ins for the driver are in ``uadt_drake.standins``: ``panda_driver`` (t
 (``build_panda_sim_driver``, in process, for the fault-injection rigs).
 """
 
-import dataclasses
 import math
 import time
 import typing
@@ -31,24 +30,10 @@ from pydrake.manipulation import PandaControlMode
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 
+from uadt_drake.config import LcmPanda
+
 NUM_JOINTS = 7
 VELOCITY_MODE = int(PandaControlMode.kVelocity)
-
-
-@dataclasses.dataclass
-class LcmPanda:
-    """The real Panda (or `uadt-drake panda-sim-driver`) over LCM in joint-velocity mode."""
-    lcm_bus: str = "default"
-    """Name of the LCM bus (a key of the scenario's ``lcm_buses``)."""
-    command_channel: str = "PANDA_COMMAND"
-    status_channel: str = "PANDA_STATUS"
-    status_timeout: float = 2.0
-    """How long start-up waits for the first status message (s)."""
-    status_loss_timeout: float = 0.1
-    """During a run, no new status for this long (s, wall time) is a device error."""
-    min_status_rate: float = 500.0
-    """Start-up refuses a status slower than this (Hz; the driver publishes at 1 kHz). 0: not
-    checked (only for a stand-in in lockstep with a test's clock, which is not real time)."""
 
 
 def wall_clock(context=None) -> float:
