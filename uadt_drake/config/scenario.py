@@ -173,7 +173,7 @@ class ViewCorridor:
     """The microscope's line of sight through the laryngoscope, kept clear of the shaft
     (uadt_drake/systems/view_corridor.py): a cone with its apex at ``target``, around the
     axis from ``target`` to ``eye``. None for either point: the exoscope's view (its camera
-    and target, uadt_drake.apps.interactive.camera_poses)."""
+    and target, uadt_drake.station.camera_poses)."""
     half_angle_deg: float = bounded(1.0, gt=0, lt=30, what="a half-angle", unit="deg")
     """Half-angle of the cone (deg)."""
     eye: typing.Optional[typing.List[float]] = checked(None, check=_null_or_point, allowed=_NULL_OR_POINT)

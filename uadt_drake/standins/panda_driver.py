@@ -12,7 +12,9 @@ below names where it comes from:
   with ``limit_rate = true`` and ``--low_pass_freq`` (DFD 274, 282-285).
 
 Behaviours (``VelocityDriver`` and ``LibfrankaVelocityFilter`` hold the logic; ``PandaSimDriver``
-the loop, the simulated arm and LCM):
+the loop, the simulated arm and LCM; the command checks ``check_control_mode`` and
+``check_joint_velocities`` and the status ``status_message`` are shared with the in-process
+stand-in, uadt_drake/standins/panda_emulator.py):
 
 1. One control tick every 1 ms (libfranka's ``kDeltaT = 1e-3``). Each tick first publishes the
    status (DFD 363, ``PublishRobotState``), then polls every queued command
@@ -79,6 +81,7 @@ status is repeated every ms of wall time, with the clock standing still.
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import math
 import signal
@@ -153,6 +156,63 @@ class LibfrankaVelocityFilter:
         return dq_c
 
 
+def check_control_mode(command: lcmt_panda_command) -> None:
+    """DFD 377-381 (``DRAKE_THROW_UNLESS``): a velocity-mode command, no positions, no torques;
+    raises ControlLoopException otherwise."""
+    if command.control_mode_expected != VELOCITY:                       # DFD 377-379
+        raise ControlLoopException(
+            f"Failure at franka_driver.cc:377 in DoVelocityControl(): condition "
+            f"'command_->control_mode_expected == CONTROL_MODE_VELOCITY' failed "
+            f"(control_mode_expected = {command.control_mode_expected})")
+    if command.num_joint_position != 0:                                 # DFD 380
+        raise ControlLoopException("condition 'command_->num_joint_position == 0' failed "
+                                   f"(num_joint_position = {command.num_joint_position})")
+    if command.num_joint_torque != 0:                                   # DFD 381
+        raise ControlLoopException("condition 'command_->num_joint_torque == 0' failed "
+                                   f"(num_joint_torque = {command.num_joint_torque})")
+
+
+def check_joint_velocities(command: lcmt_panda_command) -> None:
+    """DFD 392-395 (``std::runtime_error``): 7 joint velocities; raises ControlLoopException
+    otherwise."""
+    if command.num_joint_velocity != NUM_JOINTS:
+        raise ControlLoopException(
+            f"Received command with unexpected num_joint_velocity ({command.num_joint_velocity})")
+
+
+def status_message(utime: int, q, q_d, dq, dq_d, ddq_d, *, success_rate: float, robot_mode: int,
+                   robot_utime: int) -> lcmt_panda_status:
+    """The status as DFD fills it (690-739): ``utime`` the driver host's clock (µs, 692-693),
+    the measured and desired joint positions and velocities, the desired acceleration, zero
+    torques (not simulated here), the command success rate, ``robot_mode`` and the robot's
+    clock ``robot_utime`` (737). ``control_mode`` is never filled: it stays 0."""
+    message = lcmt_panda_status()
+    message.utime = int(utime)
+    message.num_joints = NUM_JOINTS
+    message.joint_position = [float(x) for x in q]
+    message.joint_position_desired = [float(x) for x in q_d]
+    message.joint_velocity = [float(x) for x in dq]
+    message.joint_velocity_desired = [float(x) for x in dq_d]
+    message.joint_acceleration_desired = [float(x) for x in ddq_d]
+    zeros = [0.0] * NUM_JOINTS
+    message.joint_torque = zeros
+    message.joint_torque_desired = zeros
+    message.joint_torque_external = zeros
+    message.control_command_success_rate = float(success_rate)
+    message.robot_mode = robot_mode
+    message.robot_utime = int(robot_utime)
+    return message
+
+
+def arm_scenario(scenario):
+    """The scenario the stand-in's simulated arm is built from: the scene as modelled, the
+    registered entrance (``entrance``, the controller's) left out, so the arm starts with the
+    shaft in the modelled laryngoscope it is simulated in."""
+    arm = copy.copy(scenario)
+    arm.entrance = None
+    return arm
+
+
 class VelocityDriver:
     """DFD ``DoVelocityControl`` (361-407) and ``HandleCommandMessage`` (684-688): the command
     held, checked and expired as the driver does. ``handle(data)`` takes one datagram;
@@ -185,24 +245,12 @@ class VelocityDriver:
         command = self.command
         if command is None:                                             # DFD 373-375
             return zero
-        if command.control_mode_expected != VELOCITY:                   # DFD 377-379
-            raise ControlLoopException(
-                f"Failure at franka_driver.cc:377 in DoVelocityControl(): condition "
-                f"'command_->control_mode_expected == CONTROL_MODE_VELOCITY' failed "
-                f"(control_mode_expected = {command.control_mode_expected})")
-        if command.num_joint_position != 0:                             # DFD 380
-            raise ControlLoopException("condition 'command_->num_joint_position == 0' failed "
-                                       f"(num_joint_position = {command.num_joint_position})")
-        if command.num_joint_torque != 0:                               # DFD 381
-            raise ControlLoopException("condition 'command_->num_joint_torque == 0' failed "
-                                       f"(num_joint_torque = {command.num_joint_torque})")
+        check_control_mode(command)                                     # DFD 377-381
         if abs(now_us - command.utime) > self.expire_usec:              # DFD 383-390
             self.expired += 1
             self.command = self.command_prev = None
             return zero
-        if command.num_joint_velocity != NUM_JOINTS:                    # DFD 392-395
-            raise ControlLoopException(
-                f"Received command with unexpected num_joint_velocity ({command.num_joint_velocity})")
+        check_joint_velocities(command)                                 # DFD 392-395
         self.command_prev = command                                     # DFD 405
         return np.asarray(command.joint_velocity, dtype=float)         # DFD 397-399
 
@@ -215,12 +263,11 @@ class SimulatedArm:
     def __init__(self, scenario):
         from pydrake.systems.analysis import Simulator
 
-        from uadt_drake.station import (make_controller_plant, make_simulated_station, scene_pose,
-                                        solve_initial_posture)
+        from uadt_drake.station import make_controller_plant, make_station
 
         controller_plant = make_controller_plant()
-        q0 = solve_initial_posture(controller_plant, scene_pose(scenario.directives, "entrance"), scenario)
-        self.station = make_simulated_station(scenario, q0, controller_plant)
+        self.station = make_station(arm_scenario(scenario), hardware=False, controller_plant=controller_plant)
+        q0 = self.station.q0
         diagram = self.station.diagram
         self.q_lower = controller_plant.GetPositionLowerLimits()
         self.q_upper = controller_plant.GetPositionUpperLimits()
@@ -296,23 +343,10 @@ class PandaSimDriver:
 
     # One tick -----------------------------------------------------------------------------
     def status(self) -> lcmt_panda_status:
-        message = lcmt_panda_status()
-        message.utime = self.now_us()
-        message.num_joints = NUM_JOINTS
-        message.joint_position = list(self.arm.q() if self.hand_q is None else self.hand_q)
-        message.joint_position_desired = list(self.arm.q_d)
-        message.joint_velocity = list(self.arm.dq())
-        message.joint_velocity_desired = list(self.filter.dq_d)
-        message.joint_acceleration_desired = list(self.filter.ddq_d)
-        zeros = [0.0] * NUM_JOINTS
-        message.joint_torque = zeros
-        message.joint_torque_desired = zeros
-        message.joint_torque_external = zeros
-        message.control_command_success_rate = float(self._on_time.mean())
-        message.robot_mode = self.robot_mode
-        message.robot_utime = self.arm.ticks * 1000   # DFD 737: robot time in ms, times 1000
-        # DFD never sets control_mode: it stays 0.
-        return message
+        return status_message(
+            self.now_us(), self.arm.q() if self.hand_q is None else self.hand_q, self.arm.q_d, self.arm.dq(),
+            self.filter.dq_d, self.filter.ddq_d, success_rate=float(self._on_time.mean()),
+            robot_mode=self.robot_mode, robot_utime=self.arm.ticks * 1000)   # DFD 737: robot ms, times 1000
 
     def publish_status(self) -> None:
         self._lcm.publish(self._status_channel, self.status().encode())
