@@ -8,7 +8,7 @@ from pydrake.common.eigen_geometry import Quaternion
 
 from uadt_drake.cli import main
 from uadt_drake.apps.export import TOPICS, read_mcap
-from uadt_drake.apps.replay import load_session_log
+from uadt_drake.recording import load_session_log
 
 from conftest import write_session
 

@@ -10,7 +10,7 @@ from drake import lcmt_panda_status
 from uadt_drake.cli import main
 from uadt_drake.apps.lcm_spy_jar import DRAKE_TYPES, lcm_jar, lcm_sources
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_state
-from uadt_drake.apps.replay import find_lcm_tool
+from uadt_drake.recording import find_lcm_tool
 
 DECODE_JAVA = """
 public class Decode {

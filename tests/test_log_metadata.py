@@ -12,7 +12,7 @@ from pydrake.common.yaml import yaml_dump_typed
 import uadt_drake
 from uadt_drake.cli import main
 from uadt_drake.log_metadata import git_commit, scenario_from_log
-from uadt_drake.apps.replay import load_session_log
+from uadt_drake.recording import load_session_log
 from uadt_drake.config import load_scenario
 from uadt_drake.session import run_session
 

@@ -7,8 +7,8 @@ import uuid
 import numpy as np
 import pytest
 
-from uadt_drake.apps.replay import (DEFAULT_TOLERANCE_M, LcmLogger, find_lcm_tool, input_on_sample_grid,
-                               load_session_log, read_lcm_log, replay, script_from_log)
+from uadt_drake.apps.replay import DEFAULT_TOLERANCE_M, input_on_sample_grid, replay, script_from_log
+from uadt_drake.recording import LcmLogger, find_lcm_tool, load_session_log, read_lcm_log
 from uadt_drake.config import ScriptedHaptic, load_scenario
 from uadt_drake.session import save_log, simulate
 from uadt_drake.systems.haptic_source import HAPTIC_CSV_COLUMNS, load_haptic_csv

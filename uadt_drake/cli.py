@@ -248,7 +248,7 @@ def _run(args) -> int:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
     if not args.record_lcm:
         return run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
-    from uadt_drake.apps.replay import LcmLogger
+    from uadt_drake.recording import LcmLogger
 
     url = next(iter(scenario.lcm_bus_params().values())).lcm_url
     with LcmLogger(url, args.record_lcm):
@@ -340,7 +340,7 @@ def _replay(args) -> int:
 
 def _export(args) -> int:
     from uadt_drake.apps.export import export_mcap
-    from uadt_drake.apps.replay import load_session_log
+    from uadt_drake.recording import load_session_log
 
     try:
         log = load_session_log(args.log)

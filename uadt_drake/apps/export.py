@@ -82,7 +82,7 @@ def _flange_poses_and_joints(q: np.ndarray) -> tuple[list, list[str]]:
 
 
 def export_mcap(log: dict, path: str | Path) -> tuple[Path, dict[str, int]]:
-    """Writes ``log`` (a session log dict, see replay.load_session_log) to ``path`` as MCAP;
+    """Writes ``log`` (a session log dict, see uadt_drake.recording.load_session_log) to ``path`` as MCAP;
     returns (path, messages per topic). ValueError naming the key if the log lacks one."""
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
     from foxglove_schemas_protobuf.JointStates_pb2 import JointStates

@@ -65,7 +65,7 @@ def lcm_jar() -> Path:
 
 def build_spy_jar(out: str | Path) -> Path:
     """Generates, compiles and packs the Java classes of ``lcm_sources()`` into ``out``."""
-    from uadt_drake.apps.replay import find_lcm_tool
+    from uadt_drake.recording import find_lcm_tool
 
     out = Path(out)
     with tempfile.TemporaryDirectory() as work:
