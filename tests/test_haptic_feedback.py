@@ -13,7 +13,7 @@ from uadt_drake.drivers.haptic_link import FeedbackLink, feedback_message_proble
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback, lcmt_haptic_state
 from uadt_drake.maths.passivity import PassivityController
 from uadt_drake.standins.omega_sim import MOTOR_SATURATED, SimulatedOmega7
-from uadt_drake.apps.surgeon_bridge import SurgeonBridge, _ConstantPedals, _OmegaHaptic, run_surgeon_bridge
+from uadt_drake.surgeon_side import SurgeonBridge, _ConstantPedals, _OmegaHaptic, run_surgeon_bridge
 from uadt_drake.systems.cartesian_velocity_controller import CARTESIAN_SPEED, SMOOTHING
 from uadt_drake.systems.haptic_feedback import (FeedbackParams, HapticFeedback, feedback_force, next_excess,
                                                 removed_hand_velocity)
@@ -314,7 +314,7 @@ def test_bridge_zeroes_the_force_when_it_fails(tmp_path):
 # --------------------------------------------------------------------------- closed loop, delay
 @pytest.fixture(scope="module")
 def delay_runs():
-    from uadt_drake.experiments.feedback_delay import run_delay
+    from uadt_drake.validation.feedback_delay import run_delay
     return {(delay, passivity): run_delay(delay, passivity=passivity, duration=3.5)
             for delay, passivity in ((0.0, True), (0.02, True), (0.1, True), (0.1, False))}
 

@@ -36,7 +36,7 @@ from uadt_drake.drivers.lcm_haptic import (
     add_lcm_pedal_source,
 )
 from uadt_drake.lcmtypes import lcmt_haptic_state, lcmt_pedal_state
-from uadt_drake.apps.surgeon_bridge import run_surgeon_bridge
+from uadt_drake.surgeon_side import run_surgeon_bridge
 
 UDPM = "udpm://239.255.76.67:7667?ttl=0"
 PACKAGE_ROOT = Path(uadt_drake.__file__).resolve().parent
@@ -233,7 +233,7 @@ def test_udpm_surgeon_bridge_process_replays_csv(tmp_path):
     csv_path.write_text("t,vx,vy,vz,wx,wy,wz,gripper,pedal\n"
                         "0.0,0.01,0.02,0.03,0.1,0.2,0.3,0.25,1\n")
     rig = Rig(UDPM, haptic_channel, pedal_channel)
-    code = ("import sys; from uadt_drake.apps.surgeon_bridge import run_surgeon_bridge; "
+    code = ("import sys; from uadt_drake.surgeon_side import run_surgeon_bridge; "
             "run_surgeon_bridge(lcm_url=sys.argv[1], haptic_channel=sys.argv[2], "
             "pedal_channel=sys.argv[3], rate_hz=200, haptic=sys.argv[4], duration=8.0, log=None)")
     proc = subprocess.Popen([sys.executable, "-c", code, UDPM, haptic_channel, pedal_channel,

@@ -129,6 +129,7 @@ def test_the_surgeon_bridge_calibrates_on_request_after_the_hands_off_warning(mo
     """``uadt-drake surgeon-bridge --haptic omega [--calibrate]`` on the SDK stand-in (the
     SDK's loader returns it), publishing over LCM on loopback."""
     from uadt_drake.apps import surgeon_bridge
+    from uadt_drake.surgeon_side import CALIBRATE_WARNING
     sdk = ForceDimensionSdk(initialized=False)
     monkeypatch.setattr(omega, "load_sdk", lambda: (sdk.dhd, sdk.drd))
     argv = ["--haptic", "omega", "--duration", "0.05", "--rate-hz", "100", "--feedback-channel", "",
@@ -140,7 +141,7 @@ def test_the_surgeon_bridge_calibrates_on_request_after_the_hands_off_warning(mo
 
     assert surgeon_bridge.main(argv + ["--calibrate"]) == 0
     out = capsys.readouterr().out.splitlines()
-    warning = out.index(surgeon_bridge.CALIBRATE_WARNING)
+    warning = out.index(CALIBRATE_WARNING)
     assert "hands off" in out[warning]
     assert out[warning + 1] == "haptic: Omega.7 found (Omega.7 right, calibrated now (drdAutoInit))"
     assert sdk.autoinit_calls == 1 and sdk.initialized

@@ -41,7 +41,7 @@ link delay late, the floor is the largest W_stored reported over the last 0.25 s
 (uadt_drake.drivers.haptic_link.REFERENCE_WINDOW, longer than the round trips tested): a late reference
 cannot then let the spring hand back energy it no longer holds.
 
-Measured in closed loop (``python -m uadt_drake.experiments.feedback_delay``): with the PC the
+Measured in closed loop (``python -m uadt_drake.validation.feedback_delay``): with the PC the
 handle settles at 0, 20 and 100 ms one-way delay (a residual oscillation of about 1-2 mm/s rms,
 0.1 mm, stays at 20 ms over 5 s); without it, at 100 ms, it bounces by centimetres against the
 force cap and E keeps falling.

@@ -1,6 +1,6 @@
 """The force feedback in closed loop with a simulated hand over LCM, with added delay.
 
-Surgeon side: the bridge (uadt_drake.apps.surgeon_bridge.SurgeonBridge) with its FeedbackLink and
+Surgeon side: the bridge (uadt_drake.surgeon_side.SurgeonBridge) with its FeedbackLink and
 passivity controller, on a simulated Omega.7 held by a mass-spring-damper hand
 (uadt_drake.standins.omega_sim), read and commanded through the driver's own dhd calls.
 Patient side: the Diagram's controller chain as teleop builds it (LCM haptic and pedal
@@ -20,7 +20,7 @@ The task: the hand, holding the handle, moves its set-point 25 mm "away" (insert
 the tip to the deepest tip depth (moved to 3 mm ahead in this scenario), then holds it there,
 10 mm beyond where the tip stopped: the feedback spring meets the hand's grip.
 
-``python -m uadt_drake.experiments.feedback_delay`` prints, for 0, 20 and 100 ms with the
+``python -m uadt_drake.validation.feedback_delay`` prints, for 0, 20 and 100 ms with the
 passivity controller and 100 ms without, the handle's oscillation early and late, the
 observed energy's minimum and the largest force.
 """
@@ -121,7 +121,7 @@ def run_delay(delay: float, *, passivity: bool = True, duration: float = 3.5, pe
     from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
     from uadt_drake.maths.passivity import PassivityController
     from uadt_drake.standins.omega_sim import SimulatedOmega7
-    from uadt_drake.apps.surgeon_bridge import SurgeonBridge, _OmegaHaptic
+    from uadt_drake.surgeon_side import SurgeonBridge, _OmegaHaptic
 
     tag = uuid.uuid4().hex[:10]
     scenario = delay_scenario(tag, period)
