@@ -18,21 +18,25 @@
     uadt-drake replay LOG [--out FILE] [--scenario NAME_OR_FILE]
     uadt-drake experiment stability [--participants N] [--out DIR] [--seed N] [--quick] [--feedback]
     uadt-drake surgeon-bridge [--haptic omega|FILE.csv|zero] [--pedals serial:PORT|...] [--lcm-url URL]
+
+This module only parses; each subcommand runs in its own module of uadt_drake/apps/ (``sim``
+in apps/sim.py, ``panda-sim-driver`` in apps/panda_sim_driver.py, ...), as ``main(args)``.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import importlib
 import re
-import signal
 import sys
 from pathlib import Path
 
 import uadt_drake
 
 # Only the standard library is imported here, so `uadt-drake --help` answers at once; each
-# command imports pydrake and the rest of the project when it runs (in its _command function).
+# command's module (uadt_drake.apps.MODULE) is imported, with pydrake and the rest of the
+# project, when it runs.
 PACKAGE_DIR = Path(uadt_drake.__file__).resolve().parent
 
 
@@ -98,290 +102,12 @@ class _Version(argparse.Action):
         parser.exit()
 
 
-def _sim(args) -> int:
-    from uadt_drake.config import ScenarioError, ScriptedHaptic, load_scenario
-    from uadt_drake.systems.haptic_source import load_haptic_csv
-
-    if args.interactive:
-        return _sim_interactive(args)
-    if args.port or args.host != "localhost":
-        raise ScenarioError("--host and --port are for the browser console: add --interactive")
-    from uadt_drake.session import STOP_SIGNALS, check_log_path, run_session
-
-    args.scenario = args.scenario or "default"
-    check_log_path(args.log)  # a log that cannot be written stops here, before the run
-    scenario = load_scenario(args.scenario)
-    if args.haptic is not None:
-        haptic = Path(args.haptic).absolute()  # a message names the file as given
-        scenario.haptic = ScriptedHaptic(file=str(haptic))
-    if isinstance(scenario.haptic, ScriptedHaptic):
-        load_haptic_csv(scenario.resolve(scenario.haptic.file))  # a bad file stops here, before anything is built
-    if args.duration is not None:
-        if not args.duration > 0:
-            raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
-        scenario.duration = args.duration
-    meshcat = None
-    if args.meshcat or args.meshcat_html:
-        from pydrake.geometry import StartMeshcat
-
-        from uadt_drake.apps.interactive import EXOSCOPE_VIEW, camera_poses
-
-        meshcat = StartMeshcat()
-        meshcat.SetCameraPose(*camera_poses(scenario)[EXOSCOPE_VIEW])
-        if args.meshcat:
-            print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    _, summary = run_session(scenario, log_path=args.log, meshcat=meshcat, realtime=bool(args.meshcat),
-                             stop_on_signals=True, announce=lambda text: print(text, flush=True))
-    stopped_by = summary["stopped_by"]
-    if stopped_by is not None:
-        print(f"stopped by {signal.Signals(stopped_by).name} at {summary['duration_s']:.3f} s of simulated time; "
-              "the log holds what was simulated", flush=True)
-    print(f"scenario {args.scenario}: simulated {summary['duration_s']:.2f} s "
-          f"at {summary['realtime_factor']:.2f}x real time")
-    print(f"  pedals pressed {summary['pedal_pressed_s']:.2f} s, tip travel {summary['tip_travel_mm']:.1f} mm")
-    if summary["rcm_latched"]:
-        print(f"  RCM error: RMS {summary['rcm_error_rms_mm']:.4f} mm, max {summary['rcm_error_max_mm']:.4f} mm")
-    else:
-        print("  RCM error: none (the RCM is fixed at the first engage, and the pedals never engaged)")
-    print(f"  jaw {summary['jaw_range_rad'][0]:.3f} .. {summary['jaw_range_rad'][1]:.3f} rad, "
-          f"max jaw torque {summary['jaw_torque_max_Nm']:.2g} N·m")
-    events = summary["safety_event_list"]
-    print(f"  safety events: {len(events)}" + ("" if not events else " (" + ", ".join(
-        f"{n} {kind}" for kind, n in summary["safety_events"].items()) + ")"))
-    for line in events[:20]:
-        print(f"    {line}")
-    if len(events) > 20:
-        print(f"    ... {len(events) - 20} more in the log")
-    print(f"  log {summary['log']}, plot {summary['plot']}")
-    if args.meshcat_html:
-        from uadt_drake.session import write_meshcat_html
-
-        print(f"  Meshcat recording {write_meshcat_html(meshcat, args.meshcat_html)} (a standalone page)")
-    if stopped_by is not None:
-        return STOP_SIGNALS[stopped_by]
-    if summary["error"] is not None:
-        print(f"uadt-drake: error: the simulation stopped at {summary['duration_s']:.3f} s: {summary['error']}; "
-              f"the log holds what was simulated", file=sys.stderr)
-        return 1
-    if meshcat is not None and not args.meshcat:
-        return 0
-    if meshcat is not None:
-        print(f"Meshcat recording published at {meshcat.web_url()}; press Enter to exit.", flush=True)
-        try:
-            input()
-        except EOFError:
-            pass
-    return 0
-
-
-def _sim_interactive(args) -> int:
-    from uadt_drake.config import ScenarioError, load_scenario
-    from uadt_drake.apps.interactive import run_interactive
-
-    if args.haptic is not None or args.meshcat or args.meshcat_html:
-        raise ScenarioError("--interactive takes its input from the browser: drop --haptic, --meshcat "
-                            "and --meshcat-html")
-    if args.duration is not None and not args.duration > 0:
-        raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
-    if not 0 <= args.port <= 65535:
-        raise ScenarioError(f"--port must be in [0, 65535], got {args.port}")
-    if not args.host.strip():
-        raise ScenarioError("--host must name an address: localhost, 0.0.0.0 (every interface) or an "
-                            "interface's address")
-    scenario = load_scenario(args.scenario or "interactive")
-    from uadt_drake.console.server import ConsoleStartError
-
-    try:
-        reached, wall = run_interactive(scenario, host=args.host, port=args.port, duration=args.duration,
-                                        announce=lambda text: print(text, flush=True))
-    except ConsoleStartError as e:
-        raise ScenarioError(f"{e} (check --host and --port)") from e
-    print(f"stopped at {reached:.2f} s of simulated time after {wall:.2f} s "
-          f"({reached / wall if wall > 0 else float('nan'):.2f}x real time)", flush=True)
-    return 0
-
-
-def _diagram(args) -> int:
-    from uadt_drake.apps.diagram import default_out_dir, write_diagrams
-
-    dot_path, svg_path = write_diagrams(Path(args.out) if args.out else default_out_dir())
-    print(f"wrote {dot_path} and {svg_path}")
-    return 0
-
-
-def _bench(args) -> int:
-    from uadt_drake.validation.bench import run_benchmark, write_json
-
-    if args.console:
-        from uadt_drake.validation.console_bench import run_console_benchmark
-
-        try:
-            results = run_console_benchmark(20.0 if args.duration is None else args.duration)
-        except (RuntimeError, TimeoutError) as e:
-            print(f"uadt-drake bench --console: {e}", file=sys.stderr)
-            return 2
-    elif args.run:
-        from uadt_drake.validation.bench import run_against_sim_driver
-
-        try:
-            results = run_against_sim_driver(10.0 if args.duration is None else args.duration)
-        except (RuntimeError, TimeoutError, OSError) as e:
-            print(f"uadt-drake bench --run: {e}", file=sys.stderr)
-            return 2
-    else:
-        results = run_benchmark(args.scenario, args.duration)
-    for key, value in results.items():
-        print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
-    if args.json:
-        print(f"wrote {write_json(results, args.json)}")
-    return 0
-
-
-def _run(args) -> int:
-    from uadt_drake.config import ScenarioError, load_scenario
-    from uadt_drake.hardware_run import run
-    from uadt_drake.session import check_log_path
-
-    check_log_path(args.log)  # before any device is opened
-    scenario = load_scenario(args.scenario)
-    if args.duration is not None and not args.duration > 0:
-        raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
-    if not args.record_lcm:
-        return run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
-    from uadt_drake.recording import LcmLogger
-
-    url = next(iter(scenario.lcm_bus_params().values())).lcm_url
-    with LcmLogger(url, args.record_lcm):
-        code = run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
-    print(f"LCM traffic recorded in {args.record_lcm} (lcm-logger format; play back with lcm-logplayer)")
-    return code
-
-
-def _panda_sim_driver(args) -> int:
-    from uadt_drake.config import load_scenario
-    from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL
-    from uadt_drake.standins.panda_driver import DriverOptions, main as run_driver
-
-    scenario = load_scenario(args.scenario)
-    return run_driver(
-        scenario, lcm_url=args.lcm_url or DEFAULT_HARDWARE_LCM_URL, command_channel=args.command_channel,
-        status_channel=args.status_channel, duration=args.duration,
-        options=DriverOptions(expire_sec=args.expire_sec, latch=args.latch, low_pass_freq=args.low_pass_freq,
-                              lockstep_origin_us=args.lockstep_origin_us, control_mode=args.control_mode,
-                              hand_channel=args.hand_channel),
-        out=lambda line: print(line, flush=True))
-
-
-def _register(args) -> int:
-    from uadt_drake.apps.register import register
-    from uadt_drake.config import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    text = Path(args.scenario.partition(":")[0]).read_text() if args.scenario.endswith((".yaml", ".yml")) else ""
-    return register(scenario, scenario_text=text, out_path=args.out, points=args.points, timeout=args.timeout,
-                    out=lambda line: print(line, flush=True))
-
-
-def _franka_desk_ee(args) -> int:
-    from uadt_drake.apps.franka_desk_ee import main as franka_desk_main
-
-    return franka_desk_main(args.json)
-
-
-def _faults(args) -> int:
-    from uadt_drake.config import ScenarioError
-    from uadt_drake.validation.faults import FAULTS, run_faults
-
-    unknown = [name for name in args.only or [] if name not in FAULTS]
-    if unknown:
-        raise ScenarioError(f"unknown fault {', '.join(unknown)}; allowed: {', '.join(FAULTS)}")
-    results = run_faults(args.only or None, out=lambda line: print(line, flush=True))
-    survived = sum(r.survived for r in results)
-    print(f"{survived} survived, {len(results) - survived} failed")
-    return 0 if survived == len(results) else 1
-
-
-def _analyze(args) -> int:
-    from uadt_drake.config import ScenarioError
-    from uadt_drake.analysis.errors import DataError
-
-    try:
-        if args.what == "emg":
-            from uadt_drake.analysis.emg import analyze_emg
-
-            result = analyze_emg(args.files, args.out, normalisation=args.normalisation)
-        else:
-            if len(args.files) != 1:
-                raise ScenarioError(f"analyze {args.what} takes one CSV file, got {len(args.files)}")
-            from uadt_drake.analysis import questionnaires
-
-            result = getattr(questionnaires, f"analyze_{args.what}")(args.files[0], args.out)
-    except DataError as e:
-        print(f"uadt-drake: error: {e}", file=sys.stderr)
-        return 2
-    written = result.get("written", result.get("outputs", [])) if isinstance(result, dict) else []
-    print(f"analyze {args.what}: wrote {len(written) if written else 'the outputs'} to {args.out}")
-    for path in written or []:
-        print(f"  {path}")
-    return 0
-
-
-def _replay(args) -> int:
-    from uadt_drake.apps.replay import format_report, replay
-
-    try:
-        _, report = replay(args.log, args.out, scenario_name_or_file=args.scenario)
-    except ValueError as e:
-        print(f"uadt-drake: error: {e}", file=sys.stderr)
-        return 2
-    print(format_report(report))
-    return 0 if report["matches"] else 1
-
-
-def _export(args) -> int:
-    from uadt_drake.apps.export import export_mcap
-    from uadt_drake.recording import load_session_log
-
-    try:
-        log = load_session_log(args.log)
-        path, counts = export_mcap(log, args.mcap)
-    except ValueError as e:
-        print(f"uadt-drake: error: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {path}: " + ", ".join(f"{topic} {n}" for topic, n in counts.items()))
-    return 0
-
-
-def _lcm_spy_jar(args) -> int:
-    from uadt_drake.apps.lcm_spy_jar import build_spy_jar
-
-    try:
-        jar = build_spy_jar(args.out)
-    except (RuntimeError, FileNotFoundError) as e:
-        print(f"uadt-drake: error: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {jar}; decode the project's channels with: CLASSPATH={jar} lcm-spy --lcm-url URL")
-    return 0
-
-
-def _experiment(args) -> int:
-    from uadt_drake.config import ScenarioError
-    from uadt_drake.validation.stability import run_stability
-
-    if args.participants < 1:
-        raise ScenarioError(f"--participants must be >= 1, got {args.participants}")
-    rows = run_stability(args.participants, args.out, seed=args.seed, quick=args.quick, feedback=args.feedback)
-    print(f"stability: {len(rows)} trial rows in {args.out}/stability_trials.csv, "
-          f"boxplot {args.out}/stability_boxplot.png")
-    return 0
-
-
 def make_parser() -> argparse.ArgumentParser:
     """The command line. A subcommand is a block here: ``sub.add_parser(NAME, help=...)``,
     its options, each with help text (the formatter appends a non-empty default), and
-    ``set_defaults(func=_NAME)``; ``_NAME(args)`` imports what it needs when it runs and
-    returns the exit code (tests/test_cli.py checks every option's help and ``--help``'s
-    imports)."""
+    ``set_defaults(app=MODULE)``; ``uadt_drake.apps.MODULE.main(args)`` runs it (imported only
+    then) and returns the exit code (tests/test_cli.py checks every option's help and
+    ``--help``'s imports)."""
     parser = _Parser(prog="uadt-drake", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action=_Version, help="print the version (and git commit) and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
@@ -405,19 +131,19 @@ def make_parser() -> argparse.ArgumentParser:
                      help="with --interactive: where the console and Meshcat listen: localhost (default, this "
                           "machine only), 0.0.0.0 (every interface: another machine, a container's host) "
                           "or an interface's address")
-    sim.set_defaults(func=_sim)
+    sim.set_defaults(app="sim")
     diagram = sub.add_parser("diagram", help="write the block diagram: teleop.dot and teleop.svg")
     diagram.add_argument("--out", metavar="DIR",
                          help="output folder (default: diagrams/ of the checkout the package runs from, "
                               "else the current folder)")
-    diagram.set_defaults(func=_diagram)
+    diagram.set_defaults(app="diagram")
     run = sub.add_parser("run", help="run the Diagram on the scenario's devices, in real time")
     run.add_argument("--scenario", required=True, help="a hardware scenario: NAME, FILE.yaml or FILE.yaml:NAME")
     run.add_argument("--duration", type=float, metavar="S", help="stop after S s (default: until Ctrl-C)")
     run.add_argument("--log", default="out/run.npz", metavar="FILE.npz", help="session log (.npz)")
     run.add_argument("--record-lcm", metavar="FILE",
                      help="also record the run's LCM traffic with lcm-logger into this file (default: none)")
-    run.set_defaults(func=_run)
+    run.set_defaults(app="run")
     driver = sub.add_parser("panda-sim-driver",
                             help="a simulated Panda answering on LCM as drake-franka-driver does")
     driver.add_argument("--scenario", default="default", help="scene and starting posture")
@@ -436,22 +162,22 @@ def make_parser() -> argparse.ArgumentParser:
     driver.add_argument("--hand-channel", help="status_only: lcmt_panda_command messages whose joint_position "
                                                "is where a hand guides the arm (kGuiding) (default: none)")
     driver.add_argument("--duration", type=float, metavar="S", help="stop after S s (default: until Ctrl-C)")
-    driver.set_defaults(func=_panda_sim_driver)
+    driver.set_defaults(app="panda_sim_driver")
     register = sub.add_parser("register", help="register the laryngoscope entrance: touch its rim with the "
                                                "hand-guided forceps tip, a pedal press per point")
     register.add_argument("--scenario", required=True, help="a hardware scenario file (FILE.yaml)")
     register.add_argument("--out", required=True, help="the scenario overlay to write (the scenario plus the entrance)")
     register.add_argument("--points", type=int, default=4, help="touches to capture (at least 4)")
     register.add_argument("--timeout", type=float, default=300.0, help="give up after S s")
-    register.set_defaults(func=_register)
+    register.set_defaults(app="register")
     desk = sub.add_parser("franka-desk-ee", help="the forceps end-effector's mass, centre of mass, inertia and "
                                                   "flange-to-tip transform, as Franka Desk asks for them")
     desk.add_argument("--json", metavar="FILE", help="also write them to this JSON file (default: none)")
-    desk.set_defaults(func=_franka_desk_ee)
+    desk.set_defaults(app="franka_desk_ee")
     bridge = sub.add_parser("surgeon-bridge", add_help=False,
                             help="surgeon side: publish the Omega.7 (or a CSV) and the pedals over LCM "
                                  "(uadt-drake surgeon-bridge --help)")
-    bridge.set_defaults(func=None)  # main() hands its arguments to uadt_drake.apps.surgeon_bridge
+    bridge.set_defaults(app="surgeon_bridge")  # main() hands it its arguments unparsed
     analyze = sub.add_parser("analyze", help="study analysis of real or example data: emg | sus | ueq")
     analyze.add_argument("what", choices=["emg", "sus", "ueq"], help="which analysis")
     analyze.add_argument("files", nargs="+", help="emg: <participant>_<freehand|teleoperated>.csv files "
@@ -460,24 +186,24 @@ def make_parser() -> argparse.ArgumentParser:
                          help="output folder for the CSV summary and figures")
     analyze.add_argument("--normalisation", default="participant_max",
                          choices=["participant_max", "channel_max", "none"], help="emg: per-channel normalisation")
-    analyze.set_defaults(func=_analyze)
+    analyze.set_defaults(app="analyze")
     replay = sub.add_parser("replay", help="feed a recorded haptic/pedal stream back through the Diagram "
                                            "and compare with the recording")
     replay.add_argument("log", help="a session log (.npz) written by sim or run")
     replay.add_argument("--out", metavar="FILE.npz", help="replayed log (default: LOG_replay.npz)")
     replay.add_argument("--scenario", default=None,
                         help="NAME_OR_FILE to replay on (default: the scenario the log carries)")
-    replay.set_defaults(func=_replay)
+    replay.set_defaults(app="replay")
     export = sub.add_parser("export", help="convert a session log for other viewers: MCAP for Foxglove")
     export.add_argument("log", help="a session log (.npz) written by sim, run or replay")
     export.add_argument("--mcap", required=True, metavar="FILE.mcap",
                         help="write an MCAP file with Foxglove schemas (transforms, joints, RCM error, "
                              "pedals and gate, safety events)")
-    export.set_defaults(func=_export)
+    export.set_defaults(app="export")
     spy = sub.add_parser("lcm-spy-jar", help="the project's LCM types (uadt and drake-franka-driver's) "
                                              "compiled for lcm-spy")
     spy.add_argument("--out", default="out/uadt_lcmtypes.jar", metavar="FILE.jar", help="the jar to write")
-    spy.set_defaults(func=_lcm_spy_jar)
+    spy.set_defaults(app="lcm_spy_jar")
     experiment = sub.add_parser("experiment", help="the paper's experiments in simulation: stability")
     experiment.add_argument("which", choices=["stability"], help="which experiment")
     experiment.add_argument("--participants", type=int, default=10, metavar="N", help="simulated participants")
@@ -487,12 +213,12 @@ def make_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--quick", action="store_true", help="two protrusions, short holds (for a try-out)")
     experiment.add_argument("--feedback", action="store_true",
                             help="a third condition: the hand on the Omega.7 with the haptic feedback on")
-    experiment.set_defaults(func=_experiment)
+    experiment.set_defaults(app="experiment")
     rows = _fault_rows()
     faults = sub.add_parser("faults", help="run the fault-injection suite and print its table",
                             epilog="rows:\n" + "\n".join(f"  {name:20s} {doc}" for name, doc in rows))
     faults.add_argument("only", nargs="*", metavar="NAME", help="fault rows to run (default: all, listed below)")
-    faults.set_defaults(func=_faults)
+    faults.set_defaults(app="faults")
     bench = sub.add_parser("bench", help="controller tick time, real-time factors, RCM error")
     bench.add_argument("--scenario", default="default", help="scenario to measure: NAME, FILE.yaml or FILE.yaml:NAME")
     bench.add_argument("--duration", type=float, metavar="S",
@@ -504,7 +230,7 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--run", action="store_true",
                        help="instead: the real-time rate of `uadt-drake run` against `uadt-drake panda-sim-driver`, "
                             "both as separate processes (default --duration 10)")
-    bench.set_defaults(func=_bench)
+    bench.set_defaults(app="bench")
     return parser
 
 
@@ -520,13 +246,13 @@ def _user_errors() -> tuple[type, ...]:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["surgeon-bridge"]:
+    if argv[:1] == ["surgeon-bridge"]:  # its own parser takes the rest
         from uadt_drake.apps.surgeon_bridge import main as surgeon_bridge_main
 
         return surgeon_bridge_main(argv[1:])
     args = make_parser().parse_args(argv)
     try:
-        return args.func(args)
+        return importlib.import_module(f"uadt_drake.apps.{args.app}").main(args)
     except Exception as e:
         if not isinstance(e, _user_errors()):
             raise

@@ -93,3 +93,10 @@ def write_diagrams(out_dir: Path = DIAGRAMS_DIR) -> tuple[Path, Path]:
     dot_path = out_dir / "teleop.dot"
     dot_path.write_text(text)
     return dot_path, render_svg(text, out_dir / "teleop.svg")
+
+
+def main(args) -> int:
+    """``uadt-drake diagram [--out DIR]``."""
+    dot_path, svg_path = write_diagrams(Path(args.out) if args.out else default_out_dir())
+    print(f"wrote {dot_path} and {svg_path}")
+    return 0

@@ -22,6 +22,7 @@ version and git commit (see uadt_drake.log_metadata).
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -189,3 +190,17 @@ def read_mcap(path: str | Path) -> dict[str, list]:
         for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
             messages.setdefault(channel.topic, []).append((message.log_time, decoded))
     return messages
+
+
+def main(args) -> int:
+    """``uadt-drake export LOG --mcap FILE.mcap``; exit 2 if LOG is not a session log."""
+    from uadt_drake.recording import load_session_log
+
+    try:
+        log = load_session_log(args.log)
+        path, counts = export_mcap(log, args.mcap)
+    except ValueError as e:
+        print(f"uadt-drake: error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}: " + ", ".join(f"{topic} {n}" for topic, n in counts.items()))
+    return 0

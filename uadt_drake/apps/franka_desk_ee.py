@@ -74,14 +74,15 @@ def format_settings(settings: dict) -> list[str]:
     ]
 
 
-def main(json_path: str | None = None, out=print) -> int:
+def main(args) -> int:
+    """``uadt-drake franka-desk-ee [--json FILE]``: prints the settings (and writes them to FILE)."""
     settings = end_effector_settings()
     for line in format_settings(settings):
-        out(line)
-    if json_path:
-        with open(json_path, "w") as f:
+        print(line)
+    if args.json:
+        with open(args.json, "w") as f:
             json.dump(settings, f, indent=2)
-        out(f"wrote {json_path}")
+        print(f"wrote {args.json}")
     return 0
 
 

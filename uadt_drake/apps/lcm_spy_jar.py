@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -83,3 +84,14 @@ def build_spy_jar(out: str | Path) -> Path:
         subprocess.run([_java_tool("jar"), "cf", str(out.resolve()), "-C", str(work / "classes"), "."],
                        check=True, capture_output=True)
     return out
+
+
+def main(args) -> int:
+    """``uadt-drake lcm-spy-jar [--out FILE.jar]``; exit 2 if lcm-gen, javac or lcm.jar is missing."""
+    try:
+        jar = build_spy_jar(args.out)
+    except (RuntimeError, FileNotFoundError) as e:
+        print(f"uadt-drake: error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {jar}; decode the project's channels with: CLASSPATH={jar} lcm-spy --lcm-url URL")
+    return 0

@@ -237,3 +237,15 @@ def register(scenario, *, scenario_text: str, out_path: str, points: int = MIN_P
         f.write(overlay_text(scenario_text, entrance))
     out(f"register: wrote {out_path} (the scenario with the registered entrance)")
     return 0
+
+
+def main(args) -> int:
+    """``uadt-drake register --scenario FILE.yaml --out FILE.yaml [--points N] [--timeout S]``."""
+    from pathlib import Path
+
+    from uadt_drake.config import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    text = Path(args.scenario.partition(":")[0]).read_text() if args.scenario.endswith((".yaml", ".yml")) else ""
+    return register(scenario, scenario_text=text, out_path=args.out, points=args.points, timeout=args.timeout,
+                    out=lambda line: print(line, flush=True))

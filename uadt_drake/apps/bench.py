@@ -1,0 +1,36 @@
+"""``uadt-drake bench``: controller tick time, real-time factors, RCM error
+(uadt_drake.validation.bench); ``--console`` the browser console's figures
+(uadt_drake.validation.console_bench), ``--run`` the real-time rate of ``run`` against
+``panda-sim-driver``."""
+
+from __future__ import annotations
+
+import sys
+
+
+def main(args) -> int:
+    from uadt_drake.validation.bench import run_benchmark, write_json
+
+    if args.console:
+        from uadt_drake.validation.console_bench import run_console_benchmark
+
+        try:
+            results = run_console_benchmark(20.0 if args.duration is None else args.duration)
+        except (RuntimeError, TimeoutError) as e:
+            print(f"uadt-drake bench --console: {e}", file=sys.stderr)
+            return 2
+    elif args.run:
+        from uadt_drake.validation.bench import run_against_sim_driver
+
+        try:
+            results = run_against_sim_driver(10.0 if args.duration is None else args.duration)
+        except (RuntimeError, TimeoutError, OSError) as e:
+            print(f"uadt-drake bench --run: {e}", file=sys.stderr)
+            return 2
+    else:
+        results = run_benchmark(args.scenario, args.duration)
+    for key, value in results.items():
+        print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
+    if args.json:
+        print(f"wrote {write_json(results, args.json)}")
+    return 0

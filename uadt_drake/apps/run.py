@@ -1,0 +1,24 @@
+"""``uadt-drake run``: the Diagram on the scenario's devices, in real time
+(uadt_drake.hardware_run), optionally with its LCM traffic recorded (uadt_drake.recording)."""
+
+from __future__ import annotations
+
+
+def main(args) -> int:
+    from uadt_drake.config import ScenarioError, load_scenario
+    from uadt_drake.hardware_run import run
+    from uadt_drake.session import check_log_path
+
+    check_log_path(args.log)  # before any device is opened
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None and not args.duration > 0:
+        raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
+    if not args.record_lcm:
+        return run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
+    from uadt_drake.recording import LcmLogger
+
+    url = next(iter(scenario.lcm_bus_params().values())).lcm_url
+    with LcmLogger(url, args.record_lcm):
+        code = run(scenario, duration=args.duration, log_path=args.log, out=lambda line: print(line, flush=True))
+    print(f"LCM traffic recorded in {args.record_lcm} (lcm-logger format; play back with lcm-logplayer)")
+    return code
