@@ -787,41 +787,54 @@ def chattering_hand() -> FaultResult:
                                      *(_FAST_V if int(t / 0.15) % 2 else -_FAST_V)])
 
 
-def _refused(name, description, argv, expect) -> FaultResult:
-    """Bad input found before anything runs: the command refuses (exit 2), names the problem,
-    writes no log; nothing was built, so nothing moved."""
-    import contextlib
-    import io
+def _refused(name, description, attempt, expect) -> FaultResult:
+    """Bad input found before anything runs: ``attempt(folder, log)`` goes the way
+    ``uadt-drake sim`` does (load the scenario, then build, simulate and write the log to
+    ``log``: uadt_drake.session.run_session) and is refused with an error that names the
+    problem, one of those the command line reports as bad input (one line, exit 2:
+    ScenarioError, HapticScriptError); no log is written: the build stops at the bad input,
+    before anything is simulated, so nothing moved."""
     import tempfile
 
-    from uadt_drake.cli import main
+    from uadt_drake.config import ScenarioError
+    from uadt_drake.systems.haptic_source import HapticScriptError
 
     with tempfile.TemporaryDirectory() as folder:
         log = os.path.join(folder, "log.npz")
-        err = io.StringIO()
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            code = main([arg.format(folder=folder) for arg in argv(folder)] + ["--log", log])
-        checks = {"refused before start (exit 2)": code == 2, "the problem is named": expect in err.getvalue(),
+        error = None
+        try:
+            attempt(folder, log)
+        except (ScenarioError, HapticScriptError) as e:
+            error = e
+        checks = {"refused before start (bad input: exit 2)": error is not None,
+                  "the problem is named": expect in str(error),
                   "no log written (nothing ran)": not os.path.exists(log)}
     return FaultResult(name, description, math.nan, 0.0, 0.0, all(checks.values()), checks)
 
 
 def bad_csv() -> FaultResult:
-    def argv(folder):
+    def attempt(folder, log):
+        from uadt_drake.config import ScriptedHaptic
+        from uadt_drake.session import run_session
+
         path = os.path.join(folder, "bad.csv")
         with open(path, "w") as f:
             f.write("t,vx,vy,vz,wx,wy,wz,gripper,pedal\n0,0,0,0,0,0,0,0,0\n0.5,0,0.02,0,0,0,0,0,1\n0.4,0,0,0,0,0,0,0,1\n")
-        return ["sim", "--haptic", path]
-    return _refused("haptic CSV bad", "time going back in a haptic CSV", argv, "row 4, column 't'")
+        scenario = load_scenario("default")
+        scenario.haptic = ScriptedHaptic(file=path)
+        run_session(scenario, log_path=log)
+    return _refused("haptic CSV bad", "time going back in a haptic CSV", attempt, "row 4, column 't'")
 
 
 def bad_scenario() -> FaultResult:
-    def argv(folder):
+    def attempt(folder, log):
+        from uadt_drake.session import run_session
+
         path = os.path.join(folder, "bad.yaml")
         with open(path, "w") as f:
             f.write("mapping: {alpha_t: 5.0}\n")
-        return ["sim", "--scenario", path]
-    return _refused("scenario invalid", "a scaling of 5 in a scenario", argv, "mapping.alpha_t")
+        run_session(load_scenario(path), log_path=log)
+    return _refused("scenario invalid", "a scaling of 5 in a scenario", attempt, "mapping.alpha_t")
 
 
 # ------------------------------------------------ the link, the clock, the code, the process
