@@ -97,3 +97,17 @@ def test_diagram_out_folder(tmp_path, capsys):
     assert cli.main(["diagram", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "teleop.dot").read_text() == (DIAGRAMS_DIR / "teleop.dot").read_text()
     assert (tmp_path / "teleop.svg").stat().st_size > 10_000
+
+
+def test_each_command_runs_in_its_own_module_of_apps():
+    """cli.py only parses: every subcommand names its module in uadt_drake/apps/, which has
+    a top-level ``main`` (read with ast, not imported: importing them takes seconds)."""
+    import ast
+    from pathlib import Path
+
+    apps = Path(uadt_drake.__file__).resolve().parent / "apps"
+    for name, parser in _subparsers().items():
+        module = parser.get_default("app")
+        assert module == name.replace("-", "_"), name
+        tree = ast.parse((apps / f"{module}.py").read_text())
+        assert any(isinstance(node, ast.FunctionDef) and node.name == "main" for node in tree.body), module
