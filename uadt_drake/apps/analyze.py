@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import sys
 
+from uadt_drake.analysis.errors import DataError
+from uadt_drake.config import ScenarioError
+
 
 def main(args) -> int:
-    from uadt_drake.config import ScenarioError
-    from uadt_drake.analysis.errors import DataError
-
     try:
         if args.what == "emg":
             from uadt_drake.analysis.emg import analyze_emg

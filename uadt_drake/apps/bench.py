@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import sys
 
+from uadt_drake.validation.bench import run_benchmark, write_json
+
 
 def main(args) -> int:
-    from uadt_drake.validation.bench import run_benchmark, write_json
-
     if args.console:
         from uadt_drake.validation.console_bench import run_console_benchmark
 

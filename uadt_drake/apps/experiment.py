@@ -3,11 +3,11 @@
 
 from __future__ import annotations
 
+from uadt_drake.config import ScenarioError
+from uadt_drake.validation.stability import run_stability
+
 
 def main(args) -> int:
-    from uadt_drake.config import ScenarioError
-    from uadt_drake.validation.stability import run_stability
-
     if args.participants < 1:
         raise ScenarioError(f"--participants must be >= 1, got {args.participants}")
     rows = run_stability(args.participants, args.out, seed=args.seed, quick=args.quick, feedback=args.feedback)

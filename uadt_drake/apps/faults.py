@@ -3,11 +3,11 @@ and its table; exit 0 if every row survived, 1 if not."""
 
 from __future__ import annotations
 
+from uadt_drake.config import ScenarioError
+from uadt_drake.validation.faults import FAULTS, run_faults
+
 
 def main(args) -> int:
-    from uadt_drake.config import ScenarioError
-    from uadt_drake.validation.faults import FAULTS, run_faults
-
     unknown = [name for name in args.only or [] if name not in FAULTS]
     if unknown:
         raise ScenarioError(f"unknown fault {', '.join(unknown)}; allowed: {', '.join(FAULTS)}")

@@ -3,11 +3,12 @@ does (uadt_drake.standins.panda_driver), as its own process."""
 
 from __future__ import annotations
 
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
+from uadt_drake.standins.panda_driver import DriverOptions
+from uadt_drake.standins.panda_driver import main as run_driver
+
 
 def main(args) -> int:
-    from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
-    from uadt_drake.standins.panda_driver import DriverOptions, main as run_driver
-
     scenario = load_scenario(args.scenario)
     return run_driver(
         scenario, lcm_url=args.lcm_url or DEFAULT_HARDWARE_LCM_URL, command_channel=args.command_channel,

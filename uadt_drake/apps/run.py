@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
+from uadt_drake.config import ScenarioError, load_scenario
+from uadt_drake.hardware_run import run
+from uadt_drake.session import check_log_path
+
 
 def main(args) -> int:
-    from uadt_drake.config import ScenarioError, load_scenario
-    from uadt_drake.hardware_run import run
-    from uadt_drake.session import check_log_path
-
     check_log_path(args.log)  # before any device is opened
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not args.duration > 0:

@@ -7,17 +7,16 @@ import signal
 import sys
 from pathlib import Path
 
+from uadt_drake.config import ScenarioError, ScriptedHaptic, load_scenario
+from uadt_drake.session import STOP_SIGNALS, check_log_path, run_session
+from uadt_drake.systems.haptic_source import load_haptic_csv
+
 
 def main(args) -> int:
-    from uadt_drake.config import ScenarioError, ScriptedHaptic, load_scenario
-    from uadt_drake.systems.haptic_source import load_haptic_csv
-
     if args.interactive:
         return _interactive(args)
     if args.port or args.host != "localhost":
         raise ScenarioError("--host and --port are for the browser console: add --interactive")
-    from uadt_drake.session import STOP_SIGNALS, check_log_path, run_session
-
     args.scenario = args.scenario or "default"
     check_log_path(args.log)  # a log that cannot be written stops here, before the run
     scenario = load_scenario(args.scenario)
@@ -85,7 +84,6 @@ def main(args) -> int:
 
 
 def _interactive(args) -> int:
-    from uadt_drake.config import ScenarioError, load_scenario
     from uadt_drake.apps.interactive import run_interactive
 
     if args.haptic is not None or args.meshcat or args.meshcat_html:
