@@ -12,9 +12,8 @@ import lcm
 import numpy as np
 import pytest
 
-from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
+from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, LcmHaptic, LcmPedals, load_scenario
 from uadt_drake.hardware_run import run
-from uadt_drake.config import DEFAULT_HARDWARE_LCM_URL, load_scenario
 
 from conftest import angle_between, write_session
 
@@ -82,7 +81,7 @@ class PedalPresser:
     def __init__(self, nano, *, press_at=1.0, hold=1.0, tail=0.5, let_go=None):
         import threading
 
-        from uadt_drake.drivers.pedal_serial import SerialPedals
+        from uadt_drake.config import SerialPedals
 
         self.nano = nano
         # The bridge's reader discards what the Nano sends for reset_grace s after opening it.

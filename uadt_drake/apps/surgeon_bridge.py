@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import sys
 
+from uadt_drake.config import LcmHaptic, LcmPedals
 from uadt_drake.drivers.haptic_link import FEEDBACK_CHANNEL
-from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
 from uadt_drake.surgeon_side import run_surgeon_bridge
 
 
