@@ -1,1 +1,0 @@
-"""Experiments of the paper's section III, run in simulation."""
