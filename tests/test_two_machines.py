@@ -146,21 +146,25 @@ def test_surgeon_bridge_drives_the_patient_side_over_lcm(tmp_path, channels, nan
     assert pressed.any() and not pressed[0] and not pressed[-1]
     # What the log says was engaged (the gate's mode): a starved link on a loaded host reads
     # as released and stops the gate until a fresh press, so the motion is measured against
-    # the gate's engaged stretches, not the test's press. Each stretch is ramped in over
-    # engage_ramp (a smoothstep) and smoothed by the 30 ms filter; the tip then moves at a_t * vy.
+    # the gate's engaged stretches, not the test's press. Within a stretch the gate's output
+    # is the twist smoothed by the first-order filter (restarted from zero at each engage)
+    # times the smoothstep of the ramp (pedal_gate.py's behaviour as documented), and the tip
+    # moves at a_t times it; a stretch lasts as many log samples as it spans.
     engaged = log["gate_state"][:, 0] == 1.0
     edges = np.flatnonzero(np.diff(np.r_[0, engaged.astype(int), 0]))
     stretches = [(i0, i1) for i0, i1 in zip(edges[::2], edges[1::2])]
     assert stretches
-    assert sum(log["t"][i1 - 1] - log["t"][i0] for i0, i1 in stretches) >= 0.3, stretches  # (motion enough to tell its direction)
+    log_period = float(np.median(np.diff(log["t"])))
+    assert sum(i1 - i0 for i0, i1 in stretches) * log_period >= 0.3, stretches  # (motion enough to tell its direction)
     scenario = patient_scenario(haptic_channel, pedal_channel)
+    period = scenario.robot.control_period
     ramp, tau = scenario.safety.engage_ramp, scenario.safety.command_filter_time_constant
     expected = 0.0
     for i0, i1 in stretches:
-        held = log["t"][i1 - 1] - log["t"][i0]
-        x = min(held / ramp, 1.0)
-        expected += scenario.mapping.alpha_t * vy * (ramp * (x ** 3 - x ** 4 / 2) + max(held - ramp, 0.0)
-                                                     - tau * x)
+        k = np.arange(1, round((i1 - i0) * log_period / period) + 1)
+        r = np.minimum(k * period / ramp, 1.0)
+        filtered = 1.0 - (1.0 - min(1.0, period / tau)) ** k
+        expected += scenario.mapping.alpha_t * vy * period * np.sum(filtered * r * r * (3.0 - 2.0 * r))
     d_C = log["R_WC"].T @ (log["p_WF"][-1] - log["p_WF"][0])
     assert np.linalg.norm(d_C) == pytest.approx(expected, rel=0.1), (d_C, expected, edges, lines[-1])
     assert angle_between(d_C, [0.0, -1.0, 0.0]) < 0.05                  # hand right -> tip right
