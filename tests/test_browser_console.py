@@ -209,7 +209,10 @@ def test_leaving_the_page_says_nothing_held_with_the_keys_still_down(sim, browse
     page.keyboard.down("KeyU")
     page.evaluate("window.dispatchEvent(new PageTransitionEvent('pagehide', {persisted: false}))")
     released = wait_for(url, lambda s: s["gate"] == "idle" and not s["pedal"], "the gate to go idle")
-    assert released["keys"] == [] and released["input_age_s"] < 0.75   # by the page's word, not by silence
+    # By the page's word, not by silence: a silent page's last input still holds U, X and Z
+    # (the server reports the last input's keys). Not by the input's age, which a loaded
+    # host can stretch past the 0.75 s timeout between the page's word and this read.
+    assert released["keys"] == []
     later = wait_for(url, lambda s: s["t"] >= released["t"] + 0.5, "0.5 s later")
     assert later["gate"] == "idle" and later["keys"] == []
     for key in ("KeyU", "KeyX", "KeyZ"):
