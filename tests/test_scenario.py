@@ -101,3 +101,34 @@ def test_cli_refuses_a_bad_haptic_csv_before_anything_runs(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.csv, row 3, column 'vy'" in err
     assert not log.exists()
+
+
+def test_scenario_text_overrides_only_the_fields_it_names():
+    from uadt_drake.config import ConstantPedals, ZeroHaptic, apply_scenario_text
+
+    base = load_scenario("default")
+    changed = load_scenario("default", "{mapping: {alpha_t: 0.1}, duration: 2.5}")
+    assert (changed.mapping.alpha_t, changed.duration) == (0.1, 2.5)
+    assert changed.mapping.alpha_r == base.mapping.alpha_r and changed.safety == base.safety
+    assert changed.haptic == base.haptic and base.mapping.alpha_t == 0.2   # the base is not touched
+    devices = apply_scenario_text(base, "{haptic: !ZeroHaptic {gripper_opening: 0.5}, pedals: !ConstantPedals {}}")
+    assert devices.haptic == ZeroHaptic(gripper_opening=0.5) and devices.pedals == ConstantPedals(pressed=False)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{mapping: {alpha_t: 3}}", "--scenario-text: field 'mapping.alpha_t' is 3; allowed: a scaling in (0, 1]"),
+    ("{mapping: {alfa_t: 0.1}}", "--scenario-text: unknown field 'mapping.alfa_t'"),
+    ("{haptic: !Nope {}}", "--scenario-text: field 'haptic' has tag !Nope"),
+    ("{pedals: !ScriptedPedals {}, haptic: !ZeroHaptic {}}", "--scenario-text: field 'pedals' is !ScriptedPedals"),
+    ("{duration: [", "--scenario-text: not valid YAML"),
+])
+def test_a_bad_scenario_text_is_refused_naming_the_field(text, message):
+    with pytest.raises(ScenarioError) as error:
+        load_scenario("default", text)
+    assert str(error.value).startswith(message), error.value
+
+
+def test_sim_refuses_a_bad_scenario_text_before_anything_runs(tmp_path, capsys):
+    log = tmp_path / "s.npz"
+    assert main(["sim", "--scenario-text", "{safety: {max_tip_speed: 5}}", "--log", str(log)]) == 2
+    assert "field 'safety.max_tip_speed' is 5" in capsys.readouterr().err and not log.exists()

@@ -115,6 +115,7 @@ def make_parser() -> argparse.ArgumentParser:
     sim.add_argument("--scenario", default=None,
                      help=f"a name ({', '.join(_scenario_names())}), FILE.yaml or FILE.yaml:NAME "
                           "(default: 'default', or 'interactive' with --interactive)")
+    sim.add_argument("--scenario-text", metavar="YAML", help="fields to override, as YAML, e.g. '{mapping: {alpha_t: 0.1}, duration: 4}' (checked as a scenario file is; default: none)")
     sim.add_argument("--haptic", metavar="FILE.csv",
                      help="haptic CSV (t,vx,vy,vz,wx,wy,wz,gripper,pedal) to replay (default: the scenario's)")
     sim.add_argument("--duration", type=float, metavar="S", help="simulated time in s (default: the scenario's)")
@@ -139,6 +140,7 @@ def make_parser() -> argparse.ArgumentParser:
     diagram.set_defaults(app="diagram")
     run = sub.add_parser("run", help="run the Diagram on the scenario's devices, in real time")
     run.add_argument("--scenario", required=True, help="a hardware scenario: NAME, FILE.yaml or FILE.yaml:NAME")
+    run.add_argument("--scenario-text", metavar="YAML", help="fields to override, as YAML, e.g. '{mapping: {alpha_t: 0.1}, duration: 4}' (checked as a scenario file is; default: none)")
     run.add_argument("--duration", type=float, metavar="S", help="stop after S s (default: until Ctrl-C)")
     run.add_argument("--log", default="out/run.npz", metavar="FILE.npz", help="session log (.npz)")
     run.add_argument("--record-lcm", metavar="FILE",

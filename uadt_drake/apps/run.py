@@ -10,7 +10,7 @@ from uadt_drake.session import check_log_path
 
 def main(args) -> int:
     check_log_path(args.log)  # before any device is opened
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.scenario_text)
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(f"--duration must be > 0 s, got {args.duration}")
     if not args.record_lcm:

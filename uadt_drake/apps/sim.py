@@ -19,7 +19,7 @@ def main(args) -> int:
         raise ScenarioError("--host and --port are for the browser console: add --interactive")
     args.scenario = args.scenario or "default"
     check_log_path(args.log)  # a log that cannot be written stops here, before the run
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.scenario_text)
     if args.haptic is not None:
         haptic = Path(args.haptic).absolute()  # a message names the file as given
         scenario.haptic = ScriptedHaptic(file=str(haptic))
@@ -96,7 +96,7 @@ def _interactive(args) -> int:
     if not args.host.strip():
         raise ScenarioError("--host must name an address: localhost, 0.0.0.0 (every interface) or an "
                             "interface's address")
-    scenario = load_scenario(args.scenario or "interactive")
+    scenario = load_scenario(args.scenario or "interactive", args.scenario_text)
     from uadt_drake.console.server import ConsoleStartError
 
     try:

@@ -51,6 +51,7 @@ from uadt_drake.config.loading import (  # noqa: F401
     SCENARIOS_FILE,
     ScenarioError,
     load_scenario,
+    apply_scenario_text,
     read_scenario_text,
     scenario_from_yaml,
     scenario_names,

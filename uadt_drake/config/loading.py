@@ -11,6 +11,7 @@ the checks across fields (``_check_cross_fields``).
 
 
 import collections.abc
+import copy
 import dataclasses as dc
 import math
 import reprlib
@@ -232,8 +233,8 @@ def _check_expanded_size(root, where: str) -> None:
                             f"expanded{at}; a scenario has a few hundred at most")
 
 
-def scenario_from_yaml(text: str, *, where: str, base_dir: Path, child_name: typing.Optional[str] = None) -> Scenario:
-    """Checks and loads one scenario from YAML text (``child_name``: a named one in it)."""
+def _checked_raw(text: str, where: str, child_name: typing.Optional[str] = None):
+    """The raw YAML of one scenario in ``text``, its size bounded and its fields checked."""
     try:
         _check_expanded_size(yaml.compose(text, Loader=_raw_loader()), where)
         raw = yaml.load(text, Loader=_raw_loader())
@@ -251,13 +252,39 @@ def scenario_from_yaml(text: str, *, where: str, base_dir: Path, child_name: typ
         raw = raw[child_name]
         where = f"{where}, scenario {child_name!r}"
     _check(raw, Scenario, "", where)
+    return where, raw
+
+
+def _load_typed(text: str, where: str, **kwargs) -> Scenario:
     try:
-        scenario = yaml_load_typed(schema=Scenario, data=text, child_name=child_name)
+        return yaml_load_typed(schema=Scenario, data=text, **kwargs)
     except (RuntimeError, ValueError, TypeError) as e:   # what the field checks above did not foresee
         raise ScenarioError(f"{where}: {_cut(str(e))}") from None
+
+
+def scenario_from_yaml(text: str, *, where: str, base_dir: Path, child_name: typing.Optional[str] = None) -> Scenario:
+    """Checks and loads one scenario from YAML text (``child_name``: a named one in it)."""
+    where, _ = _checked_raw(text, where, child_name)
+    scenario = _load_typed(text, where, child_name=child_name)
     scenario.base_dir = str(base_dir)
     _check_cross_fields(scenario, where)
     return scenario
+
+
+def apply_scenario_text(scenario: Scenario, text: str, *, where: str = "--scenario-text") -> Scenario:
+    """``scenario`` with the fields that the YAML ``text`` names overridden, checked as a
+    scenario file is (as hardware_sim's ``--scenario_text``): ``{mapping: {alpha_t: 0.1}}``
+    changes one field and keeps the rest; a device given with its tag replaces the device.
+    Relative file names in ``text`` are taken from the current folder."""
+    _, raw = _checked_raw(text, where)
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{where}: must be a mapping of fields, e.g. '{{duration: 2.0}}'")
+    result = _load_typed(text, where, defaults=copy.deepcopy(scenario))
+    result.base_dir = scenario.base_dir
+    if isinstance(raw.get("haptic"), dict) and "file" in raw["haptic"]:
+        result.haptic.file = str(Path(result.haptic.file).absolute())
+    _check_cross_fields(result, where)
+    return result
 
 
 def scenario_names(path: Path = SCENARIOS_FILE) -> list[str]:
@@ -283,8 +310,14 @@ def read_scenario_text(path: Path) -> str:
                             f"(byte {data[e.start:e.start + 1]!r})") from None
 
 
-def load_scenario(name_or_file: str) -> Scenario:
-    """``NAME`` (in uadt_drake/scenarios.yaml), ``FILE.yaml`` or ``FILE.yaml:NAME``."""
+def load_scenario(name_or_file: str, scenario_text: typing.Optional[str] = None) -> Scenario:
+    """``NAME`` (in uadt_drake/scenarios.yaml), ``FILE.yaml`` or ``FILE.yaml:NAME``, with the
+    fields ``scenario_text`` names (YAML) overridden (see apply_scenario_text)."""
+    scenario = _load_scenario(name_or_file)
+    return scenario if scenario_text is None else apply_scenario_text(scenario, scenario_text)
+
+
+def _load_scenario(name_or_file: str) -> Scenario:
     path_text, _, child = name_or_file.partition(":")
     path = Path(path_text)
     if path.suffix in (".yaml", ".yml"):
