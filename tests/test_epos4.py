@@ -419,7 +419,7 @@ def test_homing_and_rehoming_reach_the_sessions_safety_event_log(drive, driver, 
         simulator.AdvanceTo(simulator.get_context().get_time() + seconds)
 
     def logged(kind, text):
-        return [e for e in log.events() if e.kind == kind and text in e.cause]
+        return [e for e in log.events(simulator.get_context()) if e.kind == kind and text in e.cause]
 
     assert [e.t for e in logged("recovery", "homed at start-up")] == [0.0]
     wait_for(lambda: advance() or abs(drive.position - driver.data.to_counts(0.2)) <= 1, what="jaw at 0.2")

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from uadt_drake.config import Safety
 from uadt_drake.systems.pedal_gate import (BAD_HAPTIC, ENGAGED, GRIPPER_FAULT, GRIPPER_HEARTBEAT, HAPTIC_STALE, IDLE,
                                            LATCHED, PEDAL_STALE, ROBOT_STALE, PedalGate)
 
@@ -15,7 +16,8 @@ DT = 0.001
 
 class Gate:
     def __init__(self, connect_status=True, **kwargs):
-        self.gate = PedalGate(period=DT, **kwargs)
+        self.gate = PedalGate(Safety(**{"engage_ramp": 0.0, "command_filter_time_constant": 0.0, **kwargs}),
+                              period=DT)
         self.context = self.gate.CreateDefaultContext()
         self.inputs = dict(V_in=V, pedal=[0.0])
         if connect_status:

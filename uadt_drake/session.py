@@ -142,7 +142,7 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
     p_W_rcm = mapper.nominal_rcm(mapper_context) if ever_latched else np.full(3, np.nan)
     error = rcm_error(p_W_rcm, p_WF, R_WF) if ever_latched else np.full(len(t), np.nan)
     error[~latched] = np.nan
-    events = events_to_arrays(teleop.safety_events.events() if teleop.safety_events else [])
+    events = events_to_arrays(teleop.safety_events.events(context) if teleop.safety_events else [])
     return {
         **events,
         "t": t,

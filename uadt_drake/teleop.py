@@ -24,6 +24,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from pydrake.systems.lcm import ApplyLcmBusConfig
 
+from uadt_drake.drivers.panda_lcm import RobotStatus, status_event
 from uadt_drake.drivers.lcm_haptic import LcmHaptic, add_lcm_haptic_source, add_lcm_pedal_source
 from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedals, SerialPedalSource
 from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, Scenario, ScenarioError,
@@ -176,11 +177,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     haptic = add_haptic_source(builder, scenario, lcm_buses, console)
     pedals = add_pedal_source(builder, scenario, lcm_buses, console)
     sf = scenario.safety
-    gate = builder.AddNamedSystem("pedal_gate", PedalGate(
-        period=r.control_period, engage_ramp=sf.engage_ramp,
-        filter_time_constant=sf.command_filter_time_constant, haptic_timeout=sf.haptic_timeout,
-        pedal_timeout=sf.pedal_timeout, robot_timeout=sf.robot_timeout,
-        max_linear_speed=sf.max_haptic_linear_speed, max_angular_speed=sf.max_haptic_angular_speed))
+    gate = builder.AddNamedSystem("pedal_gate", PedalGate(sf, period=r.control_period))
     kinematics = builder.AddNamedSystem("tool_kinematics", ToolKinematics(
         controller_plant, controller_plant.GetFrameByName(TIP_FRAME), controller_plant.GetFrameByName(EE_FRAME)))
     mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(
@@ -356,7 +353,10 @@ def add_console_display(builder: DiagramBuilder, scenario: Scenario, controller:
 def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller: TeleopController,
                          station) -> SafetyEventLog:
     """Adds the event log, watching the gate, differential IK, fixture, sources and jaw drive."""
-    log = builder.AddNamedSystem("safety_events", SafetyEventLog(period=scenario.robot.control_period))
+    has_robot_status = station.diagram.HasOutputPort("panda.robot_status")   # the LCM Panda's monitor
+    watch = {"robot_status": (len(RobotStatus._fields), status_event, RobotStatus._fields.index("t"))
+             } if has_robot_status else None
+    log = builder.AddNamedSystem("safety_events", SafetyEventLog(period=scenario.robot.control_period, watch=watch))
     builder.Connect(controller.pedal_gate.GetOutputPort("safety_state"), log.GetInputPort("safety_state"))
     builder.Connect(controller.cartesian_velocity_controller.GetOutputPort("limit"), log.GetInputPort("ik_limit"))
     for source, port in ((controller.haptic_source, "haptic_status"), (controller.pedal_source, "pedal_status")):
@@ -364,8 +364,8 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
             builder.Connect(source.GetOutputPort(port), log.GetInputPort(port))
     if station.diagram.HasOutputPort("gripper.status"):
         builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
-    if station.diagram.HasOutputPort("panda.robot_status"):   # the LCM Panda's monitor reports to the log
-        station.diagram.GetSubsystemByName("panda.status_monitor").report_to(log.add)
+    if has_robot_status:
+        builder.Connect(station.diagram.GetOutputPort("panda.robot_status"), log.GetInputPort("robot_status"))
     if station.diagram.HasOutputPort("gripper.homing"):
         builder.Connect(station.diagram.GetOutputPort("gripper.homing"), log.GetInputPort("gripper_homing"))
     builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))

@@ -28,6 +28,7 @@ import typing
 
 import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.manipulation import PandaControlMode
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
@@ -106,7 +107,14 @@ class PandaCommandStamper(LeafSystem):
         value.set_value(message)
 
 
-# PandaStatusMonitor's fault codes (``robot_status[3]``).
+RobotStatus = namedview("RobotStatus", ["age", "robot_mode", "success_rate", "fault", "lag", "t"])
+"""PandaStatusMonitor's ``robot_status`` output: the status age (s), robot_mode,
+control_command_success_rate, fault code, the Diagram's lag behind the wall clock (s), and
+the Diagram time at which the monitor judged them (s)."""
+_MonitorState = namedview("_MonitorState", list(RobotStatus._fields) + ["arrival", "last_utime", "offset"])
+"""The monitor's state: the RobotStatus, then the arrival time of the last new status, its
+utime, and the clock at the Diagram's time 0."""
+# PandaStatusMonitor's fault codes (``RobotStatus.fault``).
 STATUS_OK, ROBOT_MODE_LEFT_KMOVE, CONTROLLER_OVERRUN = 0, 1, 2
 MIN_SUCCESS_RATE = 0.9
 
@@ -130,9 +138,10 @@ class PandaStatusMonitor(LeafSystem):
     - ``position_measured``, ``velocity_measured`` (7): the status's ``joint_position`` and
       ``joint_velocity`` (rad, rad/s; zero before the first status), as pydrake's
       PandaStatusReceiver gives them.
-    - ``robot_status`` (5): [status age (s), robot_mode, control_command_success_rate, fault
-      code (STATUS_OK, ROBOT_MODE_LEFT_KMOVE, CONTROLLER_OVERRUN), lag of the Diagram behind
-      the wall clock (s)].
+    - ``robot_status`` (6): RobotStatus: status age (s), robot_mode,
+      control_command_success_rate, fault code (STATUS_OK, ROBOT_MODE_LEFT_KMOVE,
+      CONTROLLER_OVERRUN), lag of the Diagram behind the wall clock (s), and the time of the
+      judgment (s; the event log dates the status events by it).
     - ``gate_age`` (1): the status age, or inf while a fault holds: what the pedal gate's
       ``robot_status`` watchdog reads, so a fault latches the gate and stops the arm.
 
@@ -151,7 +160,8 @@ class PandaStatusMonitor(LeafSystem):
       below real time moves the tool further than commanded.
 
     ``clock(context)`` is epoch seconds (the wall clock; a test may give one it controls).
-    ``report_to(add)`` names the mode, the overrun and the success rate in the event log.
+    ``status_event`` names the mode, the overrun and the success rate: the safety event log
+    watches ``robot_status`` with it (uadt_drake/teleop.py, ``add_safety_event_log``).
     """
 
     def __init__(self, *, period: float, clock=wall_clock, max_overrun: float | None = None):
@@ -159,35 +169,22 @@ class PandaStatusMonitor(LeafSystem):
         self._clock = clock
         self.max_overrun = max_overrun
         self._message = self.DeclareAbstractInputPort("lcmt_panda_status", AbstractValue.Make(lcmt_panda_status()))
-        # [age, robot_mode, success rate, fault, lag, arrival time, last utime, wall - t at start]
-        self._state = self.DeclareDiscreteState(np.array([np.inf, -1.0, 0.0, STATUS_OK, 0.0, -np.inf, np.nan, np.nan]))
+        initial = _MonitorState(np.zeros(len(_MonitorState._fields)))
+        initial.age, initial.robot_mode, initial.fault, initial.arrival = np.inf, -1.0, STATUS_OK, -np.inf
+        initial.last_utime = initial.offset = np.nan
+        self._state = self.DeclareDiscreteState(initial[:])
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0, update=self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
-        self._report = None
-        self._reported = None
-        self.DeclarePeriodicPublishEvent(period_sec=period, offset_sec=0.0, publish=self._publish_events)
+        n = len(RobotStatus._fields)
         for name, field in (("position_measured", "joint_position"), ("velocity_measured", "joint_velocity")):
             self.DeclareVectorOutputPort(name, NUM_JOINTS, self._joint_calc(field))
         self.DeclareVectorOutputPort("gate_age", 1, self._calc_gate_age, prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort(
-            "robot_status", 5, lambda context, out: out.SetFromVector(context.get_discrete_state(self._state).value()[:5]),
+            "robot_status", n, lambda context, out: out.SetFromVector(context.get_discrete_state(self._state).value()[:n]),
             prerequisites_of_calc={self.xd_ticket()})
 
     def set_clock(self, clock) -> None:
         self._clock = clock
-
-    def report_to(self, add) -> None:
-        """``add(t, kind, cause)`` receives the events (status_event) as they happen: a side
-        effect of a publish event (the safety event log's ``add``)."""
-        self._report = add
-
-    def _publish_events(self, context):
-        now = context.get_discrete_state(self._state).value()[:5].copy()
-        if self._report is not None and self._reported is not None:
-            for kind, cause in status_event(self._reported, now):
-                self._report(context.get_time(), kind, cause)
-        self._reported = now
-        return EventStatus.Succeeded()
 
     def _joint_calc(self, field):
         def calc(context, out):
@@ -196,7 +193,9 @@ class PandaStatusMonitor(LeafSystem):
         return calc
 
     def _update(self, context, discrete_state):
-        age, mode, rate, fault, lag, arrival, last_utime, offset = context.get_discrete_state(self._state).value()
+        state = _MonitorState(context.get_discrete_state(self._state).value().copy())
+        mode, rate, lag, arrival, last_utime, offset = (state.robot_mode, state.success_rate, state.lag,
+                                                        state.arrival, state.last_utime, state.offset)
         t = context.get_time()
         now = self._clock(context)
         message = self._message.Eval(context)
@@ -214,18 +213,21 @@ class PandaStatusMonitor(LeafSystem):
             lag = (now - offset) - t
             if lag > self.max_overrun:
                 fault = CONTROLLER_OVERRUN
-        discrete_state.set_value(self._state, [age, mode, rate, fault, lag, arrival, last_utime, offset])
+        state.age, state.robot_mode, state.success_rate, state.fault, state.lag, state.t = age, mode, rate, fault, lag, t
+        state.arrival, state.last_utime, state.offset = arrival, last_utime, offset
+        discrete_state.set_value(self._state, state[:])
 
     def _calc_gate_age(self, context, out):
-        age, _, _, fault = context.get_discrete_state(self._state).value()[:4]
-        out.SetAtIndex(0, np.inf if fault != STATUS_OK else age)
+        state = _MonitorState(context.get_discrete_state(self._state).value())
+        out.SetAtIndex(0, np.inf if state.fault != STATUS_OK else state.age)
 
 
 def status_event(before, now) -> list[tuple[str, str]]:
     """(kind, cause) events from two successive ``robot_status`` values of PandaStatusMonitor."""
     events = []
-    mode0, rate0, fault0 = before[1], before[2], before[3]
-    mode1, rate1, fault1, lag1 = now[1], now[2], now[3], now[4]
+    before, now = RobotStatus(before), RobotStatus(now)
+    mode0, rate0, fault0 = before.robot_mode, before.success_rate, before.fault
+    mode1, rate1, fault1, lag1 = now.robot_mode, now.success_rate, now.fault, now.lag
     if fault1 != fault0 and fault1 == ROBOT_MODE_LEFT_KMOVE:
         events.append(("fault", f"panda robot_mode {robot_mode_name(int(mode1))} (left kMove): motion stopped"))
     if fault1 != fault0 and fault1 == CONTROLLER_OVERRUN:

@@ -4,12 +4,21 @@
 import math
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from uadt_drake.config import Safety
+
 # Modes of the gate.
 IDLE, ENGAGED, LATCHED = 0.0, 1.0, 2.0
-# Why the gate latched (``safety_state[2]``).
+SafetyState = namedview("SafetyState", ["mode", "ramp", "fault", "dropped"])
+"""The ``safety_state`` output: mode (IDLE, ENGAGED, LATCHED), ramp 0..1, the last fault code
+(FAULT_NAMES) and the count of dropped haptic samples. Every reader unpacks it by these names."""
+GateMemory = namedview("GateMemory", ["armed", "source_rejected"])
+"""The gate's memory: armed (the pedals seen released since idle) and the haptic source's own
+rejected count at the last step."""
+# Why the gate latched (``SafetyState.fault``).
 NO_FAULT, HAPTIC_STALE, PEDAL_STALE, ROBOT_STALE, GRIPPER_HEARTBEAT, GRIPPER_FAULT, BAD_HAPTIC = range(7)
 FAULT_NAMES = {NO_FAULT: "none", HAPTIC_STALE: "haptic input stale", PEDAL_STALE: "pedal signal stale",
                ROBOT_STALE: "robot status stale", GRIPPER_HEARTBEAT: "EPOS4 heartbeat missed",
@@ -44,25 +53,28 @@ class PedalGate(LeafSystem):
     - ``V_in_gated`` (6): ``ramp(t) * V_in`` while engaged, zero otherwise.
     - ``enabled`` (1): 1 while engaged. Blocks that would move the robot on their own (the
       RCM mapper's drift correction) hold still while it is 0.
-    - ``safety_state`` (4): [mode (0 idle, 1 engaged, 2 latched), ramp 0..1, fault code (see
-      FAULT_NAMES; the last one), rejected haptic samples].
+    - ``safety_state`` (4): SafetyState: mode (0 idle, 1 engaged, 2 latched), ramp 0..1, fault
+      (the last fault code, FAULT_NAMES), dropped (rejected haptic samples).
+
+    ``safety`` is the scenario's Safety section (its engage ramp, command filter, timeouts and
+    haptic speed bounds); ``period`` (s) is the control period (``Robot.control_period``).
 
     Behaviour, evaluated every ``period`` s (a decision takes effect on the next tick, and
     the output also closes at once on the current inputs):
 
     - idle -> engaged on a *fresh* press: the pedals must have been seen released since the
       gate went idle (pedals held down at start-up, or through a fault, do not engage);
-    - engaged: the twist is ramped in over ``engage_ramp`` s (a smoothstep, so the command's
+    - engaged: the twist is ramped in over ``safety.engage_ramp`` s (a smoothstep, so the command's
       derivative is continuous too) and smoothed by a first-order filter with time constant
-      ``filter_time_constant`` s (steps of the hand become ramps the arm can follow within
+      ``safety.command_filter_time_constant`` s (steps of the hand become ramps the arm can follow within
       its acceleration limits; it also damps tremor); releasing the pedals -> idle, and the
       output is zero at once (no filter tail);
     - a watchdog (haptic older than ``haptic_timeout``, pedals older than ``pedal_timeout``,
       robot status older than ``robot_timeout``, a missed jaw-drive heartbeat or a drive
       fault) -> latched: zero twist until the pedals are released, then idle, then a fresh
       press;
-    - a haptic sample with a non-finite value or faster than ``max_linear_speed`` /
-      ``max_angular_speed``, or one the source itself rejected (its ``haptic_status`` count
+    - a haptic sample with a non-finite value or faster than ``max_haptic_linear_speed`` /
+      ``max_haptic_angular_speed``, or one the source itself rejected (its ``haptic_status`` count
       grew), is dropped and counted, and latches the gate like a watchdog: bad input is a
       fault of the device, and the motion stops at once;
     - "released" means a fresh pedal signal saying so: a silent pedal link also reads as
@@ -71,19 +83,17 @@ class PedalGate(LeafSystem):
     Unconnected optional inputs count as fresh and healthy (the scripted sources).
     """
 
-    def __init__(self, *, period: float = 0.001, engage_ramp: float = 0.0, filter_time_constant: float = 0.0,
-                 haptic_timeout: float = 0.05,
-                 pedal_timeout: float = 0.1, robot_timeout: float = 0.05, max_linear_speed: float = 1.0,
-                 max_angular_speed: float = 10.0):
+    def __init__(self, safety: Safety, *, period: float):
         super().__init__()
         self._period = float(period)
+        engage_ramp, filter_time_constant = safety.engage_ramp, safety.command_filter_time_constant
         self._ramp_step = math.inf if engage_ramp <= 0 else self._period / engage_ramp
         self._filter_gain = 1.0 if filter_time_constant <= 0 else min(1.0, self._period / filter_time_constant)
-        self._haptic_timeout = float(haptic_timeout)
-        self._pedal_timeout = float(pedal_timeout)
-        self._robot_timeout = float(robot_timeout)
-        self._max_v = float(max_linear_speed)
-        self._max_w = float(max_angular_speed)
+        self._haptic_timeout = float(safety.haptic_timeout)
+        self._pedal_timeout = float(safety.pedal_timeout)
+        self._robot_timeout = float(safety.robot_timeout)
+        self._max_v = float(safety.max_haptic_linear_speed)
+        self._max_w = float(safety.max_haptic_angular_speed)
         self._max_v2, self._max_w2 = self._max_v ** 2, self._max_w ** 2
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
         self._pedal_port = self.DeclareVectorInputPort(name="pedal", size=1)
@@ -91,11 +101,13 @@ class PedalGate(LeafSystem):
         self._pedal_status = self.DeclareVectorInputPort(name="pedal_status", size=2)
         self._robot_status = self.DeclareVectorInputPort(name="robot_status", size=1)
         self._gripper_status = self.DeclareVectorInputPort(name="gripper_status", size=3)
-        # [mode, ramp, fault code, rejected haptic samples] (the safety_state output)
-        self._state = self.DeclareDiscreteState(np.array([IDLE, 0.0, NO_FAULT, 0.0]))
-        # [armed (released since idle), the haptic source's own rejected count at the last step]
-        self._memory = self.DeclareDiscreteState(np.array([0.0, 0.0]))
-        # The smoothed twist (first order, time constant filter_time_constant), reset when not engaged.
+        # The safety_state output (SafetyState).
+        initial = SafetyState(np.zeros(len(SafetyState._fields)))
+        initial.mode, initial.fault = IDLE, NO_FAULT
+        self._state = self.DeclareDiscreteState(initial[:])
+        # The gate's memory (GateMemory).
+        self._memory = self.DeclareDiscreteState(np.zeros(len(GateMemory._fields)))
+        # The smoothed twist (first order, time constant command_filter_time_constant), reset when not engaged.
         self._filtered = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._period, offset_sec=0.0, update=self._update)
         # What the current inputs say (pressed, fault, sample ok, the haptic source's rejected
@@ -145,8 +157,10 @@ class PedalGate(LeafSystem):
         return not self._pedal_status.HasValue(context) or self._pedal_status.Eval(context)[0] <= self._pedal_timeout
 
     def _update(self, context, discrete_state):
-        mode, ramp, fault_code, rejected = context.get_discrete_state(self._state).value().tolist()
-        armed, source_rejected = context.get_discrete_state(self._memory).value().tolist()
+        state = SafetyState(context.get_discrete_state(self._state).value().tolist())
+        mode, ramp, fault_code, rejected = state.mode, state.ramp, state.fault, state.dropped
+        memory = GateMemory(context.get_discrete_state(self._memory).value().tolist())
+        armed, source_rejected = memory.armed, memory.source_rejected
         pressed, fault, sample_ok, now_rejected, _ = self._open_cache.Eval(context)
         # Only a pedal signal that is itself fresh can say "released": a silent link reads as
         # released too, but it must not count as the surgeon letting go.
@@ -175,8 +189,10 @@ class PedalGate(LeafSystem):
                 armed = 1.0
             elif armed and fault == NO_FAULT:
                 mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
-        discrete_state.set_value(self._state, [mode, ramp, fault_code, rejected])
-        discrete_state.set_value(self._memory, [armed, source_rejected])
+        state.mode, state.ramp, state.fault, state.dropped = mode, ramp, fault_code, rejected
+        memory.armed, memory.source_rejected = armed, source_rejected
+        discrete_state.set_value(self._state, state[:])
+        discrete_state.set_value(self._memory, memory[:])
         if mode == ENGAGED:   # the filter on floats: 6 numbers, where numpy's per-call cost would dominate
             g = self._filter_gain
             target = V_in.tolist() if sample_ok else _ZERO_TWIST
@@ -193,7 +209,7 @@ class PedalGate(LeafSystem):
         sample_ok = self._sample_ok(self._V_in_port.Eval(context))
         source_rejected = (self._haptic_status.Eval(context)[1] if self._haptic_status.HasValue(context)
                            else None)
-        is_open = (context.get_discrete_state(self._state).GetAtIndex(0) == ENGAGED and pressed
+        is_open = (SafetyState(context.get_discrete_state(self._state).value()).mode == ENGAGED and pressed
                    and fault == NO_FAULT and sample_ok)
         return pressed, fault, sample_ok, source_rejected, is_open
 
@@ -204,7 +220,7 @@ class PedalGate(LeafSystem):
         if not self._open(context):
             output.SetZero()
             return
-        r = context.get_discrete_state(self._state).GetAtIndex(1)
+        r = SafetyState(context.get_discrete_state(self._state).value()).ramp
         if self._filter_gain < 1.0:
             V = context.get_discrete_state(self._filtered).value()
         else:

@@ -4,12 +4,13 @@ with its time and cause."""
 import dataclasses
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from uadt_drake.systems.cartesian_velocity_controller import BRAKING, LIMIT_NAMES, NO_LIMIT, SMOOTHING
 
 ROUTINE_LIMITS = (SMOOTHING, BRAKING)
-from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED
+from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED, SafetyState
 
 FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
                  3: "tip at the shallowest depth", 4: "tip at the deepest depth",
@@ -42,7 +43,7 @@ class SafetyEventLog(LeafSystem):
         - gripper_status (optional)
         - gripper_homing (optional)
 
-    - ``safety_state`` (4): the pedal gate's [mode, ramp, fault code, dropped haptic samples].
+    - ``safety_state`` (4): the pedal gate's SafetyState (mode, ramp, fault, dropped).
     - ``ik_limit`` (1): the differential-IK ``limit`` code (LIMIT_NAMES).
     - ``fixture_status`` (3): the virtual fixture's [active constraint, margins].
     - ``corridor_status`` (3): the view corridor's [code, margins] (uadt_drake/systems/view_corridor.py).
@@ -56,16 +57,26 @@ class SafetyEventLog(LeafSystem):
     SafetyEvent for each change: a watchdog or drive fault that latched the gate, a limit
     or fixture becoming active or inactive, rejected input (counts that grew), the gate's
     recovery (pedals released after a latch, then a fresh press) and normal engage/release.
-    ``events()`` returns them. Recording is a side effect of a periodic discrete-update event
-    (the system has no state to update; the event only reads, in the phase where the
-    controller's own updates read, so every value it compares is shared with them); it
-    never changes what the Diagram computes.
+    ``events(context)`` returns them.
+
+    ``watch`` adds inputs: ``{name: (size, describe, t_field)}``, where ``describe(before,
+    now)`` gives the (kind, cause) events between two successive values of the input and
+    ``t_field`` is the index of the field that holds the time the producer judged it (None:
+    the log's own step time). The LCM Panda's ``robot_status`` comes in this way
+    (uadt_drake/drivers/panda_lcm.py, ``status_event``).
+
+    The run state (the events, the inputs at the last step, the limit debounce) is the
+    system's abstract state, so each Context, cloned or new, has its own. The recording runs
+    in the discrete-update phase, where the controller's own updates read, so every value it
+    compares is the one they share (a discrete update cannot return abstract state: it
+    appends to this Context's record in place; nothing reads the record but ``events``,
+    so no cached value depends on it). It never changes what the Diagram computes.
     """
 
-    def __init__(self, *, period: float):
+    def __init__(self, *, period: float, watch: dict | None = None):
         super().__init__()
         self._ports = {
-            "safety_state": self.DeclareVectorInputPort("safety_state", 4),
+            "safety_state": self.DeclareVectorInputPort("safety_state", len(SafetyState._fields)),
             "ik_limit": self.DeclareVectorInputPort("ik_limit", 1),
             "fixture_status": self.DeclareVectorInputPort("fixture_status", 3),
             "corridor_status": self.DeclareVectorInputPort("corridor_status", 3),
@@ -74,11 +85,13 @@ class SafetyEventLog(LeafSystem):
             "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
             "gripper_homing": self.DeclareVectorInputPort("gripper_homing", 2),
         }
-        self._events: list[SafetyEvent] = []
-        self._wired = list(self._ports.items())
-        self._previous = None
+        # More watched inputs: name -> (size, describe(before, now) -> [(kind, cause)], the
+        # index of the field that is the time the event happened, or None for now).
+        self._watch = dict(watch or {})
+        for name, (size, _, _) in self._watch.items():
+            self._ports[name] = self.DeclareVectorInputPort(name, size)
         self._debounce = max(1, int(round(0.01 / period)))
-        self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
+        self._record_index = self.DeclareAbstractState(AbstractValue.Make(_Record()))
         self.DeclareInitializationPublishEvent(self._reset)
         # Read in the discrete-update phase, where the controller reads too: the fixture,
         # gate and IK values it compares are then the ones the controller just computed
@@ -87,92 +100,122 @@ class SafetyEventLog(LeafSystem):
             period_sec=period, offset_sec=0.0,
             update=lambda context, discrete_state: self._record(context))
 
-    def events(self) -> list[SafetyEvent]:
-        return list(self._events)
+    def events(self, root_context) -> list[SafetyEvent]:
+        """The events recorded in the root Diagram's ``root_context`` (the Simulator's)."""
+        return list(self._state(self.GetMyContextFromRoot(root_context)).events)
 
-    def _read(self, context) -> dict:
+    def _state(self, context) -> "_Record":
+        return context.get_abstract_state(self._record_index).get_value()
+
+    def _read(self, context, record) -> dict:
         # As lists of floats: the comparisons below then cost Python's float compare, not
         # numpy's scalar machinery (this runs every control step). Which inputs are wired is
         # looked up once, at initialization.
         values = dict.fromkeys(self._ports)
-        for name, port in self._wired:
-            values[name] = port.Eval(context).tolist()
+        for name in record.wired:
+            values[name] = self._ports[name].Eval(context).tolist()
         return values
 
     def _reset(self, context):
-        self._wired = [(name, port) for name, port in self._ports.items() if port.HasValue(context)]
-        self._events = []
-        self._limit_candidate, self._limit_count, self._limit_logged = NO_LIMIT, 0, NO_LIMIT
-        self._previous = self._read(context)
-        homing = self._previous["gripper_homing"]
+        record = self._state(context)
+        record.clear([name for name, port in self._ports.items() if port.HasValue(context)])
+        record.previous = self._read(context, record)
+        homing = record.previous["gripper_homing"]
         if homing is not None and homing[0]:
-            self._add(context.get_time(), "recovery", "EPOS4 homed at start-up: the jaw range is relative to home"
-                      if homing[1] else "EPOS4 referenced at start-up (statusword bit 15; homing skipped)")
+            record.add(context.get_time(), "recovery", "EPOS4 homed at start-up: the jaw range is relative to home"
+                       if homing[1] else "EPOS4 referenced at start-up (statusword bit 15; homing skipped)")
         return EventStatus.Succeeded()
 
-    def _add(self, t, kind, cause):
-        self._events.append(SafetyEvent(float(t), kind, cause))
-
-    def add(self, t, kind, cause):
-        """An event from another system's own publish event (the LCM Panda's status monitor)."""
-        self._add(t, kind, cause)
-
     def _record(self, context):
-        now = self._read(context)
-        before = self._previous if self._previous is not None else now
-        self._previous = now
+        record = self._state(context)
+        now = self._read(context, record)
+        before = record.previous if record.previous is not None else now
+        record.previous = now
         t = context.get_time()
-        mode0, _, _, dropped0 = before["safety_state"]
-        mode1, _, code1, dropped1 = now["safety_state"]
+        add = record.add
+        state0, state1 = SafetyState(before["safety_state"]), SafetyState(now["safety_state"])
+        mode0, dropped0 = state0.mode, state0.dropped
+        mode1, code1, dropped1 = state1.mode, state1.fault, state1.dropped
         if mode1 != mode0:
             if mode1 == LATCHED:
                 kind = "fault" if FAULT_NAMES[int(code1)].startswith("EPOS4 fault") else "watchdog"
-                self._add(t, kind, f"{FAULT_NAMES[int(code1)]}: motion stopped")
+                add(t, kind, f"{FAULT_NAMES[int(code1)]}: motion stopped")
             elif mode0 == LATCHED and mode1 == IDLE:
-                self._add(t, "recovery", "pedals released after the stop; a fresh press re-engages")
+                add(t, "recovery", "pedals released after the stop; a fresh press re-engages")
             elif mode1 == ENGAGED:
-                self._add(t, "pedals", "engaged (fresh press)")
+                add(t, "pedals", "engaged (fresh press)")
             elif mode0 == ENGAGED and mode1 == IDLE:
-                self._add(t, "pedals", "released")
+                add(t, "pedals", "released")
         if dropped1 > dropped0:
-            self._add(t, "rejected_input", f"haptic sample dropped (non-finite or absurd; {int(dropped1)} so far)")
+            add(t, "rejected_input", f"haptic sample dropped (non-finite or absurd; {int(dropped1)} so far)")
         # Limits: a change that persists for ``debounce`` steps; smoothing and braking are
         # routine (every engage, release and change of direction) and not events.
         limit = int(now["ik_limit"][0])
         limit = NO_LIMIT if limit in ROUTINE_LIMITS else limit
-        self._limit_candidate, self._limit_count = ((limit, self._limit_count + 1)
-                                                    if limit == self._limit_candidate else (limit, 1))
-        if self._limit_count == self._debounce and limit != self._limit_logged:
-            self._add(t, "limit", f"command limited: {LIMIT_NAMES[limit]}" if limit != NO_LIMIT
-                      else f"limit released ({LIMIT_NAMES[self._limit_logged]})")
-            self._limit_logged = limit
+        record.limit_candidate, record.limit_count = ((limit, record.limit_count + 1)
+                                                      if limit == record.limit_candidate else (limit, 1))
+        if record.limit_count == self._debounce and limit != record.limit_logged:
+            add(t, "limit", f"command limited: {LIMIT_NAMES[limit]}" if limit != NO_LIMIT
+                else f"limit released ({LIMIT_NAMES[record.limit_logged]})")
+            record.limit_logged = limit
         for port in ("fixture_status", "corridor_status"):
             if now[port] is not None:
                 f0, f1 = int(before[port][0]), int(now[port][0])
                 if f1 != f0:
                     kind = "limit" if (f1 or f0) in SPEED_LIMIT_CODES else "fixture"
-                    self._add(t, kind, f"command reduced: {FIXTURE_NAMES[f1]}" if f1
+                    add(t, kind, f"command reduced: {FIXTURE_NAMES[f1]}" if f1
                               else f"{'limit' if kind == 'limit' else 'fixture'} released ({FIXTURE_NAMES[f0]})")
         for name, what in (("haptic_status", "haptic message rejected"), ("pedal_status", "pedal input malformed")):
             if now[name] is not None and now[name][1] > before[name][1]:
-                self._add(t, "rejected_input", f"{what} ({int(now[name][1])} so far)")
+                add(t, "rejected_input", f"{what} ({int(now[name][1])} so far)")
         if now["gripper_status"] is not None:
             _, fault0, beat0 = before["gripper_status"]
             _, fault1, beat1 = now["gripper_status"]
             if fault1 and not fault0:
-                self._add(t, "fault", "EPOS4 fault: the jaw holds")
+                add(t, "fault", "EPOS4 fault: the jaw holds")
             if beat0 and not beat1:
-                self._add(t, "watchdog", "EPOS4 heartbeat missed: the jaw holds")
+                add(t, "watchdog", "EPOS4 heartbeat missed: the jaw holds")
             if (fault0 and not fault1) or (beat1 and not beat0):
-                self._add(t, "recovery", "EPOS4 back to normal")
+                add(t, "recovery", "EPOS4 back to normal")
         if now["gripper_homing"] is not None:
             (homed0, runs0), (homed1, runs1) = before["gripper_homing"], now["gripper_homing"]
             if homed0 and not homed1:
-                self._add(t, "fault", "EPOS4 position reference lost: the jaw holds until it is re-homed")
+                add(t, "fault", "EPOS4 position reference lost: the jaw holds until it is re-homed")
             if runs1 > runs0:
-                self._add(t, "recovery", f"EPOS4 re-homed (homing run {int(runs1)}): the jaw range is "
+                add(t, "recovery", f"EPOS4 re-homed (homing run {int(runs1)}): the jaw range is "
                           "relative to the new home")
+        for name, (_, describe, t_field) in self._watch.items():
+            if now[name] is not None:
+                for kind, cause in describe(before[name], now[name]):
+                    add(t if t_field is None else now[name][t_field], kind, cause)
         return EventStatus.Succeeded()
+
+
+
+class _Record:
+    """The log's run state, the system's abstract state: the events so far, which inputs are
+    wired, the inputs at the last step and the limit debounce. A cloned Context gets its own
+    copy (``__deepcopy__``: the events are immutable, the last inputs are replaced each step,
+    never changed in place)."""
+
+    def __init__(self):
+        self.clear([])
+
+    def clear(self, wired):
+        self.events: list[SafetyEvent] = []
+        self.wired = list(wired)
+        self.previous = None
+        self.limit_candidate, self.limit_count, self.limit_logged = NO_LIMIT, 0, NO_LIMIT
+
+    def add(self, t, kind, cause):
+        self.events.append(SafetyEvent(float(t), kind, cause))
+
+    def __deepcopy__(self, memo):
+        copy = _Record.__new__(_Record)
+        copy.__dict__.update(self.__dict__)
+        copy.events, copy.wired = list(self.events), list(self.wired)
+        copy.previous = None if self.previous is None else dict(self.previous)
+        return copy
 
 
 def events_to_arrays(events) -> dict:

@@ -632,7 +632,7 @@ def singularity() -> FaultResult:
                                                 plant.world_frame(), frame_E)
         sigma = np.linalg.svd(J_i, compute_uv=False)
         conditions.append(sigma[0] / sigma[-1])
-    event_list = [(e.t, e.kind, e.cause) for e in events.events()]
+    event_list = [(e.t, e.kind, e.cause) for e in events.events(simulator.get_context())]
     return _limit_result(
         "singularity", "a steady 0.3 rad/s-elbow twist toward the shoulder singularity", t, v, q, event_list,
         limits.q_lower + r.position_limit_margin - 1e-9, limits.q_upper - r.position_limit_margin + 1e-9,
