@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from uadt_drake.config import Gripper
 from uadt_drake.systems.gripper_controller import MAX_MOTOR_TORQUE, GripperController
 
 PERIOD = 0.01
@@ -10,9 +11,9 @@ JAW_CLOSED, JAW_OPEN = -0.1, 0.5          # rad; range 0.6
 FAST = 1000.0                              # rad/s: 10 rad per step, any target in one step
 
 
-def make(max_jaw_speed=FAST, **kwargs):
-    return GripperController(period=PERIOD, jaw_closed=JAW_CLOSED, jaw_open=JAW_OPEN,
-                             max_jaw_speed=max_jaw_speed, **kwargs)
+def make(max_jaw_speed=FAST, initial_opening=0.0, **kwargs):
+    return GripperController(Gripper(update_period=PERIOD, jaw_closed=JAW_CLOSED, jaw_open=JAW_OPEN,
+                                     max_jaw_speed=max_jaw_speed, **kwargs), initial_opening=initial_opening)
 
 
 class Stepper:
@@ -128,4 +129,4 @@ def test_constructor_rejects_bad_limits(kwargs):
 @pytest.mark.parametrize("closed,open_", [(0.5, 0.5), (0.6, 0.5)])
 def test_constructor_rejects_empty_jaw_range(closed, open_):
     with pytest.raises(ValueError):
-        GripperController(period=PERIOD, jaw_closed=closed, jaw_open=open_, max_jaw_speed=1.0)
+        GripperController(Gripper(update_period=PERIOD, jaw_closed=closed, jaw_open=open_, max_jaw_speed=1.0))

@@ -11,11 +11,19 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
+from uadt_drake.config import Safety
 from uadt_drake.systems.lumen_fixture import (
     LUMEN_WALL, NONE, TIP_RADIUS, TIP_TOO_DEEP, TIP_TOO_SHALLOW, LumenFixture)
 
 PARAMS = dict(lumen_radius=0.008, shaft_radius=0.002, clearance=0.001, lumen_length=0.12,
               tip_radius=0.007, tip_depth_range=(0.10, 0.142), margin=0.001, period=0.001)
+
+
+def make_fixture(X_WL, *, lumen_radius, period, clearance, tip_radius, margin, **safety):
+    """A LumenFixture from PARAMS' names (the Safety section's are longer); no speed limits."""
+    return LumenFixture(Safety(lumen_clearance=clearance, tip_workspace_radius=tip_radius, fixture_margin=margin,
+                               max_tip_speed=None, max_roll_speed=None, **safety),
+                        X_WL=X_WL, lumen_radius=lumen_radius, period=period)
 ALLOWANCE = 0.005              # lumen_radius - shaft_radius - clearance
 LENGTH = PARAMS["lumen_length"]
 MARGIN = PARAMS["margin"]
@@ -91,7 +99,7 @@ def margin_rates(R_LF, p_LF, p_LC, twist_L, h=1e-7):
 class Fixture:
     def __init__(self, frames, **overrides):
         self.X_WL, self.R_WC = frames
-        self.system = LumenFixture(X_WL=self.X_WL, **{**PARAMS, **overrides})
+        self.system = make_fixture(self.X_WL, **{**PARAMS, **overrides})
         self.context = self.system.CreateDefaultContext()
         self.R_CL = (self.R_WC.inverse() @ self.X_WL.rotation()).matrix()
 
@@ -118,7 +126,7 @@ def fixture(request):
 
 # Ports and parameters --------------------------------------------------------------------
 def test_ports_and_feedthrough():
-    system = LumenFixture(X_WL=RigidTransform(), **PARAMS)
+    system = make_fixture(RigidTransform(), **PARAMS)
     assert system.GetInputPort("V_WC_C").size() == 6
     assert system.GetOutputPort("V_WC_C_admissible").size() == 6
     assert system.GetOutputPort("fixture_status").size() == 3
@@ -131,7 +139,7 @@ def test_ports_and_feedthrough():
                                     dict(tip_depth_range=(0.14, 0.10)), dict(clearance=-0.001)])
 def test_rejects_bad_parameters(change):
     with pytest.raises(ValueError):
-        LumenFixture(X_WL=RigidTransform(), **{**PARAMS, **change})
+        make_fixture(RigidTransform(), **{**PARAMS, **change})
 
 
 # Far from every boundary -------------------------------------------------------------------

@@ -13,6 +13,7 @@ import pytest
 from pydrake.common import RandomGenerator
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix, UniformlyRandomRotationMatrix
 
+from uadt_drake.config import Mapping
 from uadt_drake.systems.rcm_mapper import RcmMapper, map_twist
 
 I3 = RotationMatrix()
@@ -21,8 +22,9 @@ ROT_Z_180 = RotationMatrix.MakeZRotation(math.pi)
 
 def make_mapper(*, alpha_t=1.0, alpha_r=1.0, R_C_in=I3, R_WC=I3, rcm_distance=0.1, k=0.0,
                 min_lever=0.01):
-    return RcmMapper(alpha_t=alpha_t, alpha_r=alpha_r, R_C_in=R_C_in, R_WC=R_WC,
-                     rcm_distance=rcm_distance, k=k, min_lever=min_lever)
+    mapping = Mapping(alpha_t=alpha_t, alpha_r=alpha_r, R_C_in_rpy_deg=np.rad2deg(RollPitchYaw(R_C_in).vector()).tolist(),
+                      rcm_distance=rcm_distance, k=k, min_lever=min_lever)
+    return RcmMapper(mapping, R_WC=R_WC, period=0.001)
 
 
 def twist(w=(0, 0, 0), v=(0, 0, 0)):

@@ -18,6 +18,7 @@ from pydrake.systems.framework import EventStatus
 from uadt_drake.log_metadata import log_metadata
 from uadt_drake.config import ScenarioError
 from uadt_drake.station import TIP_FRAME
+from uadt_drake.systems.pedal_gate import SafetyState
 from uadt_drake.systems.safety_events import KINDS, events_to_arrays
 from uadt_drake.teleop import TeleopDiagram, build_teleop_diagram
 
@@ -159,7 +160,7 @@ def collect_log(teleop: TeleopDiagram, context) -> dict:
         "V_EE_cmd": data["V_EE_cmd"],
         "v_cmd": data["v_cmd"],
         "diff_ik_status": data["diff_ik_status"][:, 0],
-        "gate_state": data["gate_state"] if "gate_state" in data else np.full((len(t), 4), np.nan),
+        "gate_state": data["gate_state"] if "gate_state" in data else np.full((len(t), len(SafetyState._fields)), np.nan),
         "gripper_opening": data["gripper_opening"][:, 0],
         "gripper_cmd": data["gripper_cmd"][:, 0],
         "jaw": data["jaw"][:, 0],

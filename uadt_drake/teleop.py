@@ -42,7 +42,7 @@ from uadt_drake.systems.haptic_source import ScriptedHapticSource, ZeroHapticSou
 from uadt_drake.console.console_display import ConsoleDisplay, RcmDistanceSlider
 from uadt_drake.systems.pedal_gate import PedalGate
 from uadt_drake.systems.pedal_source import ConstantPedalSource, ScriptedPedalSource
-from uadt_drake.systems.rcm_mapper import RcmMapper
+from uadt_drake.systems.rcm_mapper import R_C_in_from, RcmMapper
 from uadt_drake.systems.safety_events import SafetyEventLog
 from uadt_drake.systems.tool_kinematics import ToolKinematics
 
@@ -108,7 +108,7 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
     haptic = scenario.haptic
     if isinstance(haptic, BrowserHaptic):
         source = BrowserHapticSource(
-            _needs_console(console), R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.R_C_in_rpy_deg))),
+            _needs_console(console), R_C_in=R_C_in_from(scenario.mapping),
             linear_speed=haptic.linear_speed, angular_speed=haptic.angular_speed,
             gripper_speed=haptic.gripper_speed, gripper_opening=haptic.gripper_opening,
             period=haptic.sample_period,
@@ -172,7 +172,7 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     ``tool_kinematics.q`` and ``cartesian_velocity_controller.q`` (measured joints)."""
     m, r = scenario.mapping, scenario.robot
     R_WC = view_rotation(scenario)
-    R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg)))
+    R_C_in = R_C_in_from(m)
 
     haptic = add_haptic_source(builder, scenario, lcm_buses, console)
     pedals = add_pedal_source(builder, scenario, lcm_buses, console)
@@ -180,22 +180,13 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     gate = builder.AddNamedSystem("pedal_gate", PedalGate(sf, period=r.control_period))
     kinematics = builder.AddNamedSystem("tool_kinematics", ToolKinematics(
         controller_plant, controller_plant.GetFrameByName(TIP_FRAME), controller_plant.GetFrameByName(EE_FRAME)))
-    mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(
-        alpha_t=m.alpha_t, alpha_r=m.alpha_r, R_C_in=R_C_in, R_WC=R_WC,
-        rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever, period=r.control_period))
+    mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(m, R_WC=R_WC, period=r.control_period))
     fixture = builder.AddNamedSystem("lumen_fixture", LumenFixture(
-        X_WL=entrance_pose(scenario), lumen_radius=lumen_radius(scenario),
-        shaft_radius=sf.shaft_radius, clearance=sf.lumen_clearance, lumen_length=sf.lumen_length,
-        tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
-        margin=sf.fixture_margin, period=r.control_period, max_tip_speed=sf.max_tip_speed,
-        max_roll_speed=sf.max_roll_speed))
+        sf, X_WL=entrance_pose(scenario), lumen_radius=lumen_radius(scenario), period=r.control_period))
     transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
     diff_ik = builder.AddNamedSystem("cartesian_velocity_controller",
                                      make_cartesian_velocity_controller(scenario, controller_plant))
-    g = scenario.gripper
-    gripper = builder.AddNamedSystem("gripper_controller", GripperController(
-        period=g.update_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
-        max_jaw_speed=g.max_jaw_speed, max_motor_torque=g.max_motor_torque))
+    gripper = builder.AddNamedSystem("gripper_controller", GripperController(scenario.gripper))
 
     builder.Connect(haptic.GetOutputPort("V_in"), gate.GetInputPort("V_in"))
     builder.Connect(pedals.GetOutputPort("pedal"), gate.GetInputPort("pedal"))
@@ -218,22 +209,32 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
                             R_W_in=(R_WC @ R_C_in).matrix(), lumen_fixture=fixture)
 
 
-def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: MultibodyPlant
+def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: MultibodyPlant, *,
+                                       jacobian_input: bool = True, tip_stop: bool = True
                                        ) -> CartesianVelocityController:
-    """Differential IK within the scenario's fractions of the Panda's limits."""
+    """Differential IK within the scenario's fractions of the Panda's limits.
+
+    ``jacobian_input``: E's Jacobian comes in on ``J_WE_E`` (ToolKinematics computes it);
+    False: the controller computes it from ``q``. ``tip_stop``: the tool tip's stopping
+    distance (``Safety.max_tip_stop_distance``) bounds the command and a release brakes at
+    the Panda's full deceleration; False: the joint, Cartesian and singularity limits alone
+    (the singularity fault rig, uadt_drake/validation/faults.py, measures those)."""
     r, sf = scenario.robot, scenario.safety
     limits = panda_limits(controller_plant)
+    frame_E = controller_plant.GetFrameByName(EE_FRAME)
+    tip = {}
+    if tip_stop:
+        p_EP_E = controller_plant.GetFrameByName(TIP_FRAME).CalcPose(
+            controller_plant.CreateDefaultContext(), frame_E).translation()
+        tip = dict(stop_distance=(p_EP_E, sf.max_tip_stop_distance), brake_a_max=limits.a_max)
     return CartesianVelocityController(
-        controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
+        controller_plant, frame_E, period=r.control_period,
         q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
         v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
         j_max=sf.jerk_limit_fraction * limits.j_max,
         cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
         singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop),
-        stop_distance=(controller_plant.GetFrameByName(TIP_FRAME).CalcPose(
-            controller_plant.CreateDefaultContext(), controller_plant.GetFrameByName(EE_FRAME)).translation(),
-            sf.max_tip_stop_distance),
-        brake_a_max=limits.a_max, jacobian_input=True)
+        jacobian_input=jacobian_input, **tip)
 
 
 class _OneBus:
@@ -336,8 +337,7 @@ def add_console_display(builder: DiagramBuilder, scenario: Scenario, controller:
     slider = builder.AddNamedSystem("rcm_slider", RcmDistanceSlider(
         meshcat, value=scenario.mapping.rcm_distance, lower=max(0.05, scenario.mapping.min_lever), upper=0.2))
     display = builder.AddNamedSystem("console_display", ConsoleDisplay(
-        meshcat, console, alpha_t=scenario.mapping.alpha_t, alpha_r=scenario.mapping.alpha_r,
-        jaw_open=scenario.gripper.jaw_open))
+        meshcat, console, scenario.mapping, scenario.gripper))
     builder.Connect(slider.GetOutputPort("rcm_distance"), mapper.GetInputPort("rcm_distance"))
     builder.Connect(slider.GetOutputPort("rcm_distance"), display.GetInputPort("rcm_distance"))
     builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))

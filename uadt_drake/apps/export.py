@@ -92,7 +92,7 @@ def export_mcap(log: dict, path: str | Path) -> tuple[Path, dict[str, int]]:
     from pydrake.math import RigidTransform, RotationMatrix
 
     from uadt_drake.log_metadata import METADATA_KEYS
-    from uadt_drake.systems.pedal_gate import FAULT_NAMES
+    from uadt_drake.systems.pedal_gate import FAULT_NAMES, SafetyState
 
     missing = [key for key in REQUIRED_KEYS if key not in log]
     if missing:
@@ -102,7 +102,8 @@ def export_mcap(log: dict, path: str | Path) -> tuple[Path, dict[str, int]]:
     q, v = np.asarray(log["q"]), np.asarray(log["v"])
     X_WE, joints = _flange_poses_and_joints(q)
     X_WC = RigidTransform(RotationMatrix(np.asarray(log["R_WC"])), np.asarray(log["p_W_rcm"]))
-    gate = np.asarray(log["gate_state"]) if "gate_state" in log else np.full((len(t), 4), np.nan)
+    gate = (np.asarray(log["gate_state"]) if "gate_state" in log
+            else np.full((len(t), len(SafetyState._fields)), np.nan))
     jaw_torque = np.asarray(log.get("jaw_torque", np.full(len(t), np.nan)))
 
     path = Path(path)
@@ -151,7 +152,8 @@ def export_mcap(log: dict, path: str | Path) -> tuple[Path, dict[str, int]]:
             e = float(log["rcm_error"][i])
             write("/rcm_error", t_i, json.dumps({"timestamp": _json_time(t_i), "error_m": e,
                                                  "error_um": 1e6 * e}).encode())
-            mode, ramp, fault, rejected = gate[i]
+            state = SafetyState(gate[i])
+            mode, ramp, fault, rejected = state.mode, state.ramp, state.fault, state.dropped
             write("/pedal_gate", t_i, json.dumps({
                 "timestamp": _json_time(t_i),
                 "pedals_pressed": bool(log["pedal"][i] > 0.5),

@@ -12,7 +12,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from uadt_drake.console.channel import ConsoleChannel
-from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, LATCHED
+from uadt_drake.config import Gripper, Mapping
+from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, LATCHED, SafetyState
 
 RCM_SLIDER = "RCM from tip (mm)"
 SHAFT_LENGTH = 0.22  # drawn from the tip back along the shaft (m)
@@ -76,22 +77,24 @@ class ConsoleDisplay(LeafSystem):
     ``ERROR_MAGNIFICATION`` times its length. When the RCM latches it removes the slider. The read-outs go to the console's ``channel``.
     """
 
-    def __init__(self, meshcat: Meshcat, channel: ConsoleChannel, *, alpha_t: float, alpha_r: float,
-                 jaw_open: float, period: float = 1 / 30):
+    def __init__(self, meshcat: Meshcat, channel: ConsoleChannel, mapping: Mapping, gripper: Gripper, *,
+                 period: float = 1 / 30):
         super().__init__()
         self._meshcat, self._channel = meshcat, channel
-        self._alpha_t, self._alpha_r, self._jaw_open = alpha_t, alpha_r, jaw_open
+        self._alpha_t, self._alpha_r, self._jaw_open = mapping.alpha_t, mapping.alpha_r, gripper.jaw_open
         self._X_WF = self.DeclareAbstractInputPort("X_WF", AbstractValue.Make(RigidTransform()))
         self._p_W_rcm = self.DeclareVectorInputPort("p_W_rcm", 3)
         self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
         self._latched = self.DeclareVectorInputPort("rcm_latched", 1)
         self._rcm_error = self.DeclareVectorInputPort("rcm_error", 1)
         self._rcm_distance = self.DeclareVectorInputPort("rcm_distance", 1)
-        self._safety = self.DeclareVectorInputPort("safety_state", 4)
+        self._safety = self.DeclareVectorInputPort("safety_state", len(SafetyState._fields))
         self._pedal = self.DeclareVectorInputPort("pedal", 1)
         self._gripper = self.DeclareVectorInputPort("gripper_opening", 1)
         self._jaw = self.DeclareVectorInputPort("jaw", 1)
-        self._drawn_color, self._slider_removed = None, False
+        # The colour the RCM point has in the Meshcat scene: a mirror of that scene (outside
+        # the Diagram, shared by every Context that draws into it), not of the run.
+        self._drawn_color = None
         meshcat.SetLine("console/shaft", np.array([[0.0, -SHAFT_LENGTH], [0.0, 0.0], [0.0, 0.0]]),
                         line_width=2.0, rgba=Rgba(0.1, 0.6, 1.0, 1.0))
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
@@ -105,16 +108,16 @@ class ConsoleDisplay(LeafSystem):
         p_W_rcm = self._p_W_rcm.Eval(context) if latched else p_WF - distance * x_F
         on_shaft = self._X_WC.Eval(context).translation() if latched else p_W_rcm  # {C}: the nearest shaft point
         rcm_error = float(self._rcm_error.Eval(context)[0]) if latched else 0.0
-        mode, ramp, fault, rejected = self._safety.Eval(context)
+        safety = SafetyState(self._safety.Eval(context))
+        mode = safety.mode
 
         m = self._meshcat
         color = next(c for bound, c in _ERROR_COLORS if rcm_error < bound) if latched else _PROSPECTIVE_COLOR
         if color is not self._drawn_color:
             m.SetObject("console/rcm", Sphere(0.0025), color)
             self._drawn_color = color
-        if latched and not self._slider_removed:
+        if latched and RCM_SLIDER in m.GetSliderNames():
             m.DeleteSlider(RCM_SLIDER)
-            self._slider_removed = True
         m.SetTransform("console/rcm", RigidTransform(p_W_rcm))
         m.SetTransform("console/shaft", X_WF)
         m.SetLine("console/rcm_error", np.column_stack([p_W_rcm, p_W_rcm + ERROR_MAGNIFICATION * (on_shaft - p_W_rcm)]),
@@ -125,8 +128,8 @@ class ConsoleDisplay(LeafSystem):
             t=context.get_time(), p_WF=p_WF.tolist(), x_F=x_F.tolist(), p_W_rcm=np.asarray(p_W_rcm).tolist(),
             rcm_latched=latched, rcm_distance_mm=1000 * (float(np.dot(p_WF - p_W_rcm, x_F)) if latched else distance),
             rcm_error_mm=1000 * rcm_error, pedal=bool(self._pedal.Eval(context)[0] == 1.0), gate=state,
-            ramp=float(ramp), fault=FAULT_NAMES.get(int(fault), "unknown") if mode == LATCHED else "",
-            rejected_inputs=int(rejected), alpha_t=self._alpha_t, alpha_r=self._alpha_r,
+            ramp=float(safety.ramp), fault=FAULT_NAMES.get(int(safety.fault), "unknown") if mode == LATCHED else "",
+            rejected_inputs=int(safety.dropped), alpha_t=self._alpha_t, alpha_r=self._alpha_r,
             gripper_opening=float(self._gripper.Eval(context)[0]),
             jaw_opening=float(self._jaw.Eval(context)[0]) / self._jaw_open if self._jaw_open else math.nan)
         return EventStatus.Succeeded()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from uadt_drake.config import Gripper
+
 # The paper's Maxon motor: 0.5 N·m maximum output torque (section II-A).
 MAX_MOTOR_TORQUE = 0.5
 
@@ -26,16 +28,17 @@ class GripperController(LeafSystem):
       what the EPOS4 position controller receives (converted to motor units by its driver).
 
     The set-point moves toward jaw_closed + opening·(jaw_open - jaw_closed) at no more than
-    ``max_jaw_speed`` (rad/s), updated every ``period`` s. The motor torque limit
+    ``max_jaw_speed`` (rad/s), updated every ``update_period`` s: the fields of ``gripper``,
+    the scenario's Gripper section. The motor torque limit
     (``max_motor_torque``, at most the paper's 0.5 N·m) is the drive's current limit; it is
     validated here and applied by whichever drive runs the jaw (the simulated actuator's
     effort limit, or the EPOS4's current limit).
     """
 
-    def __init__(self, *, period: float, jaw_closed: float, jaw_open: float,
-                 max_jaw_speed: float, max_motor_torque: float = MAX_MOTOR_TORQUE,
-                 initial_opening: float = 0.0):
+    def __init__(self, gripper: Gripper, *, initial_opening: float = 0.0):
         super().__init__()
+        period, jaw_closed, jaw_open = gripper.update_period, gripper.jaw_closed, gripper.jaw_open
+        max_jaw_speed, max_motor_torque = gripper.max_jaw_speed, gripper.max_motor_torque
         if not jaw_open > jaw_closed:
             raise ValueError(f"GripperController: jaw_open ({jaw_open}) must exceed jaw_closed ({jaw_closed})")
         if not max_jaw_speed > 0:

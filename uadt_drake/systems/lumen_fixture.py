@@ -92,6 +92,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from uadt_drake.config import Safety
 from uadt_drake.maths.spatial import cross3
 
 NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP, TIP_SPEED, ROLL_SPEED = range(7)
@@ -140,30 +141,32 @@ class LumenFixture(LeafSystem):
     The rule, its frames and what it does and does not guarantee are in the module
     docstring.
 
-    Surgical speed limits (``max_tip_speed``, m/s, and ``max_roll_speed``, rad/s; None: no
-    limit), applied last: the tip's velocity v_F = v + w x p_CF and the roll w.x_F, from the
+    Surgical speed limits (``safety.max_tip_speed``, m/s, and ``safety.max_roll_speed``,
+    rad/s; None: no limit), applied last: the tip's velocity v_F = v + w x p_CF and the roll w.x_F, from the
     admissible twist about C, p_CF the tip from C's origin and x_F the shaft axis (all in
     C). Where either is over its limit the *whole* twist is scaled by the one factor that
     brings both within, so a pivot stays a pivot and its direction is kept.
 
     Parameters:
+        safety: the scenario's Safety section: ``shaft_radius``, the radius of the forceps
+            shaft (m); ``lumen_clearance``, the clearance kept from the inner wall (m), >= 0;
+            ``lumen_length``, the length of the laryngoscope from its entrance (m);
+            ``tip_workspace_radius``, the largest distance of the tip from the axis (m);
+            ``tip_depth_range``, (min, max) depth of the tip along the axis from the
+            entrance (m); ``fixture_margin``, the distance from a boundary where the
+            slow-down starts (m); ``max_tip_speed``, ``max_roll_speed``.
         X_WL: RigidTransform of the laryngoscope frame L in W (origin at the entrance
-            centre, x along the lumen into the patient).
-        lumen_radius: inner radius of the laryngoscope (m).
-        shaft_radius: radius of the forceps shaft (m).
-        clearance: clearance kept from the inner wall (m), >= 0.
-        lumen_length: length of the laryngoscope from its entrance (m).
-        tip_radius: largest distance of the tip from the axis (m).
-        tip_depth_range: (min, max) depth of the tip along the axis from the entrance (m).
-        margin: distance from a boundary where the slow-down starts (m).
-        period: the control period the command is held for (s).
+            centre, x along the lumen into the patient; the registration's).
+        lumen_radius: inner radius of the laryngoscope (m; the registered entrance's, else
+            ``safety.lumen_radius``: uadt_drake.apps.register.lumen_radius).
+        period: the control period the command is held for (s; ``Robot.control_period``).
     """
 
-    def __init__(self, *, X_WL: RigidTransform, lumen_radius: float, shaft_radius: float,
-                 clearance: float, lumen_length: float, tip_radius: float,
-                 tip_depth_range, margin: float, period: float, max_tip_speed: float | None = None,
-                 max_roll_speed: float | None = None):
+    def __init__(self, safety: Safety, *, X_WL: RigidTransform, lumen_radius: float, period: float):
         super().__init__()
+        shaft_radius, clearance, lumen_length = safety.shaft_radius, safety.lumen_clearance, safety.lumen_length
+        tip_radius, tip_depth_range, margin = safety.tip_workspace_radius, safety.tip_depth_range, safety.fixture_margin
+        max_tip_speed, max_roll_speed = safety.max_tip_speed, safety.max_roll_speed
         for name, value in (("max_tip_speed", max_tip_speed), ("max_roll_speed", max_roll_speed)):
             if value is not None and not value > 0:
                 raise ValueError(f"LumenFixture: {name} must be > 0 or None, got {value}")

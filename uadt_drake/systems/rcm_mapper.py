@@ -49,12 +49,20 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+
+from uadt_drake.config import Mapping
 
 
 MAX_RCM_DISTANCE = 0.22
 """The forceps shaft's length (m): the RCM must lie on it."""
+
+
+def R_C_in_from(mapping: Mapping) -> RotationMatrix:
+    """R_C_in of eq. 1, from {in} (the haptic device) to {C} (the view), from the Mapping's
+    roll-pitch-yaw (deg)."""
+    return RotationMatrix(RollPitchYaw(np.deg2rad(mapping.R_C_in_rpy_deg)))
 
 
 class RcmMapper(LeafSystem):
@@ -90,18 +98,19 @@ class RcmMapper(LeafSystem):
     - ``rcm_error`` (1): distance from the nominal RCM point to the shaft line (m).
 
     Parameters:
-        alpha_t, alpha_r: translational and rotational scaling (eq. 1), > 0.
-        R_C_in: RotationMatrix from {in} to {C} (eq. 1).
-        R_WC: RotationMatrix of the view frame in W.
-        rcm_distance: RCM location along the shaft, from the tip (m), > 0.
-        k: drift-correction gain (eq. 5), 1/s, >= 0.
-        min_lever: smallest lever l used in eq. 3 (m), > 0.
+        mapping: the scenario's Mapping section: ``alpha_t``, ``alpha_r`` translational and
+            rotational scaling (eq. 1), > 0; ``R_C_in_rpy_deg``, R_C_in from {in} to {C}
+            (eq. 1; ``R_C_in_from(mapping)``); ``rcm_distance``, the RCM location along the shaft
+            from the tip (m), > 0; ``k``, the drift-correction gain (eq. 5), 1/s, >= 0;
+            ``min_lever``, the smallest lever l used in eq. 3 (m), > 0.
+        R_WC: RotationMatrix of the view frame in W (``uadt_drake.teleop.view_rotation``).
+        period: the control period (s; ``Robot.control_period``).
     """
 
-    def __init__(self, *, alpha_t: float, alpha_r: float, R_C_in: RotationMatrix,
-                 R_WC: RotationMatrix, rcm_distance: float, k: float, min_lever: float = 0.01,
-                 period: float = 0.001):
+    def __init__(self, mapping: Mapping, *, R_WC: RotationMatrix, period: float):
         super().__init__()
+        alpha_t, alpha_r, rcm_distance, k, min_lever = (mapping.alpha_t, mapping.alpha_r, mapping.rcm_distance,
+                                                        mapping.k, mapping.min_lever)
         for name, value in (("alpha_t", alpha_t), ("alpha_r", alpha_r),
                             ("rcm_distance", rcm_distance), ("min_lever", min_lever)):
             if not value > 0:
@@ -113,7 +122,7 @@ class RcmMapper(LeafSystem):
         self.k = float(k)
         self.rcm_distance = float(rcm_distance)
         self.min_lever = float(min_lever)
-        self._R_C_in = R_C_in.matrix().copy()
+        self._R_C_in = R_C_in_from(mapping).matrix().copy()
         self._R_WC = R_WC.matrix().copy()
         self._R_WC_rotation = RotationMatrix(self._R_WC)
         self._R_CW = self._R_WC.T

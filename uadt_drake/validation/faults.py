@@ -582,9 +582,9 @@ def singularity() -> FaultResult:
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from uadt_drake.station import (PANDA_CARTESIAN_SPEED_LIMITS, make_controller_plant, make_simulated_station,
-                                    panda_limits)
-    from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
+    from uadt_drake.station import make_controller_plant, make_simulated_station, panda_limits
+    from uadt_drake.teleop import make_cartesian_velocity_controller
+    from uadt_drake.systems.pedal_gate import ENGAGED, NO_FAULT, SafetyState
     from uadt_drake.systems.safety_events import SafetyEventLog
 
     scenario = load_scenario("default")
@@ -601,12 +601,8 @@ def singularity() -> FaultResult:
     builder = DiagramBuilder()
     station = make_simulated_station(scenario, q_start, plant)
     builder.AddSystem(station.diagram)
-    controller = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
-        plant, frame_E, period=r.control_period, q_lower=limits.q_lower + r.position_limit_margin,
-        q_upper=limits.q_upper - r.position_limit_margin, v_max=r.velocity_limit_fraction * limits.v_max,
-        a_max=r.acceleration_limit_fraction * limits.a_max, j_max=sf.jerk_limit_fraction * limits.j_max,
-        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
-        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop)))
+    controller = builder.AddNamedSystem("cartesian_velocity_controller", make_cartesian_velocity_controller(
+        scenario, plant, jacobian_input=False, tip_stop=False))
     twist = builder.AddSystem(ConstantVectorSource(V))
     builder.Connect(twist.get_output_port(), controller.GetInputPort("V_WE_E"))
     builder.Connect(station.diagram.GetOutputPort("panda.position_measured"), controller.GetInputPort("q"))
@@ -614,7 +610,9 @@ def singularity() -> FaultResult:
     jaw = builder.AddSystem(ConstantVectorSource(np.zeros(1)))
     builder.Connect(jaw.get_output_port(), station.diagram.GetInputPort("gripper.position_commanded"))
     events = builder.AddSystem(SafetyEventLog(period=r.control_period))
-    gate_state = builder.AddSystem(ConstantVectorSource(np.array([1.0, 1.0, 0.0, 0.0])))
+    engaged = SafetyState(np.zeros(len(SafetyState._fields)))
+    engaged.mode, engaged.ramp, engaged.fault = ENGAGED, 1.0, NO_FAULT
+    gate_state = builder.AddSystem(ConstantVectorSource(engaged[:]))
     builder.Connect(gate_state.get_output_port(), events.GetInputPort("safety_state"))
     builder.Connect(controller.GetOutputPort("limit"), events.GetInputPort("ik_limit"))
     v_log = LogVectorOutput(controller.GetOutputPort("v_commanded"), builder, scenario.log_period)
