@@ -7,6 +7,7 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 
+from uadt_drake.config import ViewCorridor as ViewCorridorConfig
 from uadt_drake.systems.lumen_fixture import FixtureParams
 from uadt_drake.systems.view_corridor import VIEW_CORRIDOR, Cone, ViewCorridor
 
@@ -42,8 +43,8 @@ def test_nearest_point_on_the_shaft_matches_a_dense_search():
 def _corridor(margin=0.0005):
     # The exoscope's line of sight: target on W's x at 0.14, eye 5 cm behind the entrance and
     # 8 mm up; 1 deg. The laryngoscope frame is W's (entrance at the origin, x into the patient).
-    return ViewCorridor(p_W_target=[0.14, 0, 0.0], p_W_eye=[-0.05, 0, 0.008], half_angle=math.radians(1.0),
-                        tip_length=0.03, shaft_length=0.22, margin=margin, period=0.001,
+    return ViewCorridor(ViewCorridorConfig(half_angle_deg=1.0, tip_length=0.03, margin=margin),
+                        p_W_target=[0.14, 0, 0.0], p_W_eye=[-0.05, 0, 0.008], shaft_length=0.22, period=0.001,
                         X_WL=RigidTransform(), fixture=FIXTURE)
 
 
@@ -105,11 +106,13 @@ def test_the_corridor_never_amplifies_the_command():
 
 def test_bad_parameters_are_refused():
     with pytest.raises(ValueError, match="half_angle"):
-        ViewCorridor(p_W_target=[0, 0, 0], p_W_eye=[1, 0, 0], half_angle=1.0, tip_length=0.03, shaft_length=0.22,
-                     margin=0.001, period=0.001, X_WL=RigidTransform(), fixture=FIXTURE)
+        ViewCorridor(ViewCorridorConfig(half_angle_deg=math.degrees(1.0), tip_length=0.03, margin=0.001),
+                     p_W_target=[0, 0, 0], p_W_eye=[1, 0, 0], shaft_length=0.22, period=0.001,
+                     X_WL=RigidTransform(), fixture=FIXTURE)
     with pytest.raises(ValueError, match="distinct"):
-        ViewCorridor(p_W_target=[0, 0, 0], p_W_eye=[0, 0, 0], half_angle=0.02, tip_length=0.03, shaft_length=0.22,
-                     margin=0.001, period=0.001, X_WL=RigidTransform(), fixture=FIXTURE)
+        ViewCorridor(ViewCorridorConfig(half_angle_deg=math.degrees(0.02), tip_length=0.03, margin=0.001),
+                     p_W_target=[0, 0, 0], p_W_eye=[0, 0, 0], shaft_length=0.22, period=0.001,
+                     X_WL=RigidTransform(), fixture=FIXTURE)
 
 
 @pytest.mark.parametrize("text, expected", [

@@ -46,6 +46,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from uadt_drake.config import ViewCorridor as ViewCorridorConfig
 from uadt_drake.maths.spatial import cross3
 from uadt_drake.systems.lumen_fixture import (FixtureParams, _nearest_admissible, _project, _satisfied,
                                               constraint_geometry)
@@ -75,25 +76,28 @@ class ViewCorridor(LeafSystem):
       (m, the shaft's distance from the cone, negative inside), lumen margin (m)].
 
     Parameters:
+        config: the scenario's ViewCorridor section: ``half_angle_deg``, theta (deg), in
+            (0, 30); ``tip_length``, the shaft's last stretch before the tip left out of the
+            check (m); ``margin``, where the slow-down starts (m). (Its ``eye`` and
+            ``target``, or the exoscope's, come resolved in ``p_W_eye``, ``p_W_target``.)
         p_W_target: the cone's apex, where the line of sight ends (W, m).
         p_W_eye: a point on the axis toward the viewer (W, m).
-        half_angle: theta (rad), in (0, pi/6).
-        tip_length: the shaft's last stretch before the tip left out of the check (m).
         shaft_length: the shaft's length from the tip (m).
-        margin: where the slow-down starts (m). period: the control period (s).
+        period: the control period (s; ``Robot.control_period``).
         X_WL, fixture: the laryngoscope frame and the lumen fixture's FixtureParams, whose
             constraints the reduction keeps.
     """
 
-    def __init__(self, *, p_W_target, p_W_eye, half_angle: float, tip_length: float, shaft_length: float,
-                 margin: float, period: float, X_WL: RigidTransform, fixture: FixtureParams):
+    def __init__(self, config: ViewCorridorConfig, *, p_W_target, p_W_eye, shaft_length: float, period: float,
+                 X_WL: RigidTransform, fixture: FixtureParams):
         super().__init__()
+        half_angle, tip_length, margin = math.radians(config.half_angle_deg), config.tip_length, config.margin
         target, eye = np.asarray(p_W_target, dtype=float), np.asarray(p_W_eye, dtype=float)
         axis = eye - target
         if not np.linalg.norm(axis) > 1e-6:
             raise ValueError("ViewCorridor: the eye and the target must be distinct points")
         if not 0 < half_angle < math.pi / 6:
-            raise ValueError(f"ViewCorridor: half_angle must be in (0, pi/6) rad, got {half_angle}")
+            raise ValueError(f"ViewCorridor: half_angle_deg must be in (0, 30) deg, got {config.half_angle_deg}")
         for name, value in (("margin", margin), ("period", period), ("shaft_length", shaft_length)):
             if not value > 0:
                 raise ValueError(f"ViewCorridor: {name} must be > 0, got {value}")
@@ -288,9 +292,7 @@ def add_view_corridor(builder, scenario, controller, meshcat=None):
     eye, target = corridor_points(scenario)
     fixture = controller.lumen_fixture
     corridor = builder.AddNamedSystem("view_corridor", ViewCorridor(
-        p_W_target=target, p_W_eye=eye, half_angle=math.radians(config.half_angle_deg),
-        tip_length=config.tip_length, shaft_length=MAX_RCM_DISTANCE, margin=config.margin,
-        period=scenario.robot.control_period, X_WL=scene_pose(scenario.directives, "entrance"),
+        config, p_W_target=target, p_W_eye=eye, shaft_length=MAX_RCM_DISTANCE, period=scenario.robot.control_period, X_WL=scene_pose(scenario.directives, "entrance"),
         fixture=fixture.params))
     admissible = fixture.GetOutputPort("V_WC_C_admissible")
     onward = controller.ee_twist_transform.GetInputPort("V_WC_C")
