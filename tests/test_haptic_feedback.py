@@ -9,6 +9,7 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
+from uadt_drake.config import Feedback, Mapping
 from uadt_drake.drivers.haptic_link import FeedbackLink, feedback_message_problem
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback, lcmt_haptic_state
 from uadt_drake.maths.passivity import PassivityController
@@ -89,10 +90,10 @@ def _feedback_context(system, *, enabled=1.0, V_cmd=np.zeros(6), V_adm=np.zeros(
 
 
 def _system(**kw):
-    values = dict(alpha_t=0.2, R_C_in=R_C_in, stiffness=300.0, damping=5.0, max_force=3.0,
-                  gripper_force_per_torque=4.0, max_gripper_force=2.0, period=0.001)
+    values = dict(stiffness=300.0, damping=5.0, max_force=3.0, gripper_force_per_torque=4.0, max_gripper_force=2.0)
     values.update(kw)
-    return HapticFeedback(**values)
+    # The default Mapping's R_C_in is R_C_in above (yaw 180 deg).
+    return HapticFeedback(Feedback(**values), Mapping(alpha_t=0.2), period=0.001)
 
 
 def test_feedback_system_pushes_back_against_a_blocked_insertion():
@@ -351,7 +352,7 @@ def test_console_shows_the_feedback_as_an_arrow_at_the_tip_and_a_read_out():
 
     meshcat, channel = Meshcat(), ConsoleChannel()
     R_W_in = np.diag([-1.0, -1.0, 1.0])            # the default mapping with the view frame = W
-    display = FeedbackDisplay(meshcat, channel, R_W_in=R_W_in, max_force=3.0)
+    display = FeedbackDisplay(meshcat, channel, Feedback(max_force=3.0), R_W_in=R_W_in)
     simulator = Simulator(display)
     context = simulator.get_mutable_context()
     display.GetInputPort("f_in").FixValue(context, [1.5, 0, 0])       # pushes the hand toward the surgeon

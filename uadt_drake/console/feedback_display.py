@@ -17,6 +17,7 @@ from pydrake.geometry import Meshcat, Rgba
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from uadt_drake.config import Feedback
 from uadt_drake.console.channel import ConsoleChannel
 
 ARROW_SCALE = 0.01
@@ -40,15 +41,17 @@ class FeedbackDisplay(LeafSystem):
 
     Every ``period`` s: the line ``console/feedback`` from the tip along R_W_in f_in, and the
     read-outs ``feedback_N`` (|f_in|), ``feedback_max_N``, ``feedback_W`` (the arrow's
-    direction in W, unit or zero) and ``gripper_force_N``.
+    direction in W, unit or zero) and ``gripper_force_N``. ``feedback`` is the scenario's
+    Feedback section (its ``max_force`` is the read-out's full scale); ``R_W_in`` takes {in}
+    into W.
     """
 
-    def __init__(self, meshcat: Meshcat, channel: ConsoleChannel, *, R_W_in: np.ndarray, max_force: float,
+    def __init__(self, meshcat: Meshcat, channel: ConsoleChannel, feedback: Feedback, *, R_W_in: np.ndarray,
                  period: float = 1 / 30):
         super().__init__()
         self._meshcat, self._channel = meshcat, channel
         self._R_W_in = np.asarray(R_W_in, dtype=float)
-        self._max_force = float(max_force)
+        self._max_force = float(feedback.max_force)
         self._f = self.DeclareVectorInputPort("f_in", 3)
         self._fg = self.DeclareVectorInputPort("gripper_force", 1)
         self._X_WF = self.DeclareAbstractInputPort("X_WF", AbstractValue.Make(RigidTransform()))

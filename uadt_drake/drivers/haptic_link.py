@@ -30,7 +30,6 @@ from typing import Optional
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.lcm import LcmPublisherSystem
 
@@ -103,11 +102,7 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
     config = scenario.feedback
     m = scenario.mapping
     feedback = builder.AddNamedSystem("haptic_feedback", HapticFeedback(
-        alpha_t=m.alpha_t, R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg))),
-        stiffness=config.stiffness, damping=config.damping, max_force=config.max_force,
-        gripper_force_per_torque=config.gripper_force_per_torque,
-        max_gripper_force=config.max_gripper_force, period=scenario.robot.control_period,
-        min_lever=m.min_lever))
+        config, m, period=scenario.robot.control_period))
     gate, mapper = controller.pedal_gate, controller.rcm_mapper
     builder.Connect(gate.GetOutputPort("V_in_gated"), feedback.GetInputPort("V_in"))
     builder.Connect(gate.GetOutputPort("enabled"), feedback.GetInputPort("enabled"))
@@ -131,7 +126,7 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
     if meshcat is not None and console is not None:
         from uadt_drake.console.feedback_display import FeedbackDisplay
         display = builder.AddNamedSystem("feedback_display", FeedbackDisplay(
-            meshcat, console, R_W_in=controller.R_W_in, max_force=config.max_force))
+            meshcat, console, config, R_W_in=controller.R_W_in))
         builder.Connect(feedback.GetOutputPort("f_in"), display.GetInputPort("f_in"))
         builder.Connect(feedback.GetOutputPort("gripper_force"), display.GetInputPort("gripper_force"))
         builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))

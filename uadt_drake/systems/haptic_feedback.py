@@ -70,11 +70,12 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from uadt_drake.config import Feedback, Mapping
 from uadt_drake.maths.spatial import cross3
-from uadt_drake.systems.rcm_mapper import map_twist
+from uadt_drake.systems.rcm_mapper import R_C_in_from, map_twist
 from uadt_drake.systems.cartesian_velocity_controller import (CARTESIAN_SPEED, JOINT_POSITION, JOINT_VELOCITY,
                                                               SINGULARITY)
 
@@ -125,18 +126,20 @@ class HapticFeedback(LeafSystem):
       (uadt_drake/maths/passivity.py).
 
     Parameters:
-        alpha_t: the translational scaling of eq. 1 (> 0).
-        R_C_in: RotationMatrix from {in} to {C} (eq. 1).
-        stiffness: K (N/m, >= 0). damping: B (N·s/m, >= 0). max_force: f_max (N, > 0).
-        gripper_force_per_torque: k_g (N/(N·m), >= 0). max_gripper_force: fg_max (N, > 0).
-        period: the control period (s).
-        min_lever: the RCM mapper's smallest lever (m), for the hold.
+        feedback: the scenario's Feedback section: ``stiffness`` K (N/m, >= 0), ``damping`` B
+            (N·s/m, >= 0), ``max_force`` f_max (N, > 0), ``gripper_force_per_torque`` k_g
+            (N/(N·m), >= 0), ``max_gripper_force`` fg_max (N, > 0).
+        mapping: the Mapping section, as the RCM mapper reads it: ``alpha_t``, the
+            translational scaling of eq. 1 (> 0); R_C_in from {in} to {C} (eq. 1,
+            ``R_C_in_from``); ``min_lever``, the smallest lever (m), for the hold.
+        period: the control period (s; ``Robot.control_period``).
     """
 
-    def __init__(self, *, alpha_t: float, R_C_in: RotationMatrix, stiffness: float, damping: float,
-                 max_force: float, gripper_force_per_torque: float, max_gripper_force: float,
-                 period: float, min_lever: float = 0.01):
+    def __init__(self, feedback: Feedback, mapping: Mapping, *, period: float):
         super().__init__()
+        alpha_t, R_C_in, min_lever = mapping.alpha_t, R_C_in_from(mapping), mapping.min_lever
+        stiffness, damping, max_force = feedback.stiffness, feedback.damping, feedback.max_force
+        gripper_force_per_torque, max_gripper_force = feedback.gripper_force_per_torque, feedback.max_gripper_force
         for name, value in (("alpha_t", alpha_t), ("max_force", max_force),
                             ("max_gripper_force", max_gripper_force), ("period", period)):
             if not value > 0:
