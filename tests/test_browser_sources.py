@@ -8,17 +8,17 @@ from pydrake.systems.analysis import Simulator
 
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.config import ScenarioError, load_scenario
+from uadt_drake.config import BrowserHaptic, BrowserPedals
 from uadt_drake.console.browser_input import BrowserHapticSource, BrowserPedalSource
 from uadt_drake.teleop import build_teleop_diagram, view_rotation
 
 R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad([0.0, 0.0, 180.0])))
 
 
-def haptic_source(channel, **kw):
-    args = dict(R_C_in=R_C_in, linear_speed=0.03, angular_speed=1.0, gripper_speed=2.0, gripper_opening=0.5,
-                period=0.01, stale_after=0.4)
+def haptic_source(channel, stale_after=0.4, **kw):
+    args = dict(linear_speed=0.03, angular_speed=1.0, gripper_speed=2.0, gripper_opening=0.5, sample_period=0.01)
     args.update(kw)
-    return BrowserHapticSource(channel, **args)
+    return BrowserHapticSource(channel, BrowserHaptic(**args), R_C_in=R_C_in, stale_after=stale_after)
 
 
 def outputs(system, time=0.0):
@@ -58,7 +58,7 @@ def test_a_stale_page_gives_no_motion():
     channel.submit({"keys": ["ArrowRight"], "hold": True})
     out = outputs(haptic_source(channel, stale_after=-1.0))  # every sample is older than that
     np.testing.assert_allclose(out["V_in"], 0)
-    pedals = outputs(BrowserPedalSource(channel, timeout=-1.0, period=0.01))
+    pedals = outputs(BrowserPedalSource(channel, BrowserPedals(timeout=-1.0), period=0.01))
     assert pedals["pedal"][0] == 0.0
 
 
@@ -67,7 +67,7 @@ def test_before_the_first_post_everything_is_released_and_the_age_is_infinite():
     out = outputs(haptic_source(channel))
     np.testing.assert_allclose(out["V_in"], 0)
     assert out["haptic_status"][0] == np.inf
-    assert outputs(BrowserPedalSource(channel, timeout=0.4, period=0.01))["pedal"][0] == 0.0
+    assert outputs(BrowserPedalSource(channel, BrowserPedals(timeout=0.4), period=0.01))["pedal"][0] == 0.0
 
 
 @pytest.mark.parametrize("post, pressed", [
@@ -76,7 +76,7 @@ def test_before_the_first_post_everything_is_released_and_the_age_is_infinite():
 def test_the_pedal_source_needs_both_pedals(post, pressed):
     channel = ConsoleChannel()
     channel.submit(post)
-    out = outputs(BrowserPedalSource(channel, timeout=0.4, period=0.01))
+    out = outputs(BrowserPedalSource(channel, BrowserPedals(timeout=0.4), period=0.01))
     assert out["pedal"][0] == pressed
     assert out["pedal_status"][1] == 0
 
@@ -86,7 +86,7 @@ def test_the_rejected_count_reaches_the_status_ports():
     with pytest.raises(ValueError):
         channel.submit({"hold": "pressed"})
     assert outputs(haptic_source(channel))["haptic_status"][1] == 1
-    assert outputs(BrowserPedalSource(channel, timeout=0.4, period=0.01))["pedal_status"][1] == 1
+    assert outputs(BrowserPedalSource(channel, BrowserPedals(timeout=0.4), period=0.01))["pedal_status"][1] == 1
 
 
 def test_browser_devices_without_a_console_name_the_fix():

@@ -108,10 +108,7 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
     haptic = scenario.haptic
     if isinstance(haptic, BrowserHaptic):
         source = BrowserHapticSource(
-            _needs_console(console), R_C_in=R_C_in_from(scenario.mapping),
-            linear_speed=haptic.linear_speed, angular_speed=haptic.angular_speed,
-            gripper_speed=haptic.gripper_speed, gripper_opening=haptic.gripper_opening,
-            period=haptic.sample_period,
+            _needs_console(console), haptic, R_C_in=R_C_in_from(scenario.mapping),
             stale_after=scenario.pedals.timeout if isinstance(scenario.pedals, BrowserPedals) else BrowserPedals.timeout)
     elif isinstance(haptic, ScriptedHaptic):
         source = ScriptedHapticSource(load_haptic_csv(scenario.resolve(haptic.file)))
@@ -138,8 +135,7 @@ def add_pedal_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None
     """Adds the scenario's pedal source, named ``pedal_source`` (port pedal)."""
     pedals = scenario.pedals
     if isinstance(pedals, BrowserPedals):
-        source = BrowserPedalSource(_needs_console(console), timeout=pedals.timeout,
-                                    period=BROWSER_PEDAL_PERIOD)
+        source = BrowserPedalSource(_needs_console(console), pedals, period=BROWSER_PEDAL_PERIOD)
     elif isinstance(pedals, ScriptedPedals):
         source = ScriptedPedalSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
     elif isinstance(pedals, ConstantPedals):

@@ -22,6 +22,7 @@ import numpy as np
 from pydrake.math import RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
+from uadt_drake.config import BrowserHaptic, BrowserPedals
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.console.protocol import ADVANCE_C
 
@@ -46,13 +47,17 @@ class BrowserHapticSource(LeafSystem):
       held still).
     - ``haptic_status`` (2): [wall-clock age of the console's input (s), rejected posts].
 
-    Sampled every ``period`` s and at initialization.
+    ``config`` is the scenario's ``!BrowserHaptic`` (``linear_speed``, ``angular_speed``,
+    ``gripper_speed``, the initial ``gripper_opening`` and ``sample_period``); ``R_C_in`` takes
+    {in} into the view {C} (the mapper's); ``stale_after`` is the pedals' timeout.
+    Sampled every ``sample_period`` s and at initialization.
     """
 
-    def __init__(self, channel: ConsoleChannel, *, R_C_in: RotationMatrix, linear_speed: float,
-                 angular_speed: float, gripper_speed: float, gripper_opening: float, period: float,
+    def __init__(self, channel: ConsoleChannel, config: BrowserHaptic, *, R_C_in: RotationMatrix,
                  stale_after: float):
         super().__init__()
+        linear_speed, angular_speed, gripper_speed = config.linear_speed, config.angular_speed, config.gripper_speed
+        gripper_opening, period = config.gripper_opening, config.sample_period
         self._input = channel
         self._R_in_C = R_C_in.inverse().matrix()
         self._linear_speed, self._angular_speed = float(linear_speed), float(angular_speed)
@@ -95,12 +100,13 @@ class BrowserPedalSource(LeafSystem):
     - ``pedal_status`` (2): [wall-clock age of the console's input (s), rejected posts], as
       every pedal source's status.
 
-    Sampled every ``period`` s and at initialization.
+    ``config`` is the scenario's ``!BrowserPedals`` (its ``timeout``). Sampled every
+    ``period`` s and at initialization.
     """
 
-    def __init__(self, channel: ConsoleChannel, *, timeout: float, period: float):
+    def __init__(self, channel: ConsoleChannel, config: BrowserPedals, *, period: float):
         super().__init__()
-        self._input, self._timeout = channel, float(timeout)
+        self._input, self._timeout = channel, float(config.timeout)
         self._pedal_index = self.DeclareDiscreteState(1)
         self._status_index = self.DeclareDiscreteState([math.inf, 0.0])
         self.DeclareStateOutputPort("pedal", self._pedal_index)
