@@ -19,7 +19,7 @@ from pydrake.multibody.inverse_kinematics import (
 )
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uadt_drake.maths.diff_ik import (VelocityBox, binding_bound, min_norm_velocity, null_space_decomposition,
                                  position_velocity_bounds, solve_two_variable, velocity_bound_parts)
@@ -132,6 +132,13 @@ class CartesianVelocityController(LeafSystem):
 
         self._V_port = self.DeclareVectorInputPort(name="V_WE_E", size=6)
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
+        # Without J_WE_E, the Jacobian is computed in a plant context of each Context's own
+        # (a scratch cache entry: nothing carried from one step to the next, nothing shared
+        # between Contexts).
+        self._scratch = None if jacobian_input else self.DeclareCacheEntry(
+            description="plant context (scratch)", value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make([plant.CreateDefaultContext()]), calc=lambda context, value: None),
+            prerequisites_of_calc={self.nothing_ticket()})
         self._J_port = None if not jacobian_input else self.DeclareAbstractInputPort(
             name="J_WE_E", model_value=AbstractValue.Make(np.zeros((6, n))))
         self._v_index = self.DeclareDiscreteState(n)
@@ -198,14 +205,18 @@ class CartesianVelocityController(LeafSystem):
                 return limit, STOP_DISTANCE
         return cap, code
 
+    def _jacobian(self, plant_context, q) -> np.ndarray:
+        """J_WE_E at ``q``, computed in ``plant_context``."""
+        self._plant.SetPositions(plant_context, q)
+        return self._plant.CalcJacobianSpatialVelocity(
+            plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3), self._plant.world_frame(), self._frame_E)
+
     def solve_detailed(self, q, v_prev, V_WE_E, a_prev=None, J_WE_E=None) -> tuple[np.ndarray, int, float, int]:
         """One differential-IK step: (v_next, status, alpha, limit code); ``J_WE_E`` is E's
-        Jacobian at ``q`` (computed here when not given)."""
+        Jacobian at ``q`` (computed here when not given, in a plant context of this object's:
+        the step in a simulation passes its own)."""
         if J_WE_E is None:
-            self._plant.SetPositions(self._plant_context, q)
-            J_WE_E = self._plant.CalcJacobianSpatialVelocity(
-                self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
-                self._plant.world_frame(), self._frame_E)
+            J_WE_E = self._jacobian(self._plant_context, q)
         lo, hi = self._box(q, v_prev, a_prev)
         JJt = J_WE_E @ J_WE_E.T
         cap, cap_code = self._speed_cap(JJt, V_WE_E)
@@ -261,9 +272,11 @@ class CartesianVelocityController(LeafSystem):
     def _update(self, context, discrete_state):
         v_prev = context.get_discrete_state(self._v_index).value()
         a_prev = context.get_discrete_state(self._a_index).value()
-        J = self._J_port.Eval(context) if self._J_port is not None else None
+        q = self._q_port.Eval(context)
+        J = (self._J_port.Eval(context) if self._J_port is not None
+             else self._jacobian(self._scratch.get_mutable_cache_entry_value(context).GetMutableValueOrThrow()[0], q))
         V = self._V_port.Eval(context)
-        v_next, status, alpha, code = self.solve_detailed(self._q_port.Eval(context), v_prev, V, a_prev, J)
+        v_next, status, alpha, code = self.solve_detailed(q, v_prev, V, a_prev, J)
         discrete_state.set_value(self._V_used_index, V)
         discrete_state.set_value(self._v_index, v_next)
         discrete_state.set_value(self._a_index, (v_next - v_prev) / self._period)

@@ -29,14 +29,18 @@ class ToolKinematics(LeafSystem):
       with respect to v (= q̇), [w; v] rows; what differential IK needs, so the controller
       does not compute the kinematics a second time.
 
-    Uses its own context of ``plant`` (the controller's kinematic model: arm + end-effector,
+    Uses its own context of ``plant`` (one per Context) (the controller's kinematic model: arm + end-effector,
     no scene), so it works the same against the simulated and the real robot.
     """
 
     def __init__(self, plant, frame_F, frame_E):
         super().__init__()
         self._plant = plant
-        self._plant_context = plant.CreateDefaultContext()
+        # A plant context of each Context's own (a scratch cache entry).
+        self._scratch = self.DeclareCacheEntry(
+            description="plant context (scratch)", value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make([plant.CreateDefaultContext()]), calc=lambda context, value: None),
+            prerequisites_of_calc={self.nothing_ticket()})
         self._frame_F = frame_F
         self._frame_E = frame_E
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
@@ -62,8 +66,8 @@ class ToolKinematics(LeafSystem):
             prerequisites_of_calc={self._poses.ticket()})
 
     def _calc_poses(self, context, value):
-        self._plant.SetPositions(self._plant_context, self._q_port.Eval(context))
-        context_ = self._plant_context
+        context_ = self._scratch.get_mutable_cache_entry_value(context).GetMutableValueOrThrow()[0]
+        self._plant.SetPositions(context_, self._q_port.Eval(context))
         value.set_value((self._frame_F.CalcPoseInWorld(context_), self._frame_E.CalcPoseInWorld(context_),
                          self._plant.CalcJacobianSpatialVelocity(context_, JacobianWrtVariable.kV, self._frame_E,
                                                                  self._origin, self._world, self._frame_E)))
