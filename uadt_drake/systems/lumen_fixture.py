@@ -88,6 +88,7 @@ import itertools
 import math
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
@@ -96,7 +97,10 @@ from uadt_drake.config import Safety
 from uadt_drake.maths.spatial import cross3
 
 NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP, TIP_SPEED, ROLL_SPEED = range(7)
-"""The ``fixture_status[0]`` codes (uadt_drake.systems.safety_events.FIXTURE_NAMES)."""
+"""The ``FixtureStatus.code`` codes (uadt_drake.systems.safety_events.FIXTURE_NAMES)."""
+FixtureStatus = namedview("FixtureStatus", ["code", "lumen_margin", "tip_margin"])
+"""The ``fixture_status`` output: the code of the constraint that reduced the command most, the
+lumen margin and the tip margin (m)."""
 
 _MIN_AXIAL_COSINE = 0.1
 """Below this cosine between the shaft and the axis (84 deg) the shaft line's crossing of a
@@ -130,7 +134,7 @@ class LumenFixture(LeafSystem):
     - ``X_WC`` (RigidTransform): pose of {C} in W (origin on the shaft, view orientation).
     - ``X_WF`` (RigidTransform): measured pose of the tip frame F in W.
     - ``V_WC_C_admissible`` (6): the reduced twist, same point, frames and order as the input.
-    - ``fixture_status`` (3): [code, lumen margin, tip margin]. code: the constraint that
+    - ``fixture_status`` (3): FixtureStatus (code, lumen_margin, tip_margin). code: the constraint that
       reduced the command most this step, 0 none (the command passed unchanged), 1 lumen
       wall, 2 tip radial workspace, 3 tip too shallow, 4 tip too deep. lumen margin (m): the
       distance left between the shaft and the wall allowance (lumen_radius - shaft_radius -

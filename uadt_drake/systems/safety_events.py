@@ -8,9 +8,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from uadt_drake.systems.cartesian_velocity_controller import BRAKING, LIMIT_NAMES, NO_LIMIT, SMOOTHING
+from uadt_drake.systems.lumen_fixture import FixtureStatus
+from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED, SafetyState
+from uadt_drake.systems.view_corridor import CorridorStatus
 
 ROUTINE_LIMITS = (SMOOTHING, BRAKING)
-from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED, SafetyState
 
 FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
                  3: "tip at the shallowest depth", 4: "tip at the deepest depth",
@@ -45,8 +47,9 @@ class SafetyEventLog(LeafSystem):
 
     - ``safety_state`` (4): the pedal gate's SafetyState (mode, ramp, fault, dropped).
     - ``ik_limit`` (1): the differential-IK ``limit`` code (LIMIT_NAMES).
-    - ``fixture_status`` (3): the virtual fixture's [active constraint, margins].
-    - ``corridor_status`` (3): the view corridor's [code, margins] (uadt_drake/systems/view_corridor.py).
+    - ``fixture_status`` (3): the virtual fixture's FixtureStatus (code, margins).
+    - ``corridor_status`` (3): the view corridor's CorridorStatus (code, margins)
+      (uadt_drake/systems/view_corridor.py).
     - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
     - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
     - ``gripper_homing`` (2): [homed, homing runs completed] of the jaw drive
@@ -78,8 +81,8 @@ class SafetyEventLog(LeafSystem):
         self._ports = {
             "safety_state": self.DeclareVectorInputPort("safety_state", len(SafetyState._fields)),
             "ik_limit": self.DeclareVectorInputPort("ik_limit", 1),
-            "fixture_status": self.DeclareVectorInputPort("fixture_status", 3),
-            "corridor_status": self.DeclareVectorInputPort("corridor_status", 3),
+            "fixture_status": self.DeclareVectorInputPort("fixture_status", len(FixtureStatus._fields)),
+            "corridor_status": self.DeclareVectorInputPort("corridor_status", len(CorridorStatus._fields)),
             "haptic_status": self.DeclareVectorInputPort("haptic_status", 2),
             "pedal_status": self.DeclareVectorInputPort("pedal_status", 2),
             "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
@@ -158,9 +161,9 @@ class SafetyEventLog(LeafSystem):
             add(t, "limit", f"command limited: {LIMIT_NAMES[limit]}" if limit != NO_LIMIT
                 else f"limit released ({LIMIT_NAMES[record.limit_logged]})")
             record.limit_logged = limit
-        for port in ("fixture_status", "corridor_status"):
+        for port, view in (("fixture_status", FixtureStatus), ("corridor_status", CorridorStatus)):
             if now[port] is not None:
-                f0, f1 = int(before[port][0]), int(now[port][0])
+                f0, f1 = int(view(before[port]).code), int(view(now[port]).code)
                 if f1 != f0:
                     kind = "limit" if (f1 or f0) in SPEED_LIMIT_CODES else "fixture"
                     add(t, kind, f"command reduced: {FIXTURE_NAMES[f1]}" if f1

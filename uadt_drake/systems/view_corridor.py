@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
@@ -52,7 +53,9 @@ from uadt_drake.systems.lumen_fixture import (FixtureParams, _nearest_admissible
                                               constraint_geometry)
 
 NONE, VIEW_CORRIDOR = 0, 7
-"""The ``corridor_status[0]`` codes (7 continues the lumen fixture's 0-4 and the speed limits' 5-6)."""
+"""The ``CorridorStatus.code`` codes (7 continues the lumen fixture's 0-4 and the speed limits' 5-6)."""
+CorridorStatus = namedview("CorridorStatus", ["code", "corridor_margin", "lumen_margin"])
+"""The ``corridor_status`` output: code, the shaft's margin from the cone and the lumen margin (m)."""
 
 
 class ViewCorridor(LeafSystem):
@@ -72,7 +75,7 @@ class ViewCorridor(LeafSystem):
     - ``V_WC_C`` (6): the lumen fixture's admissible twist about C's origin, in C, [w; v].
     - ``X_WC``, ``X_WF`` (RigidTransform): {C} and the tip in W.
     - ``V_WC_C_admissible`` (6): the reduced twist, same point, frames and order.
-    - ``corridor_status`` (3): [code (0 passed, 7 reduced by the corridor), corridor margin g
+    - ``corridor_status`` (3): CorridorStatus: code (0 passed, 7 reduced by the corridor), corridor_margin g
       (m, the shaft's distance from the cone, negative inside), lumen margin (m)].
 
     Parameters:
