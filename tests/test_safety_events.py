@@ -1,0 +1,63 @@
+"""SafetyEventLog: its record lives in the Context (a clone or a new Context has its own), and
+watched inputs (the LCM Panda's robot_status) are dated by the time their producer judged them."""
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from uadt_drake.systems.cartesian_velocity_controller import NO_LIMIT
+from uadt_drake.systems.pedal_gate import ENGAGED, IDLE, NO_FAULT, SafetyState
+from uadt_drake.systems.safety_events import SafetyEventLog
+
+
+def _gate(mode):
+    state = SafetyState(np.zeros(len(SafetyState._fields)))
+    state.mode, state.fault = mode, NO_FAULT
+    return state[:]
+
+
+def _log(watch=None):
+    log = SafetyEventLog(period=0.01, watch=watch)
+    context = log.CreateDefaultContext()
+    log.GetInputPort("safety_state").FixValue(context, _gate(IDLE))
+    log.GetInputPort("ik_limit").FixValue(context, [NO_LIMIT])
+    return log, context
+
+
+def test_a_cloned_context_keeps_its_own_events():
+    log, context = _log()
+    simulator = Simulator(log, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.05)
+    before = context.Clone()
+    log.GetInputPort("safety_state").FixValue(context, _gate(ENGAGED))
+    simulator.AdvanceTo(0.1)
+    assert [(e.kind, e.cause) for e in log.events(context)] == [("pedals", "engaged (fresh press)")]
+    assert log.events(before) == []
+    assert log.events(log.CreateDefaultContext()) == []
+
+
+def test_reinitializing_clears_the_record():
+    log, context = _log()
+    simulator = Simulator(log, context)
+    simulator.Initialize()
+    log.GetInputPort("safety_state").FixValue(context, _gate(ENGAGED))
+    simulator.AdvanceTo(0.05)
+    assert len(log.events(context)) == 1
+    context.SetTime(0.0)
+    simulator.Initialize()
+    assert log.events(context) == []
+
+
+def test_a_watched_input_is_dated_by_its_own_time_field():
+    def describe(before, now):
+        return [("fault", f"code {int(now[0])}")] if now[0] != before[0] else []
+
+    log, context = _log(watch={"status": (2, describe, 1)})
+    port = log.GetInputPort("status")
+    port.FixValue(context, [0.0, 0.0])
+    simulator = Simulator(log, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.05)
+    port.FixValue(context, [3.0, 0.042])     # judged at 42 ms by its producer
+    simulator.AdvanceTo(0.1)
+    assert [(e.t, e.kind, e.cause) for e in log.events(context)] == [(0.042, "fault", "code 3")]
