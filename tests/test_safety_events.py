@@ -1,7 +1,8 @@
 """SafetyEventLog: its record lives in the Context (a clone or a new Context has its own), and
-watched inputs (the LCM Panda's robot_status) are dated by the time their producer judged them."""
+watched inputs (the LCM Panda's robot_status) are described by their own function."""
 
 import numpy as np
+import pytest
 from pydrake.systems.analysis import Simulator
 
 from uadt_drake.systems.cartesian_velocity_controller import NO_LIMIT
@@ -48,16 +49,17 @@ def test_reinitializing_clears_the_record():
     assert log.events(context) == []
 
 
-def test_a_watched_input_is_dated_by_its_own_time_field():
+def test_a_watched_input_is_described_at_the_step_that_sees_it():
     def describe(before, now):
         return [("fault", f"code {int(now[0])}")] if now[0] != before[0] else []
 
-    log, context = _log(watch={"status": (2, describe, 1)})
+    log, context = _log(watch={"status": (2, describe)})
     port = log.GetInputPort("status")
     port.FixValue(context, [0.0, 0.0])
     simulator = Simulator(log, context)
     simulator.Initialize()
-    simulator.AdvanceTo(0.05)
-    port.FixValue(context, [3.0, 0.042])     # judged at 42 ms by its producer
+    simulator.AdvanceTo(0.045)
+    port.FixValue(context, [3.0, 0.0])
     simulator.AdvanceTo(0.1)
-    assert [(e.t, e.kind, e.cause) for e in log.events(context)] == [(0.042, "fault", "code 3")]
+    assert [(e.kind, e.cause) for e in log.events(context)] == [("fault", "code 3")]
+    assert log.events(context)[0].t == pytest.approx(0.05, abs=1e-12)   # the first step after the change

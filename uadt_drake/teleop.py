@@ -350,8 +350,7 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
                          station) -> SafetyEventLog:
     """Adds the event log, watching the gate, differential IK, fixture, sources and jaw drive."""
     has_robot_status = station.diagram.HasOutputPort("panda.robot_status")   # the LCM Panda's monitor
-    watch = {"robot_status": (len(RobotStatus._fields), status_event, RobotStatus._fields.index("t"))
-             } if has_robot_status else None
+    watch = {"robot_status": (len(RobotStatus._fields), status_event)} if has_robot_status else None
     log = builder.AddNamedSystem("safety_events", SafetyEventLog(period=scenario.robot.control_period, watch=watch))
     builder.Connect(controller.pedal_gate.GetOutputPort("safety_state"), log.GetInputPort("safety_state"))
     builder.Connect(controller.cartesian_velocity_controller.GetOutputPort("limit"), log.GetInputPort("ik_limit"))

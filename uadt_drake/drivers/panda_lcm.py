@@ -107,10 +107,9 @@ class PandaCommandStamper(LeafSystem):
         value.set_value(message)
 
 
-RobotStatus = namedview("RobotStatus", ["age", "robot_mode", "success_rate", "fault", "lag", "t"])
+RobotStatus = namedview("RobotStatus", ["age", "robot_mode", "success_rate", "fault", "lag"])
 """PandaStatusMonitor's ``robot_status`` output: the status age (s), robot_mode,
-control_command_success_rate, fault code, the Diagram's lag behind the wall clock (s), and
-the Diagram time at which the monitor judged them (s)."""
+control_command_success_rate, fault code and the Diagram's lag behind the wall clock (s)."""
 _MonitorState = namedview("_MonitorState", list(RobotStatus._fields) + ["arrival", "last_utime", "offset"])
 """The monitor's state: the RobotStatus, then the arrival time of the last new status, its
 utime, and the clock at the Diagram's time 0."""
@@ -138,10 +137,9 @@ class PandaStatusMonitor(LeafSystem):
     - ``position_measured``, ``velocity_measured`` (7): the status's ``joint_position`` and
       ``joint_velocity`` (rad, rad/s; zero before the first status), as pydrake's
       PandaStatusReceiver gives them.
-    - ``robot_status`` (6): RobotStatus: status age (s), robot_mode,
+    - ``robot_status`` (5): RobotStatus: status age (s), robot_mode,
       control_command_success_rate, fault code (STATUS_OK, ROBOT_MODE_LEFT_KMOVE,
-      CONTROLLER_OVERRUN), lag of the Diagram behind the wall clock (s), and the time of the
-      judgment (s; the event log dates the status events by it).
+      CONTROLLER_OVERRUN), lag of the Diagram behind the wall clock (s).
     - ``gate_age`` (1): the status age, or inf while a fault holds: what the pedal gate's
       ``robot_status`` watchdog reads, so a fault latches the gate and stops the arm.
 
@@ -213,7 +211,7 @@ class PandaStatusMonitor(LeafSystem):
             lag = (now - offset) - t
             if lag > self.max_overrun:
                 fault = CONTROLLER_OVERRUN
-        state.age, state.robot_mode, state.success_rate, state.fault, state.lag, state.t = age, mode, rate, fault, lag, t
+        state.age, state.robot_mode, state.success_rate, state.fault, state.lag = age, mode, rate, fault, lag
         state.arrival, state.last_utime, state.offset = arrival, last_utime, offset
         discrete_state.set_value(self._state, state[:])
 

@@ -62,10 +62,9 @@ class SafetyEventLog(LeafSystem):
     recovery (pedals released after a latch, then a fresh press) and normal engage/release.
     ``events(context)`` returns them.
 
-    ``watch`` adds inputs: ``{name: (size, describe, t_field)}``, where ``describe(before,
-    now)`` gives the (kind, cause) events between two successive values of the input and
-    ``t_field`` is the index of the field that holds the time the producer judged it (None:
-    the log's own step time). The LCM Panda's ``robot_status`` comes in this way
+    ``watch`` adds inputs: ``{name: (size, describe)}``, where ``describe(before, now)`` gives
+    the (kind, cause) events between two successive values of the input, logged at the step
+    that sees them. The LCM Panda's ``robot_status`` comes in this way
     (uadt_drake/drivers/panda_lcm.py, ``status_event``).
 
     The run state (the events, the inputs at the last step, the limit debounce) is the
@@ -88,10 +87,9 @@ class SafetyEventLog(LeafSystem):
             "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
             "gripper_homing": self.DeclareVectorInputPort("gripper_homing", 2),
         }
-        # More watched inputs: name -> (size, describe(before, now) -> [(kind, cause)], the
-        # index of the field that is the time the event happened, or None for now).
+        # More watched inputs: name -> (size, describe(before, now) -> [(kind, cause)]).
         self._watch = dict(watch or {})
-        for name, (size, _, _) in self._watch.items():
+        for name, (size, _) in self._watch.items():
             self._ports[name] = self.DeclareVectorInputPort(name, size)
         self._debounce = max(1, int(round(0.01 / period)))
         self._record_index = self.DeclareAbstractState(AbstractValue.Make(_Record()))
@@ -187,10 +185,10 @@ class SafetyEventLog(LeafSystem):
             if runs1 > runs0:
                 add(t, "recovery", f"EPOS4 re-homed (homing run {int(runs1)}): the jaw range is "
                           "relative to the new home")
-        for name, (_, describe, t_field) in self._watch.items():
+        for name, (_, describe) in self._watch.items():
             if now[name] is not None:
                 for kind, cause in describe(before[name], now[name]):
-                    add(t if t_field is None else now[name][t_field], kind, cause)
+                    add(t, kind, cause)
         return EventStatus.Succeeded()
 
 
