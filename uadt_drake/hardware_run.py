@@ -13,9 +13,9 @@ import time
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from uadt_drake.drivers.panda_lcm import LcmPanda, check_panda, zero_velocity_command
-from uadt_drake.config import (ConstantPedals, Scenario, ScriptedHaptic, ScriptedPedals, SimGripper,
-                                 SimPanda, ZeroHaptic)
+from uadt_drake.drivers.panda_lcm import check_panda, zero_velocity_command
+from uadt_drake.config import (FORCEPS_SHAFT_LENGTH, ConstantPedals, LcmPanda, Scenario, ScriptedHaptic,
+                               ScriptedPedals, SimGripper, SimPanda, ZeroHaptic)
 
 
 def device_checks(scenario: Scenario, clock=None) -> list[tuple[bool, str]]:
@@ -68,8 +68,7 @@ def _lcm_message_arrives(url: str, channel: str, timeout: float) -> bool:
 
 def _driver_check(config, buses) -> tuple[bool, str]:
     """The start-up line of a device that a driver talks to."""
-    from uadt_drake.drivers.lcm_haptic import LcmHaptic, LcmPedals
-    from uadt_drake.config import Omega7
+    from uadt_drake.config import LcmHaptic, LcmPedals, Omega7
 
     role = "haptic" if isinstance(config, (LcmHaptic, Omega7)) else (
         "pedals" if isinstance(config, LcmPedals) else "gripper")
@@ -184,7 +183,7 @@ def _check_registered_entrance(scenario: Scenario) -> tuple[bool, str]:
         return False, "entrance: no status of the arm to check the shaft against"
     ok, line, rcm_distance = shaft_in_lumen(scenario, status.joint_position)
     if ok:
-        scenario.mapping.rcm_distance = min(max(rcm_distance, 0.01), 0.22)
+        scenario.mapping.rcm_distance = min(max(rcm_distance, 0.01), FORCEPS_SHAFT_LENGTH)
     return ok, line
 
 
