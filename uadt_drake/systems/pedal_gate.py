@@ -18,6 +18,10 @@ SafetyState = namedview("SafetyState", ["mode", "ramp", "fault", "dropped"])
 GateMemory = namedview("GateMemory", ["armed", "source_rejected"])
 """The gate's memory: armed (the pedals seen released since idle) and the haptic source's own
 rejected count at the last step."""
+# The fields' indices, from the views (for the per-tick code, where building a view costs
+# about a microsecond).
+_MODE, _RAMP, _FAULT, _DROPPED = (SafetyState._fields.index(f) for f in ("mode", "ramp", "fault", "dropped"))
+_ARMED, _SOURCE_REJECTED = (GateMemory._fields.index(f) for f in ("armed", "source_rejected"))
 # Why the gate latched (``SafetyState.fault``).
 NO_FAULT, HAPTIC_STALE, PEDAL_STALE, ROBOT_STALE, GRIPPER_HEARTBEAT, GRIPPER_FAULT, BAD_HAPTIC = range(7)
 FAULT_NAMES = {NO_FAULT: "none", HAPTIC_STALE: "haptic input stale", PEDAL_STALE: "pedal signal stale",
@@ -157,10 +161,10 @@ class PedalGate(LeafSystem):
         return not self._pedal_status.HasValue(context) or self._pedal_status.Eval(context)[0] <= self._pedal_timeout
 
     def _update(self, context, discrete_state):
-        state = SafetyState(context.get_discrete_state(self._state).value().tolist())
-        mode, ramp, fault_code, rejected = state.mode, state.ramp, state.fault, state.dropped
-        memory = GateMemory(context.get_discrete_state(self._memory).value().tolist())
-        armed, source_rejected = memory.armed, memory.source_rejected
+        state = context.get_discrete_state(self._state).value().tolist()
+        mode, ramp, fault_code, rejected = state[_MODE], state[_RAMP], state[_FAULT], state[_DROPPED]
+        memory = context.get_discrete_state(self._memory).value().tolist()
+        armed, source_rejected = memory[_ARMED], memory[_SOURCE_REJECTED]
         pressed, fault, sample_ok, now_rejected, _ = self._open_cache.Eval(context)
         # Only a pedal signal that is itself fresh can say "released": a silent link reads as
         # released too, but it must not count as the surgeon letting go.
@@ -189,10 +193,10 @@ class PedalGate(LeafSystem):
                 armed = 1.0
             elif armed and fault == NO_FAULT:
                 mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
-        state.mode, state.ramp, state.fault, state.dropped = mode, ramp, fault_code, rejected
-        memory.armed, memory.source_rejected = armed, source_rejected
-        discrete_state.set_value(self._state, state[:])
-        discrete_state.set_value(self._memory, memory[:])
+        state[_MODE], state[_RAMP], state[_FAULT], state[_DROPPED] = mode, ramp, fault_code, rejected
+        memory[_ARMED], memory[_SOURCE_REJECTED] = armed, source_rejected
+        discrete_state.set_value(self._state, state)
+        discrete_state.set_value(self._memory, memory)
         if mode == ENGAGED:   # the filter on floats: 6 numbers, where numpy's per-call cost would dominate
             g = self._filter_gain
             target = V_in.tolist() if sample_ok else _ZERO_TWIST
@@ -209,7 +213,7 @@ class PedalGate(LeafSystem):
         sample_ok = self._sample_ok(self._V_in_port.Eval(context))
         source_rejected = (self._haptic_status.Eval(context)[1] if self._haptic_status.HasValue(context)
                            else None)
-        is_open = (SafetyState(context.get_discrete_state(self._state).value()).mode == ENGAGED and pressed
+        is_open = (context.get_discrete_state(self._state).GetAtIndex(_MODE) == ENGAGED and pressed
                    and fault == NO_FAULT and sample_ok)
         return pressed, fault, sample_ok, source_rejected, is_open
 
@@ -220,7 +224,7 @@ class PedalGate(LeafSystem):
         if not self._open(context):
             output.SetZero()
             return
-        r = SafetyState(context.get_discrete_state(self._state).value()).ramp
+        r = context.get_discrete_state(self._state).GetAtIndex(_RAMP)
         if self._filter_gain < 1.0:
             V = context.get_discrete_state(self._filtered).value()
         else:

@@ -13,6 +13,11 @@ from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED, S
 from uadt_drake.systems.view_corridor import CorridorStatus
 
 ROUTINE_LIMITS = (SMOOTHING, BRAKING)
+# The fields' indices, from the views (this runs every control step, where building a view
+# costs about a microsecond).
+_MODE, _FAULT, _DROPPED = (SafetyState._fields.index(f) for f in ("mode", "fault", "dropped"))
+_CODE = FixtureStatus._fields.index("code")
+assert CorridorStatus._fields.index("code") == _CODE
 
 FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
                  3: "tip at the shallowest depth", 4: "tip at the deepest depth",
@@ -134,9 +139,9 @@ class SafetyEventLog(LeafSystem):
         record.previous = now
         t = context.get_time()
         add = record.add
-        state0, state1 = SafetyState(before["safety_state"]), SafetyState(now["safety_state"])
-        mode0, dropped0 = state0.mode, state0.dropped
-        mode1, code1, dropped1 = state1.mode, state1.fault, state1.dropped
+        state0, state1 = before["safety_state"], now["safety_state"]
+        mode0, dropped0 = state0[_MODE], state0[_DROPPED]
+        mode1, code1, dropped1 = state1[_MODE], state1[_FAULT], state1[_DROPPED]
         if mode1 != mode0:
             if mode1 == LATCHED:
                 kind = "fault" if FAULT_NAMES[int(code1)].startswith("EPOS4 fault") else "watchdog"
@@ -159,9 +164,9 @@ class SafetyEventLog(LeafSystem):
             add(t, "limit", f"command limited: {LIMIT_NAMES[limit]}" if limit != NO_LIMIT
                 else f"limit released ({LIMIT_NAMES[record.limit_logged]})")
             record.limit_logged = limit
-        for port, view in (("fixture_status", FixtureStatus), ("corridor_status", CorridorStatus)):
+        for port in ("fixture_status", "corridor_status"):
             if now[port] is not None:
-                f0, f1 = int(view(before[port]).code), int(view(now[port]).code)
+                f0, f1 = int(before[port][_CODE]), int(now[port][_CODE])
                 if f1 != f0:
                     kind = "limit" if (f1 or f0) in SPEED_LIMIT_CODES else "fixture"
                     add(t, kind, f"command reduced: {FIXTURE_NAMES[f1]}" if f1
