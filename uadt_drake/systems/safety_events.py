@@ -118,13 +118,13 @@ class SafetyEventLog(LeafSystem):
         # numpy's scalar machinery (this runs every control step). Which inputs are wired is
         # looked up once, at initialization.
         values = dict.fromkeys(self._ports)
-        for name in record.wired:
-            values[name] = self._ports[name].Eval(context).tolist()
+        for name, port in record.wired:
+            values[name] = port.Eval(context).tolist()
         return values
 
     def _reset(self, context):
         record = self._state(context)
-        record.clear([name for name, port in self._ports.items() if port.HasValue(context)])
+        record.clear([(name, port) for name, port in self._ports.items() if port.HasValue(context)])
         record.previous = self._read(context, record)
         homing = record.previous["gripper_homing"]
         if homing is not None and homing[0]:
@@ -200,9 +200,9 @@ class SafetyEventLog(LeafSystem):
 
 class _Record:
     """The log's run state, the system's abstract state: the events so far, which inputs are
-    wired, the inputs at the last step and the limit debounce. A cloned Context gets its own
-    copy (``__deepcopy__``: the events are immutable, the last inputs are replaced each step,
-    never changed in place)."""
+    wired (name, port), the inputs at the last step and the limit debounce. A cloned Context
+    gets its own copy (``__deepcopy__``: the events are immutable, the ports are the
+    system's, the last inputs are replaced each step, never changed in place)."""
 
     def __init__(self):
         self.clear([])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.common.value import AbstractValue
+from pydrake.common.value import AbstractValue, Value
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem, ValueProducer
@@ -36,21 +36,18 @@ class ToolKinematics(LeafSystem):
     def __init__(self, plant, frame_F, frame_E):
         super().__init__()
         self._plant = plant
-        # A plant context of each Context's own (a scratch cache entry).
-        self._scratch = self.DeclareCacheEntry(
-            description="plant context (scratch)", value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make([plant.CreateDefaultContext()]), calc=lambda context, value: None),
-            prerequisites_of_calc={self.nothing_ticket()})
         self._frame_F = frame_F
         self._frame_E = frame_E
         self._q_port = self.DeclareVectorInputPort(name="q", size=plant.num_positions())
         self._world = plant.world_frame()
         self._origin = np.zeros(3)
-        # Both poses and the Jacobian come from one forward-kinematics pass per new q.
+        # Both poses and the Jacobian come from one forward-kinematics pass per new q, in a
+        # plant context that is part of the cached value (so each Context has its own).
         self._poses = self.DeclareCacheEntry(
             description="X_WF, X_WE, J_WE_E",
-            value_producer=ValueProducer(allocate=lambda: AbstractValue.Make((RigidTransform(), RigidTransform(), None)),
-                                         calc=self._calc_poses),
+            value_producer=ValueProducer(
+                allocate=lambda: Value[object]([RigidTransform(), RigidTransform(), None, plant.CreateDefaultContext()]),
+                calc=self._calc_poses),
             prerequisites_of_calc={self.input_port_ticket(self._q_port.get_index())})
         self.DeclareAbstractOutputPort(
             name="X_WF", alloc=lambda: AbstractValue.Make(RigidTransform()),
@@ -66,8 +63,9 @@ class ToolKinematics(LeafSystem):
             prerequisites_of_calc={self._poses.ticket()})
 
     def _calc_poses(self, context, value):
-        context_ = self._scratch.get_mutable_cache_entry_value(context).GetMutableValueOrThrow()[0]
+        poses = value.get_mutable_value()
+        context_ = poses[3]
         self._plant.SetPositions(context_, self._q_port.Eval(context))
-        value.set_value((self._frame_F.CalcPoseInWorld(context_), self._frame_E.CalcPoseInWorld(context_),
-                         self._plant.CalcJacobianSpatialVelocity(context_, JacobianWrtVariable.kV, self._frame_E,
-                                                                 self._origin, self._world, self._frame_E)))
+        poses[:3] = (self._frame_F.CalcPoseInWorld(context_), self._frame_E.CalcPoseInWorld(context_),
+                     self._plant.CalcJacobianSpatialVelocity(context_, JacobianWrtVariable.kV, self._frame_E,
+                                                             self._origin, self._world, self._frame_E))
