@@ -24,6 +24,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from pydrake.systems.lcm import ApplyLcmBusConfig, LcmBuses, LcmPublisherSystem
 
+from uadt_drake.drivers.panda_lcm import RobotStatus, status_event
 from uadt_drake.drivers.lcm_haptic import add_lcm_haptic_source, add_lcm_pedal_source
 from uadt_drake.drivers.pedal_serial import PedalSerialReader, SerialPedalSource
 from uadt_drake.config import (BrowserHaptic, BrowserPedals, ConstantPedals, HandOnHaptic, LcmHaptic, Scenario,
@@ -44,7 +45,7 @@ from uadt_drake.systems.haptic_source import ScriptedHapticSource, ZeroHapticSou
 from uadt_drake.console.console_display import ConsoleDisplay, RcmDistanceSlider
 from uadt_drake.systems.pedal_gate import PedalGate
 from uadt_drake.systems.pedal_source import ConstantPedalSource, ScriptedPedalSource
-from uadt_drake.systems.rcm_mapper import RcmMapper
+from uadt_drake.systems.rcm_mapper import R_C_in_from, RcmMapper
 from uadt_drake.systems.safety_events import SafetyEventLog
 from uadt_drake.systems.tool_kinematics import ToolKinematics
 
@@ -111,10 +112,7 @@ def add_haptic_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=Non
     haptic = scenario.haptic
     if isinstance(haptic, BrowserHaptic):
         source = BrowserHapticSource(
-            _needs_console(console), R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(scenario.mapping.R_C_in_rpy_deg))),
-            linear_speed=haptic.linear_speed, angular_speed=haptic.angular_speed,
-            gripper_speed=haptic.gripper_speed, gripper_opening=haptic.gripper_opening,
-            period=haptic.sample_period,
+            _needs_console(console), haptic, R_C_in=R_C_in_from(scenario.mapping),
             stale_after=scenario.pedals.timeout if isinstance(scenario.pedals, BrowserPedals) else BrowserPedals.timeout)
     elif isinstance(haptic, ScriptedHaptic):
         source = ScriptedHapticSource(load_haptic_csv(scenario.resolve(haptic.file)))
@@ -141,8 +139,7 @@ def add_pedal_source(builder: DiagramBuilder, scenario: Scenario, lcm_buses=None
     """Adds the scenario's pedal source, named ``pedal_source`` (port pedal)."""
     pedals = scenario.pedals
     if isinstance(pedals, BrowserPedals):
-        source = BrowserPedalSource(_needs_console(console), timeout=pedals.timeout,
-                                    period=BROWSER_PEDAL_PERIOD)
+        source = BrowserPedalSource(_needs_console(console), pedals, period=BROWSER_PEDAL_PERIOD)
     elif isinstance(pedals, ScriptedPedals):
         source = ScriptedPedalSource(load_haptic_csv(scenario.resolve(scenario.haptic.file)))
     elif isinstance(pedals, ConstantPedals):
@@ -178,34 +175,21 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
     m, r = scenario.mapping, scenario.robot
     X_WL = entrance_pose(scenario) if X_WL is None else X_WL
     R_WC = view_rotation(scenario, X_WL)
-    R_C_in = RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg)))
+    R_C_in = R_C_in_from(m)
 
     haptic = add_haptic_source(builder, scenario, lcm_buses, console)
     pedals = add_pedal_source(builder, scenario, lcm_buses, console)
     sf = scenario.safety
-    gate = builder.AddNamedSystem("pedal_gate", PedalGate(
-        period=r.control_period, engage_ramp=sf.engage_ramp,
-        filter_time_constant=sf.command_filter_time_constant, haptic_timeout=sf.haptic_timeout,
-        pedal_timeout=sf.pedal_timeout, robot_timeout=sf.robot_timeout,
-        max_linear_speed=sf.max_haptic_linear_speed, max_angular_speed=sf.max_haptic_angular_speed))
+    gate = builder.AddNamedSystem("pedal_gate", PedalGate(sf, period=r.control_period))
     kinematics = builder.AddNamedSystem("tool_kinematics", ToolKinematics(
         controller_plant, controller_plant.GetFrameByName(TIP_FRAME), controller_plant.GetFrameByName(EE_FRAME)))
-    mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(
-        alpha_t=m.alpha_t, alpha_r=m.alpha_r, R_C_in=R_C_in, R_WC=R_WC,
-        rcm_distance=m.rcm_distance, k=m.k, min_lever=m.min_lever, period=r.control_period))
+    mapper = builder.AddNamedSystem("rcm_mapper", RcmMapper(m, R_WC=R_WC, period=r.control_period))
     fixture = builder.AddNamedSystem("lumen_fixture", LumenFixture(
-        X_WL=X_WL, lumen_radius=lumen_radius(scenario),
-        shaft_radius=sf.shaft_radius, clearance=sf.lumen_clearance, lumen_length=sf.lumen_length,
-        tip_radius=sf.tip_workspace_radius, tip_depth_range=tuple(sf.tip_depth_range),
-        margin=sf.fixture_margin, period=r.control_period, max_tip_speed=sf.max_tip_speed,
-        max_roll_speed=sf.max_roll_speed))
+        sf, X_WL=X_WL, lumen_radius=lumen_radius(scenario), period=r.control_period))
     transform = builder.AddNamedSystem("ee_twist_transform", EeTwistTransform())
     diff_ik = builder.AddNamedSystem("cartesian_velocity_controller",
                                      make_cartesian_velocity_controller(scenario, controller_plant))
-    g = scenario.gripper
-    gripper = builder.AddNamedSystem("gripper_controller", GripperController(
-        period=g.update_period, jaw_closed=g.jaw_closed, jaw_open=g.jaw_open,
-        max_jaw_speed=g.max_jaw_speed, max_motor_torque=g.max_motor_torque))
+    gripper = builder.AddNamedSystem("gripper_controller", GripperController(scenario.gripper))
 
     builder.Connect(haptic.GetOutputPort("V_in"), gate.GetInputPort("V_in"))
     builder.Connect(pedals.GetOutputPort("pedal"), gate.GetInputPort("pedal"))
@@ -228,22 +212,32 @@ def add_teleop_controller(builder: DiagramBuilder, scenario: Scenario,
                             R_W_in=(R_WC @ R_C_in).matrix(), lumen_fixture=fixture)
 
 
-def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: MultibodyPlant
+def make_cartesian_velocity_controller(scenario: Scenario, controller_plant: MultibodyPlant, *,
+                                       jacobian_input: bool = True, tip_stop: bool = True
                                        ) -> CartesianVelocityController:
-    """Differential IK within the scenario's fractions of the Panda's limits."""
+    """Differential IK within the scenario's fractions of the Panda's limits.
+
+    ``jacobian_input``: E's Jacobian comes in on ``J_WE_E`` (ToolKinematics computes it);
+    False: the controller computes it from ``q``. ``tip_stop``: the tool tip's stopping
+    distance (``Safety.max_tip_stop_distance``) bounds the command and a release brakes at
+    the Panda's full deceleration; False: the joint, Cartesian and singularity limits alone
+    (the singularity fault rig, uadt_drake/validation/faults.py, measures those)."""
     r, sf = scenario.robot, scenario.safety
     limits = panda_limits(controller_plant)
+    frame_E = controller_plant.GetFrameByName(EE_FRAME)
+    tip = {}
+    if tip_stop:
+        p_EP_E = controller_plant.GetFrameByName(TIP_FRAME).CalcPose(
+            controller_plant.CreateDefaultContext(), frame_E).translation()
+        tip = dict(stop_distance=(p_EP_E, sf.max_tip_stop_distance), brake_a_max=limits.a_max)
     return CartesianVelocityController(
-        controller_plant, controller_plant.GetFrameByName(EE_FRAME), period=r.control_period,
+        controller_plant, frame_E, period=r.control_period,
         q_lower=limits.q_lower + r.position_limit_margin, q_upper=limits.q_upper - r.position_limit_margin,
         v_max=r.velocity_limit_fraction * limits.v_max, a_max=r.acceleration_limit_fraction * limits.a_max,
         j_max=sf.jerk_limit_fraction * limits.j_max,
         cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
         singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop),
-        stop_distance=(controller_plant.GetFrameByName(TIP_FRAME).CalcPose(
-            controller_plant.CreateDefaultContext(), controller_plant.GetFrameByName(EE_FRAME)).translation(),
-            sf.max_tip_stop_distance),
-        brake_a_max=limits.a_max, jacobian_input=True)
+        jacobian_input=jacobian_input, **tip)
 
 
 def one_lcm_buses(scenario: Scenario, lcm) -> LcmBuses:
@@ -345,8 +339,7 @@ def add_console_display(builder: DiagramBuilder, scenario: Scenario, controller:
     slider = builder.AddNamedSystem("rcm_slider", RcmDistanceSlider(
         meshcat, value=scenario.mapping.rcm_distance, lower=max(0.05, scenario.mapping.min_lever), upper=0.2))
     display = builder.AddNamedSystem("console_display", ConsoleDisplay(
-        meshcat, console, alpha_t=scenario.mapping.alpha_t, alpha_r=scenario.mapping.alpha_r,
-        jaw_open=scenario.gripper.jaw_open))
+        meshcat, console, scenario.mapping, scenario.gripper))
     builder.Connect(slider.GetOutputPort("rcm_distance"), mapper.GetInputPort("rcm_distance"))
     builder.Connect(slider.GetOutputPort("rcm_distance"), display.GetInputPort("rcm_distance"))
     builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))
@@ -362,7 +355,9 @@ def add_console_display(builder: DiagramBuilder, scenario: Scenario, controller:
 def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller: TeleopController,
                          station) -> SafetyEventLog:
     """Adds the event log, watching the gate, differential IK, fixture, sources and jaw drive."""
-    log = builder.AddNamedSystem("safety_events", SafetyEventLog(period=scenario.robot.control_period))
+    has_robot_status = station.diagram.HasOutputPort("panda.robot_status")   # the LCM Panda's monitor
+    watch = {"robot_status": (len(RobotStatus._fields), status_event)} if has_robot_status else None
+    log = builder.AddNamedSystem("safety_events", SafetyEventLog(period=scenario.robot.control_period, watch=watch))
     builder.Connect(controller.pedal_gate.GetOutputPort("safety_state"), log.GetInputPort("safety_state"))
     builder.Connect(controller.cartesian_velocity_controller.GetOutputPort("limit"), log.GetInputPort("ik_limit"))
     for source, port in ((controller.haptic_source, "haptic_status"), (controller.pedal_source, "pedal_status")):
@@ -370,8 +365,8 @@ def add_safety_event_log(builder: DiagramBuilder, scenario: Scenario, controller
             builder.Connect(source.GetOutputPort(port), log.GetInputPort(port))
     if station.diagram.HasOutputPort("gripper.status"):
         builder.Connect(station.diagram.GetOutputPort("gripper.status"), log.GetInputPort("gripper_status"))
-    if station.diagram.HasOutputPort("panda.robot_status"):   # the LCM Panda's monitor reports to the log
-        station.diagram.GetSubsystemByName("panda.status_monitor").report_to(log.add)
+    if has_robot_status:
+        builder.Connect(station.diagram.GetOutputPort("panda.robot_status"), log.GetInputPort("robot_status"))
     if station.diagram.HasOutputPort("gripper.homing"):
         builder.Connect(station.diagram.GetOutputPort("gripper.homing"), log.GetInputPort("gripper_homing"))
     builder.Connect(controller.lumen_fixture.GetOutputPort("fixture_status"), log.GetInputPort("fixture_status"))
@@ -389,11 +384,7 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
     config = scenario.feedback
     m = scenario.mapping
     feedback = builder.AddNamedSystem("haptic_feedback", HapticFeedback(
-        alpha_t=m.alpha_t, R_C_in=RotationMatrix(RollPitchYaw(np.deg2rad(m.R_C_in_rpy_deg))),
-        stiffness=config.stiffness, damping=config.damping, max_force=config.max_force,
-        gripper_force_per_torque=config.gripper_force_per_torque,
-        max_gripper_force=config.max_gripper_force, period=scenario.robot.control_period,
-        min_lever=m.min_lever))
+        config, m, period=scenario.robot.control_period))
     gate, mapper = controller.pedal_gate, controller.rcm_mapper
     builder.Connect(gate.GetOutputPort("V_in_gated"), feedback.GetInputPort("V_in"))
     builder.Connect(gate.GetOutputPort("enabled"), feedback.GetInputPort("enabled"))
@@ -417,7 +408,7 @@ def add_haptic_feedback(builder, scenario, controller, station, lcm_buses=None, 
     if meshcat is not None and console is not None:
         from uadt_drake.console.feedback_display import FeedbackDisplay
         display = builder.AddNamedSystem("feedback_display", FeedbackDisplay(
-            meshcat, console, R_W_in=controller.R_W_in, max_force=config.max_force))
+            meshcat, console, config, R_W_in=controller.R_W_in))
         builder.Connect(feedback.GetOutputPort("f_in"), display.GetInputPort("f_in"))
         builder.Connect(feedback.GetOutputPort("gripper_force"), display.GetInputPort("gripper_force"))
         builder.Connect(controller.tool_kinematics.GetOutputPort("X_WF"), display.GetInputPort("X_WF"))

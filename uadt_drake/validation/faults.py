@@ -581,8 +581,9 @@ def singularity() -> FaultResult:
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from uadt_drake.station import PANDA_CARTESIAN_SPEED_LIMITS, make_controller_plant, make_station, panda_limits
-    from uadt_drake.systems.cartesian_velocity_controller import CartesianVelocityController
+    from uadt_drake.station import make_controller_plant, make_station, panda_limits
+    from uadt_drake.teleop import make_cartesian_velocity_controller
+    from uadt_drake.systems.pedal_gate import ENGAGED, NO_FAULT, SafetyState
     from uadt_drake.systems.safety_events import SafetyEventLog
 
     scenario = load_scenario("default")
@@ -599,12 +600,8 @@ def singularity() -> FaultResult:
     builder = DiagramBuilder()
     station = make_station(scenario, hardware=False, controller_plant=plant, q0=q_start)
     builder.AddSystem(station.diagram)
-    controller = builder.AddNamedSystem("cartesian_velocity_controller", CartesianVelocityController(
-        plant, frame_E, period=r.control_period, q_lower=limits.q_lower + r.position_limit_margin,
-        q_upper=limits.q_upper - r.position_limit_margin, v_max=r.velocity_limit_fraction * limits.v_max,
-        a_max=r.acceleration_limit_fraction * limits.a_max, j_max=sf.jerk_limit_fraction * limits.j_max,
-        cartesian_speed_limits=tuple(sf.cartesian_limit_fraction * x for x in PANDA_CARTESIAN_SPEED_LIMITS),
-        singularity_thresholds=(sf.singularity_slowdown, sf.singularity_stop)))
+    controller = builder.AddNamedSystem("cartesian_velocity_controller", make_cartesian_velocity_controller(
+        scenario, plant, jacobian_input=False, tip_stop=False))
     twist = builder.AddSystem(ConstantVectorSource(V))
     builder.Connect(twist.get_output_port(), controller.GetInputPort("V_WE_E"))
     builder.Connect(station.diagram.GetOutputPort("panda.position_measured"), controller.GetInputPort("q"))
@@ -612,7 +609,9 @@ def singularity() -> FaultResult:
     jaw = builder.AddSystem(ConstantVectorSource(np.zeros(1)))
     builder.Connect(jaw.get_output_port(), station.diagram.GetInputPort("gripper.position_commanded"))
     events = builder.AddSystem(SafetyEventLog(period=r.control_period))
-    gate_state = builder.AddSystem(ConstantVectorSource(np.array([1.0, 1.0, 0.0, 0.0])))
+    engaged = SafetyState(np.zeros(len(SafetyState._fields)))
+    engaged.mode, engaged.ramp, engaged.fault = ENGAGED, 1.0, NO_FAULT
+    gate_state = builder.AddSystem(ConstantVectorSource(engaged[:]))
     builder.Connect(gate_state.get_output_port(), events.GetInputPort("safety_state"))
     builder.Connect(controller.GetOutputPort("limit"), events.GetInputPort("ik_limit"))
     v_log = LogVectorOutput(controller.GetOutputPort("v_commanded"), builder, scenario.log_period)
@@ -630,7 +629,7 @@ def singularity() -> FaultResult:
                                                 plant.world_frame(), frame_E)
         sigma = np.linalg.svd(J_i, compute_uv=False)
         conditions.append(sigma[0] / sigma[-1])
-    event_list = [(e.t, e.kind, e.cause) for e in events.events()]
+    event_list = [(e.t, e.kind, e.cause) for e in events.events(simulator.get_context())]
     return _limit_result(
         "singularity", "a steady 0.3 rad/s-elbow twist toward the shoulder singularity", t, v, q, event_list,
         limits.q_lower + r.position_limit_margin - 1e-9, limits.q_upper - r.position_limit_margin + 1e-9,
