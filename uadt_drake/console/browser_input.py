@@ -25,6 +25,7 @@ from pydrake.systems.framework import LeafSystem
 from uadt_drake.config import BrowserHaptic, BrowserPedals
 from uadt_drake.console.channel import ConsoleChannel
 from uadt_drake.console.protocol import ADVANCE_C
+from uadt_drake.signals import SourceStatus
 
 class BrowserHapticSource(LeafSystem):
     """The console's keys and gamepad as the haptic device.
@@ -45,7 +46,7 @@ class BrowserHapticSource(LeafSystem):
     - ``gripper_opening`` (1): 0 closed to 1 open; the jaw keys and triggers move it at
       ``gripper_speed`` per s, and it stays where it was let go (like the Omega.7's gripper
       held still).
-    - ``haptic_status`` (2): [wall-clock age of the console's input (s), rejected posts].
+    - ``haptic_status`` (2): SourceStatus (uadt_drake/signals.py): [wall-clock age of the console's input (s), rejected posts].
 
     ``config`` is the scenario's ``!BrowserHaptic`` (``linear_speed``, ``angular_speed``,
     ``gripper_speed``, the initial ``gripper_opening`` and ``sample_period``); ``R_C_in`` takes
@@ -64,7 +65,7 @@ class BrowserHapticSource(LeafSystem):
         self._gripper_speed, self._period, self._stale_after = float(gripper_speed), float(period), float(stale_after)
         self._V_in_index = self.DeclareDiscreteState(6)
         self._gripper_index = self.DeclareDiscreteState([float(gripper_opening)])
-        self._status_index = self.DeclareDiscreteState([math.inf, 0.0])
+        self._status_index = self.DeclareDiscreteState(_initial_status())
         self.DeclareStateOutputPort("V_in", self._V_in_index)
         self.DeclareStateOutputPort("gripper_opening", self._gripper_index)
         self.DeclareStateOutputPort("haptic_status", self._status_index)
@@ -97,7 +98,7 @@ class BrowserPedalSource(LeafSystem):
 
     - ``pedal`` (1): 1 while both pedals are held (the hold control; or Z and X; or LB and
       RB) and the input is at most ``timeout`` s old, else 0: a silent page reads as released.
-    - ``pedal_status`` (2): [wall-clock age of the console's input (s), rejected posts], as
+    - ``pedal_status`` (2): SourceStatus: [wall-clock age of the console's input (s), rejected posts], as
       every pedal source's status.
 
     ``config`` is the scenario's ``!BrowserPedals`` (its ``timeout``). Sampled every
@@ -108,7 +109,7 @@ class BrowserPedalSource(LeafSystem):
         super().__init__()
         self._input, self._timeout = channel, float(config.timeout)
         self._pedal_index = self.DeclareDiscreteState(1)
-        self._status_index = self.DeclareDiscreteState([math.inf, 0.0])
+        self._status_index = self.DeclareDiscreteState(_initial_status())
         self.DeclareStateOutputPort("pedal", self._pedal_index)
         self.DeclareStateOutputPort("pedal_status", self._status_index)
         self.DeclareInitializationDiscreteUpdateEvent(self._sample)
@@ -120,3 +121,10 @@ class BrowserPedalSource(LeafSystem):
         discrete_state.get_mutable_vector(self._pedal_index).SetAtIndex(
             0, 1.0 if left and right and age <= self._timeout else 0.0)
         discrete_state.get_mutable_vector(self._status_index).SetFromVector([age, float(rejected)])
+
+
+def _initial_status():
+    """SourceStatus before the page's first input: never seen (infinitely old), none rejected."""
+    status = SourceStatus.Zero()
+    status.age = math.inf
+    return status[:]

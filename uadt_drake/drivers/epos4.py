@@ -69,6 +69,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from uadt_drake.config import HOMING_METHODS, PAPER_TORQUE_LIMIT, Epos4Gripper
+from uadt_drake.signals import GripperHoming, GripperStatus
 
 logger = logging.getLogger(__name__)
 
@@ -939,10 +940,11 @@ class Epos4GripperSystem(LeafSystem):
       GripperController; clamped to [jaw_closed, jaw_open]. Non-finite or unconnected: no new
       set-point.
     - ``jaw_position_measured`` (1): jaw angle (rad) from the drive's TxPDO at the last update.
-    - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] (1.0 / 0.0) at the last update.
+    - ``gripper_status`` (3): GripperStatus (uadt_drake/signals.py): enabled, fault, heartbeat_ok (1.0 / 0.0)
+      at the last update.
     - ``jaw_output_torque`` (1): N·m at the gearhead output from the current actual (TxPDO2)
       x torque constant x gear reduction (0 before the first).
-    - ``gripper_homing`` (2): [homed (1.0 / 0.0), homing runs completed] at the last update:
+    - ``gripper_homing`` (2): GripperHoming: homed (1.0 / 0.0), homing runs completed, at the last update:
       the start-up homing makes it [1, 1] (or [1, 0] when the drive was already referenced),
       a position-clearing fault drops homed to 0 and the re-homing of the reset adds a run;
       the SafetyEventLog turns these into events.
@@ -982,11 +984,16 @@ class Epos4GripperSystem(LeafSystem):
 
     @staticmethod
     def _status_vector(status: Epos4Status) -> np.ndarray:
-        return np.array([float(status.enabled), float(status.fault), float(status.heartbeat_ok)])
+        vector = GripperStatus.Zero()
+        vector.enabled, vector.fault, vector.heartbeat_ok = (float(status.enabled), float(status.fault),
+                                                             float(status.heartbeat_ok))
+        return vector[:]
 
     @staticmethod
     def _homing_vector(status: Epos4Status) -> np.ndarray:
-        return np.array([float(status.homed), float(status.homings)])
+        vector = GripperHoming.Zero()
+        vector.homed, vector.runs = float(status.homed), float(status.homings)
+        return vector[:]
 
     def last_setpoint(self, context) -> float:
         """The last set-point sent (rad; nan before the first), from the discrete state."""
@@ -1020,10 +1027,10 @@ class Epos4GripperDrive(Epos4GripperSystem):
         super().__init__(self._owned_driver, period=period)
 
     def fault_message(self, context):
-        enabled, fault, heartbeat_ok = self.GetOutputPort("gripper_status").Eval(context)
-        if fault:
+        status = GripperStatus(self.GetOutputPort("gripper_status").Eval(context))
+        if status.fault:
             return "EPOS4 fault (jaw held)"
-        if not heartbeat_ok:
+        if not status.heartbeat_ok:
             return "EPOS4 heartbeat lost (jaw held)"
         return None
 

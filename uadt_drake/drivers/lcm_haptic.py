@@ -51,6 +51,7 @@ from pydrake.systems.lcm import LcmSubscriberSystem
 
 from uadt_drake.config import LcmHaptic, LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_state, lcmt_pedal_state
+from uadt_drake.signals import SequenceStatus, SourceStatus
 
 #: A haptic message whose linear speed |v| exceeds this (m/s) is rejected.
 MAX_LINEAR_SPEED = 1.0
@@ -129,7 +130,9 @@ class _LatchingReceiver(LeafSystem):
             [np.zeros(num_values), [0.0, 0.0, 0.0]]))
         self._seen_index = self.DeclareAbstractState(AbstractValue.Make(default_message.encode()))
         self._frozen_timeout_s = frozen_timeout_s or None
-        self._sequence_index = self.DeclareDiscreteState(np.array([-1.0, -1.0, 0.0, 0.0, 0.0, 0.0]))
+        initial = SequenceStatus.Zero()
+        initial.last_utime, initial.below_utime = -1.0, -1.0
+        self._sequence_index = self.DeclareDiscreteState(initial[:])
         self.DeclareStateOutputPort("sequence_status", self._sequence_index)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._latch)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._latch)
@@ -206,7 +209,8 @@ class _LatchingReceiver(LeafSystem):
         return math.isfinite(age) and (self._timeout_s is None or age <= self._timeout_s)
 
     def _calc_status(self, context, output: BasicVector):
-        output.SetFromVector([self._age(context), self._x(context)[self._n + 1]])
+        status = SourceStatus(output.get_mutable_value())
+        status.age, status.rejected = self._age(context), self._x(context)[self._n + 1]
 
     def _state_and_time(self):
         return {self.all_state_ticket(), self.time_ticket()}
@@ -228,10 +232,10 @@ class LcmHapticReceiver(_LatchingReceiver):
     - ``haptic_message`` (abstract): the lcmt_haptic_state from an LcmSubscriberSystem.
     - ``V_in`` (6): the handle twist in {in}, [wx, wy, wz, vx, vy, vz] (rad/s, m/s), as latched.
     - ``gripper_opening`` (1): 0 closed .. 1 open, as latched.
-    - ``haptic_status`` (2): [message_age_s, rejected_count]; the age is the context time since
+    - ``haptic_status`` (2): SourceStatus (uadt_drake/signals.py): age, rejected count; the age is the context time since
       the latched message arrived (inf before the first valid one).
-    - ``sequence_status`` (6): see _LatchingReceiver; [3] counts dropped out-of-order
-      messages, [5] is 1 while the stream is frozen.
+    - ``sequence_status`` (6): SequenceStatus (uadt_drake/signals.py); ``dropped`` counts
+      out-of-order messages, ``frozen`` is 1 while the stream is frozen.
 
     Every ``period_s`` a periodic unrestricted update looks at the input; a message not seen before
     is checked (haptic_message_problem): a bad one is counted and dropped, the last valid one
@@ -248,7 +252,7 @@ class LcmHapticReceiver(_LatchingReceiver):
                                      prerequisites_of_calc=self._state_and_time())
         self.DeclareVectorOutputPort("gripper_opening", 1, self._calc_gripper,
                                      prerequisites_of_calc=self._state_and_time())
-        self.DeclareVectorOutputPort("haptic_status", 2, self._calc_status,
+        self.DeclareVectorOutputPort("haptic_status", len(SourceStatus._fields), self._calc_status,
                                      prerequisites_of_calc=self._state_and_time())
 
     def _on_reject(self, x):
@@ -286,7 +290,7 @@ class LcmPedalReceiver(_LatchingReceiver):
     - ``pedal_message`` (abstract): the lcmt_pedal_state from an LcmSubscriberSystem.
     - ``pedal`` (1): 1 only if the latched message says pressed and connected, else 0; 0 before
       the first message and, with ``timeout_s``, once the latched message is older than that.
-    - ``pedal_status`` (2): [message_age_s, rejected_count] (inf age before the first message).
+    - ``pedal_status`` (2): SourceStatus: age, rejected count (inf age before the first message).
       A message with a negative utime is rejected.
     - ``sequence_status`` (6): as LcmHapticReceiver's (a pedal stream is never frozen: a held
       pedal repeats itself).
@@ -296,7 +300,7 @@ class LcmPedalReceiver(_LatchingReceiver):
         super().__init__("pedal_message", lcmt_pedal_state, 1, period_s, timeout_s)
         self.DeclareVectorOutputPort("pedal", 1, self._calc_pedal,
                                      prerequisites_of_calc=self._state_and_time())
-        self.DeclareVectorOutputPort("pedal_status", 2, self._calc_status,
+        self.DeclareVectorOutputPort("pedal_status", len(SourceStatus._fields), self._calc_status,
                                      prerequisites_of_calc=self._state_and_time())
 
     def _parse(self, message):

@@ -49,6 +49,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from uadt_drake.config import OmegaConfig
 from uadt_drake.drivers.lcm_haptic import haptic_message_problem
+from uadt_drake.signals import SourceStatus
 
 PIP_PACKAGE = "forcedimension-core"
 MODULE = "forcedimension_core"
@@ -333,7 +334,7 @@ class OmegaHapticSource(LeafSystem):
       |v| > 1 m/s, |w| > 10 rad/s) and before the first good poll.
     - ``gripper_opening`` (1): 0 closed .. 1 open; the last good value is held through bad polls
       (0 before the first).
-    - ``haptic_status`` (2): [age_s of the last good poll (context time, inf before the first),
+    - ``haptic_status`` (2): SourceStatus (uadt_drake/signals.py): [age_s of the last good poll (context time, inf before the first),
       failed or rejected polls].
 
     The device is read from the simulator thread, so the Diagram must run at real-time rate 1
@@ -354,7 +355,7 @@ class OmegaHapticSource(LeafSystem):
         self.DeclareVectorOutputPort("V_in", 6, self._calc_V_in, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("gripper_opening", 1, self._calc_gripper,
                                      prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("haptic_status", 2, self._calc_status,
+        self.DeclareVectorOutputPort("haptic_status", len(SourceStatus._fields), self._calc_status,
                                      prerequisites_of_calc=deps)
 
     @property
@@ -388,7 +389,8 @@ class OmegaHapticSource(LeafSystem):
 
     def _calc_status(self, context, output: BasicVector):
         x = self._x(context)
-        output.SetFromVector([context.get_time() - x[7] if x[9] else math.inf, x[8]])
+        status = SourceStatus(output.get_mutable_value())
+        status.age, status.rejected = context.get_time() - x[7] if x[9] else math.inf, x[8]
 
     def close(self) -> None:
         if self._owns:

@@ -26,11 +26,11 @@ import threading
 import time
 import typing
 
-import numpy as np
 import serial
 from pydrake.systems.framework import LeafSystem
 
 from uadt_drake.config import SerialPedals
+from uadt_drake.signals import SourceStatus
 
 _READ_TIMEOUT = 0.05
 """pyserial read timeout (s): the longest the thread waits before it checks for close()."""
@@ -246,7 +246,7 @@ class SerialPedalSource(LeafSystem):
         - pedal_status
 
     - ``pedal`` (1): 1 while both pedals are pressed, else 0 (as every pedal source).
-    - ``pedal_status`` (2): [age (s since the last valid line; inf if none or if the port
+    - ``pedal_status`` (2): SourceStatus (uadt_drake/signals.py): [age (s since the last valid line; inf if none or if the port
       is not connected), malformed line count], as every pedal source's status.
 
     Every ``period`` s (and at initialization) a discrete update polls the reader and
@@ -269,7 +269,9 @@ class SerialPedalSource(LeafSystem):
         else:
             self._reader, self._owns_reader = PedalSerialReader(source), True
         self._pedal_index = self.DeclareDiscreteState(1)
-        self._status_index = self.DeclareDiscreteState(np.array([math.inf, 0.0]))
+        initial = SourceStatus.Zero()
+        initial.age = math.inf
+        self._status_index = self.DeclareDiscreteState(initial[:])
         self.DeclareStateOutputPort("pedal", self._pedal_index)
         self.DeclareStateOutputPort("pedal_status", self._status_index)
         self.DeclareInitializationDiscreteUpdateEvent(self._poll)

@@ -9,6 +9,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from uadt_drake.config import Safety
+from uadt_drake.signals import GripperStatus, SourceStatus, index
 
 # Modes of the gate.
 IDLE, ENGAGED, LATCHED = 0.0, 1.0, 2.0
@@ -22,6 +23,8 @@ rejected count at the last step."""
 # about a microsecond).
 _MODE, _RAMP, _FAULT, _DROPPED = (SafetyState._fields.index(f) for f in ("mode", "ramp", "fault", "dropped"))
 _ARMED, _SOURCE_REJECTED = (GateMemory._fields.index(f) for f in ("armed", "source_rejected"))
+_AGE, _REJECTED = index(SourceStatus, "age"), index(SourceStatus, "rejected")
+_DRIVE_FAULT, _HEARTBEAT_OK = index(GripperStatus, "fault"), index(GripperStatus, "heartbeat_ok")
 # Why the gate latched (``SafetyState.fault``).
 NO_FAULT, HAPTIC_STALE, PEDAL_STALE, ROBOT_STALE, GRIPPER_HEARTBEAT, GRIPPER_FAULT, BAD_HAPTIC = range(7)
 FAULT_NAMES = {NO_FAULT: "none", HAPTIC_STALE: "haptic input stale", PEDAL_STALE: "pedal signal stale",
@@ -50,10 +53,10 @@ class PedalGate(LeafSystem):
     - ``V_in`` (6): haptic twist in {in}, [w; v] (rad/s, m/s).
     - ``pedal`` (1): 1 when both pedals are pressed. Anything but exactly 1 (0, a half-pressed
       analog value, NaN) is "released".
-    - ``haptic_status`` (2): [age of the haptic sample (s), rejected count].
-    - ``pedal_status`` (2): [age of the pedal signal (s), rejected count].
+    - ``haptic_status`` (2): SourceStatus (uadt_drake/signals.py): age of the haptic sample (s), rejected count.
+    - ``pedal_status`` (2): SourceStatus: age of the pedal signal (s), rejected count.
     - ``robot_status`` (1): age of the robot's last status (s).
-    - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
+    - ``gripper_status`` (3): GripperStatus: enabled, fault, heartbeat_ok of the jaw drive.
     - ``V_in_gated`` (6): ``ramp(t) * V_in`` while engaged, zero otherwise.
     - ``enabled`` (1): 1 while engaged. Blocks that would move the robot on their own (the
       RCM mapper's drift correction) hold still while it is 0.
@@ -101,10 +104,10 @@ class PedalGate(LeafSystem):
         self._max_v2, self._max_w2 = self._max_v ** 2, self._max_w ** 2
         self._V_in_port = self.DeclareVectorInputPort(name="V_in", size=6)
         self._pedal_port = self.DeclareVectorInputPort(name="pedal", size=1)
-        self._haptic_status = self.DeclareVectorInputPort(name="haptic_status", size=2)
-        self._pedal_status = self.DeclareVectorInputPort(name="pedal_status", size=2)
+        self._haptic_status = self.DeclareVectorInputPort(name="haptic_status", size=len(SourceStatus._fields))
+        self._pedal_status = self.DeclareVectorInputPort(name="pedal_status", size=len(SourceStatus._fields))
         self._robot_status = self.DeclareVectorInputPort(name="robot_status", size=1)
-        self._gripper_status = self.DeclareVectorInputPort(name="gripper_status", size=3)
+        self._gripper_status = self.DeclareVectorInputPort(name="gripper_status", size=len(GripperStatus._fields))
         # The safety_state output (SafetyState).
         initial = SafetyState(np.zeros(len(SafetyState._fields)))
         initial.mode, initial.fault = IDLE, NO_FAULT
@@ -137,17 +140,17 @@ class PedalGate(LeafSystem):
 
     def _fault(self, context) -> int:
         """The first watchdog that fires on the current inputs (NO_FAULT if none)."""
-        if self._haptic_status.HasValue(context) and not self._haptic_status.Eval(context)[0] <= self._haptic_timeout:
+        if self._haptic_status.HasValue(context) and not self._haptic_status.Eval(context)[_AGE] <= self._haptic_timeout:
             return HAPTIC_STALE
-        if self._pedal_status.HasValue(context) and not self._pedal_status.Eval(context)[0] <= self._pedal_timeout:
+        if self._pedal_status.HasValue(context) and not self._pedal_status.Eval(context)[_AGE] <= self._pedal_timeout:
             return PEDAL_STALE
         if self._robot_status.HasValue(context) and not self._robot_status.Eval(context)[0] <= self._robot_timeout:
             return ROBOT_STALE
         if self._gripper_status.HasValue(context):
-            _, fault, heartbeat_ok = self._gripper_status.Eval(context)
-            if fault != 0.0:
+            drive = self._gripper_status.Eval(context)
+            if drive[_DRIVE_FAULT] != 0.0:
                 return GRIPPER_FAULT
-            if heartbeat_ok != 1.0:
+            if drive[_HEARTBEAT_OK] != 1.0:
                 return GRIPPER_HEARTBEAT
         return NO_FAULT
 
@@ -158,7 +161,7 @@ class PedalGate(LeafSystem):
 
     # Update --------------------------------------------------------------------------
     def _pedal_fresh(self, context) -> bool:
-        return not self._pedal_status.HasValue(context) or self._pedal_status.Eval(context)[0] <= self._pedal_timeout
+        return not self._pedal_status.HasValue(context) or self._pedal_status.Eval(context)[_AGE] <= self._pedal_timeout
 
     def _update(self, context, discrete_state):
         state = context.get_discrete_state(self._state).value().tolist()
@@ -211,7 +214,7 @@ class PedalGate(LeafSystem):
         pressed = self._pressed(context)
         fault = self._fault(context)
         sample_ok = self._sample_ok(self._V_in_port.Eval(context))
-        source_rejected = (self._haptic_status.Eval(context)[1] if self._haptic_status.HasValue(context)
+        source_rejected = (self._haptic_status.Eval(context)[_REJECTED] if self._haptic_status.HasValue(context)
                            else None)
         is_open = (context.get_discrete_state(self._state).GetAtIndex(_MODE) == ENGAGED and pressed
                    and fault == NO_FAULT and sample_ok)

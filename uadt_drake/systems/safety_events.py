@@ -11,6 +11,11 @@ from uadt_drake.systems.cartesian_velocity_controller import BRAKING, LIMIT_NAME
 from uadt_drake.systems.lumen_fixture import FixtureStatus
 from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, IDLE, LATCHED, SafetyState
 from uadt_drake.systems.view_corridor import CorridorStatus
+from uadt_drake.signals import GripperHoming, GripperStatus, SourceStatus, index
+
+_REJECTED = index(SourceStatus, "rejected")
+_DRIVE_FAULT, _HEARTBEAT_OK = index(GripperStatus, "fault"), index(GripperStatus, "heartbeat_ok")
+_HOMED, _RUNS = index(GripperHoming, "homed"), index(GripperHoming, "runs")
 
 ROUTINE_LIMITS = (SMOOTHING, BRAKING)
 # The fields' indices, from the views (this runs every control step, where building a view
@@ -55,9 +60,9 @@ class SafetyEventLog(LeafSystem):
     - ``fixture_status`` (3): the virtual fixture's FixtureStatus (code, margins).
     - ``corridor_status`` (3): the view corridor's CorridorStatus (code, margins)
       (uadt_drake/systems/view_corridor.py).
-    - ``haptic_status``, ``pedal_status`` (2): [age, rejected count] of the sources.
-    - ``gripper_status`` (3): [enabled, fault, heartbeat_ok] of the jaw drive.
-    - ``gripper_homing`` (2): [homed, homing runs completed] of the jaw drive
+    - ``haptic_status``, ``pedal_status`` (2): SourceStatus (uadt_drake/signals.py) of the sources.
+    - ``gripper_status`` (3): GripperStatus of the jaw drive.
+    - ``gripper_homing`` (2): GripperHoming (homed, homing runs completed) of the jaw drive
       (uadt_drake/drivers/epos4.py): the start-up homing is logged when the simulation
       starts, a lost position reference as a fault, each re-homing as a recovery.
 
@@ -87,10 +92,10 @@ class SafetyEventLog(LeafSystem):
             "ik_limit": self.DeclareVectorInputPort("ik_limit", 1),
             "fixture_status": self.DeclareVectorInputPort("fixture_status", len(FixtureStatus._fields)),
             "corridor_status": self.DeclareVectorInputPort("corridor_status", len(CorridorStatus._fields)),
-            "haptic_status": self.DeclareVectorInputPort("haptic_status", 2),
-            "pedal_status": self.DeclareVectorInputPort("pedal_status", 2),
-            "gripper_status": self.DeclareVectorInputPort("gripper_status", 3),
-            "gripper_homing": self.DeclareVectorInputPort("gripper_homing", 2),
+            "haptic_status": self.DeclareVectorInputPort("haptic_status", len(SourceStatus._fields)),
+            "pedal_status": self.DeclareVectorInputPort("pedal_status", len(SourceStatus._fields)),
+            "gripper_status": self.DeclareVectorInputPort("gripper_status", len(GripperStatus._fields)),
+            "gripper_homing": self.DeclareVectorInputPort("gripper_homing", len(GripperHoming._fields)),
         }
         # More watched inputs: name -> (size, describe(before, now) -> [(kind, cause)]).
         self._watch = dict(watch or {})
@@ -127,9 +132,9 @@ class SafetyEventLog(LeafSystem):
         record.clear([(name, port) for name, port in self._ports.items() if port.HasValue(context)])
         record.previous = self._read(context, record)
         homing = record.previous["gripper_homing"]
-        if homing is not None and homing[0]:
+        if homing is not None and homing[_HOMED]:
             record.add(context.get_time(), "recovery", "EPOS4 homed at start-up: the jaw range is relative to home"
-                       if homing[1] else "EPOS4 referenced at start-up (statusword bit 15; homing skipped)")
+                       if homing[_RUNS] else "EPOS4 referenced at start-up (statusword bit 15; homing skipped)")
         return EventStatus.Succeeded()
 
     def _record(self, context):
@@ -172,11 +177,11 @@ class SafetyEventLog(LeafSystem):
                     add(t, kind, f"command reduced: {FIXTURE_NAMES[f1]}" if f1
                               else f"{'limit' if kind == 'limit' else 'fixture'} released ({FIXTURE_NAMES[f0]})")
         for name, what in (("haptic_status", "haptic message rejected"), ("pedal_status", "pedal input malformed")):
-            if now[name] is not None and now[name][1] > before[name][1]:
-                add(t, "rejected_input", f"{what} ({int(now[name][1])} so far)")
+            if now[name] is not None and now[name][_REJECTED] > before[name][_REJECTED]:
+                add(t, "rejected_input", f"{what} ({int(now[name][_REJECTED])} so far)")
         if now["gripper_status"] is not None:
-            _, fault0, beat0 = before["gripper_status"]
-            _, fault1, beat1 = now["gripper_status"]
+            fault0, beat0 = before["gripper_status"][_DRIVE_FAULT], before["gripper_status"][_HEARTBEAT_OK]
+            fault1, beat1 = now["gripper_status"][_DRIVE_FAULT], now["gripper_status"][_HEARTBEAT_OK]
             if fault1 and not fault0:
                 add(t, "fault", "EPOS4 fault: the jaw holds")
             if beat0 and not beat1:
@@ -184,7 +189,8 @@ class SafetyEventLog(LeafSystem):
             if (fault0 and not fault1) or (beat1 and not beat0):
                 add(t, "recovery", "EPOS4 back to normal")
         if now["gripper_homing"] is not None:
-            (homed0, runs0), (homed1, runs1) = before["gripper_homing"], now["gripper_homing"]
+            homed0, runs0 = before["gripper_homing"][_HOMED], before["gripper_homing"][_RUNS]
+            homed1, runs1 = now["gripper_homing"][_HOMED], now["gripper_homing"][_RUNS]
             if homed0 and not homed1:
                 add(t, "fault", "EPOS4 position reference lost: the jaw holds until it is re-homed")
             if runs1 > runs0:

@@ -38,6 +38,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_state, lcmt_pedal_state
 from uadt_drake.config import LcmHaptic, LcmPanda, LcmPedals, SimPanda, load_scenario
+from uadt_drake.signals import SequenceStatus
 from uadt_drake.session import collect_log, rcm_error, tip_poses
 
 FAULT_AT, CLEAR_AT, RELEASE_AT, PRESS_AT, END_AT = 0.6, 0.9, 1.1, 1.2, 1.6
@@ -928,9 +929,11 @@ def _varying_hand(t):
 
 
 def _dropped(teleop, simulator, name):
-    """Out-of-order messages the named LCM receiver dropped (its sequence_status[3])."""
+    """Out-of-order messages the named LCM receiver dropped (its SequenceStatus.dropped)."""
     system = teleop.diagram.GetSubsystemByName(name)
-    return float(system.GetOutputPort("sequence_status").Eval(system.GetMyContextFromRoot(simulator.get_context()))[3])
+    status = SequenceStatus(system.GetOutputPort("sequence_status").Eval(
+        system.GetMyContextFromRoot(simulator.get_context())))
+    return float(status.dropped)
 
 
 def _evaluate_tolerated(name, description, teleop, rig, simulator, start, end, extra=None) -> FaultResult:
