@@ -14,7 +14,7 @@ from uadt_drake.drivers.haptic_link import FeedbackLink, feedback_message_proble
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback, lcmt_haptic_state
 from uadt_drake.maths.passivity import PassivityController
 from uadt_drake.standins.omega_sim import MOTOR_SATURATED, SimulatedOmega7
-from uadt_drake.surgeon_side import SurgeonBridge, _ConstantPedals, _OmegaHaptic, run_surgeon_bridge
+from uadt_drake.surgeon_side import SurgeonBridge, ConstantPedalInput, OmegaHapticInput, run_surgeon_bridge
 from uadt_drake.systems.cartesian_velocity_controller import CARTESIAN_SPEED, SMOOTHING
 from uadt_drake.systems.haptic_feedback import (FeedbackParams, HapticFeedback, feedback_force, next_excess,
                                                 removed_hand_velocity)
@@ -252,12 +252,12 @@ def test_simulated_omega_renders_forces_only_when_enabled_and_saturates():
 def test_bridge_renders_the_feedback_and_zeroes_it_on_stale_release_and_stop():
     dhd = SimulatedOmega7()
     link = FeedbackLink(None, passivity=PassivityController(enabled=False))
-    pedals = _ConstantPedals(True)
+    pedals = ConstantPedalInput(True)
 
     class Nowhere:
         def publish(self, channel, data):
             pass
-    bridge = SurgeonBridge(lc=Nowhere(), haptic_source=_OmegaHaptic(dhd=dhd), pedal_source=pedals, feedback=link)
+    bridge = SurgeonBridge(lc=Nowhere(), haptic_source=OmegaHapticInput(dhd=dhd), pedal_source=pedals, feedback=link)
     link.on_message(_message(force=(0.5, -0.2, 0), gripper=1.0), 0.0)
     bridge.tick(0.01)
     np.testing.assert_allclose(dhd.applied_force(), [0.5, -0.2, 0])

@@ -13,7 +13,8 @@ import time
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
-from uadt_drake.drivers.panda_lcm import PandaCommandStamper, PandaStatusMonitor, check_panda, wait_for_status, zero_velocity_command
+from uadt_drake.drivers.panda_lcm import (PandaCommandStamper, PandaStatusMonitor, RobotStatus, check_panda,
+                                         wait_for_status, zero_velocity_command)
 from uadt_drake.config import (FORCEPS_SHAFT_LENGTH, ConstantPedals, LcmPanda, Scenario, ScriptedHaptic,
                                ScriptedPedals, SimGripper, SimPanda, ZeroHaptic)
 
@@ -113,7 +114,7 @@ def shutdown(scenario: Scenario, teleop, clock=None) -> list[str]:
 
 
 class PandaStatusWatch:
-    """The arm's status must keep coming: its age (``panda.robot_status[0]``, judged from the
+    """The arm's status must keep coming: its age (``panda.robot_status``'s RobotStatus.age, judged from the
     arrival and from the status ``utime``) above ``timeout`` is a device error (the driver
     died, the cable is out, the robot stopped)."""
 
@@ -123,7 +124,7 @@ class PandaStatusWatch:
         self._timeout = timeout
 
     def fault(self, root_context) -> str | None:
-        age = self._port.Eval(self._station.GetMyContextFromRoot(root_context))[0]
+        age = RobotStatus(self._port.Eval(self._station.GetMyContextFromRoot(root_context))).age
         return f"panda: no status for {age:.3f} s" if age > self._timeout else None
 
 

@@ -41,7 +41,7 @@ from uadt_drake.maths.passivity import PassivityController
 from uadt_drake.systems.haptic_source import HapticScript, load_haptic_csv
 
 
-class _ZeroHaptic:
+class ZeroHapticInput:
     def sample(self, t):
         return np.zeros(6), 0.0, 0
 
@@ -49,7 +49,7 @@ class _ZeroHaptic:
         pass
 
 
-class _ScriptHaptic:
+class ScriptHapticInput:
     def __init__(self, script: HapticScript):
         self._script = script
 
@@ -67,7 +67,7 @@ CALIBRATE_WARNING = ("haptic: --calibrate: if the Omega.7 is not calibrated, drd
                      "the handle moves to its end stops by itself: hands off")
 
 
-class _OmegaHaptic:
+class OmegaHapticInput:
     def __init__(self, dhd=None, drd=None, *, calibrate: bool = False, say=lambda *_: None):
         from uadt_drake.config import OmegaConfig
         from uadt_drake.drivers.omega import OmegaDevice, OmegaReadError
@@ -103,7 +103,7 @@ class _OmegaHaptic:
         self._device.close()
 
 
-class _ConstantPedals:
+class ConstantPedalInput:
     def __init__(self, pressed: bool):
         self._pressed = pressed
 
@@ -114,7 +114,7 @@ class _ConstantPedals:
         pass
 
 
-class _ScriptPedals:
+class ScriptPedalInput:
     def __init__(self, script: HapticScript):
         self._script = script
 
@@ -126,7 +126,7 @@ class _ScriptPedals:
         pass
 
 
-class _SerialPedals:
+class SerialPedalInput:
     def __init__(self, port: str):
         from uadt_drake.config import SerialPedals
         from uadt_drake.drivers.pedal_serial import PedalSerialReader
@@ -144,28 +144,28 @@ def _make_haptic(haptic: str, dhd=None, drd=None, *, calibrate: bool = False, sa
     if calibrate and haptic != "omega":
         raise ValueError(f"calibrate (--calibrate) is for the Omega.7 (haptic 'omega'), not haptic {haptic!r}")
     if haptic == "zero":
-        return _ZeroHaptic()
+        return ZeroHapticInput()
     if haptic == "omega":
-        return _OmegaHaptic(dhd, drd, calibrate=calibrate, say=say)
+        return OmegaHapticInput(dhd, drd, calibrate=calibrate, say=say)
     if Path(haptic).suffix.lower() == ".csv" or Path(haptic).is_file():
-        return _ScriptHaptic(load_haptic_csv(haptic))
+        return ScriptHapticInput(load_haptic_csv(haptic))
     raise ValueError(f"haptic {haptic!r}: expected 'zero', 'omega' or a haptic CSV path")
 
 
 def _make_pedals(pedals: Optional[str], haptic_source):
     if pedals is None:
-        if isinstance(haptic_source, _ScriptHaptic):
-            return _ScriptPedals(haptic_source._script)
-        return _ConstantPedals(False)
+        if isinstance(haptic_source, ScriptHapticInput):
+            return ScriptPedalInput(haptic_source._script)
+        return ConstantPedalInput(False)
     if pedals in ("pressed", "released"):
-        return _ConstantPedals(pedals == "pressed")
+        return ConstantPedalInput(pedals == "pressed")
     if pedals.startswith("serial:"):
         port = pedals[len("serial:"):]
         if not port:
             raise ValueError("pedals 'serial:' needs a port, e.g. serial:/dev/ttyUSB0")
-        return _SerialPedals(port)
+        return SerialPedalInput(port)
     if Path(pedals).suffix.lower() == ".csv" or Path(pedals).is_file():
-        return _ScriptPedals(load_haptic_csv(pedals))
+        return ScriptPedalInput(load_haptic_csv(pedals))
     raise ValueError(
         f"pedals {pedals!r}: expected 'pressed', 'released', 'serial:<port>' or a haptic CSV path")
 
@@ -285,7 +285,7 @@ def run_surgeon_bridge(*, lcm_url: Optional[str] = None, haptic_channel: str = L
                                 passivity=PassivityController(period=period, enabled=passivity))
         bridge = SurgeonBridge(lc=lc, haptic_source=haptic_source, pedal_source=pedal_source,
                                haptic_channel=haptic_channel, pedal_channel=pedal_channel, feedback=link)
-        if isinstance(haptic_source, _OmegaHaptic):
+        if isinstance(haptic_source, OmegaHapticInput):
             say(haptic_source.line)
         say(f"surgeon bridge: haptic={haptic} pedals={pedals or 'auto'} -> {lcm_url or 'default LCM'} "
             f"({haptic_channel}, {pedal_channel}) at {rate_hz:g} Hz"

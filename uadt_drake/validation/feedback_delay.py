@@ -120,7 +120,7 @@ def run_delay(delay: float, *, passivity: bool = True, duration: float = 3.5, pe
     from uadt_drake.lcmtypes.uadt import lcmt_haptic_feedback
     from uadt_drake.maths.passivity import PassivityController
     from uadt_drake.standins.omega_sim import SimulatedOmega7
-    from uadt_drake.surgeon_side import SurgeonBridge, _OmegaHaptic
+    from uadt_drake.surgeon_side import SurgeonBridge, OmegaHapticInput
 
     tag = uuid.uuid4().hex[:10]
     scenario = delay_scenario(tag, period)
@@ -144,7 +144,7 @@ def run_delay(delay: float, *, passivity: bool = True, duration: float = 3.5, pe
         latest[0] = max(latest[0], lcmt_haptic_feedback.decode(data).utime)
     surgeon_lc.subscribe(scenario.feedback.channel, on_feedback)
     hand = SimulatedOmega7(hand_damping=5.0)
-    haptic = _OmegaHaptic(dhd=hand)
+    haptic = OmegaHapticInput(dhd=hand)
     link = FeedbackLink(None, scenario.feedback.channel,
                         passivity=PassivityController(period=period, enabled=passivity))
     bridge = SurgeonBridge(lc=DelayedLcm(), haptic_source=haptic, pedal_source=_PressedAfter(0.1),
