@@ -111,3 +111,19 @@ def test_no_import_circle():
         if module not in state:
             visit(module, [])
     assert not circles, "import circles:\n" + "\n".join(circles)
+
+
+# A subcommand's module may use these helpers of another subcommand (the browser console is
+# `sim --interactive`); otherwise what two subcommands share lives below apps/.
+APP_HELPERS = {"uadt_drake.apps.sim": {"uadt_drake.apps.interactive"}}
+
+
+def test_no_subcommand_imports_another():
+    crossings = []
+    for module, imported in _graph().items():
+        if not module.startswith("uadt_drake.apps."):
+            continue
+        for target in imported:
+            if target.startswith("uadt_drake.apps.") and target not in APP_HELPERS.get(module, ()):
+                crossings.append(f"{module} imports {target}")
+    assert not crossings, "subcommands importing each other:\n" + "\n".join(sorted(crossings))
