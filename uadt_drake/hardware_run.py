@@ -14,8 +14,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from uadt_drake.drivers.panda_lcm import PandaCommandStamper, PandaStatusMonitor, check_panda, wait_for_status, zero_velocity_command
-from uadt_drake.config import (FORCEPS_SHAFT_LENGTH, ConstantPedals, LcmPanda, Scenario, ScriptedHaptic,
-                               ScriptedPedals, SimGripper, SimPanda, ZeroHaptic)
+from uadt_drake.config import (FORCEPS_SHAFT_LENGTH, SIMULATED_PANDAS, ConstantPedals, LcmPanda, Scenario,
+                               ScriptedHaptic, ScriptedPedals, SimGripper, ZeroHaptic)
 
 
 def device_checks(scenario: Scenario, clock=None) -> list[tuple[bool, str]]:
@@ -38,7 +38,7 @@ def device_checks(scenario: Scenario, clock=None) -> list[tuple[bool, str]]:
     else:
         lines.append(_driver_check(pedals, buses))
     panda = scenario.panda
-    if isinstance(panda, SimPanda):
+    if isinstance(panda, SIMULATED_PANDAS):
         lines.append((True, "panda: simulated"))
     else:
         lines.append(check_panda(buses[panda.lcm_bus].lcm_url, panda,

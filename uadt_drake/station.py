@@ -29,18 +29,22 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import LoadModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import PdControllerGains, RevoluteJoint
+from pydrake.multibody.tree import BodyIndex, PdControllerGains, RevoluteJoint
 from pydrake.solvers import Solve
 from pydrake.systems.controllers import InverseDynamics, InverseDynamicsController
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer,
-                                       DiscreteTimeIntegrator, MatrixGain, Multiplexer, PassThrough)
+                                       DiscreteTimeIntegrator, MatrixGain, Multiplexer, PassThrough,
+                                       Saturation, ZeroOrderHold)
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from uadt_drake.config import MODELS_DIR, Scenario, ScenarioError, SimGripper, SimPanda
+from uadt_drake.config import (MODELS_DIR, SIMULATED_PANDAS, KinematicPanda, Scenario, ScenarioError,
+                               SimGripper)
 from uadt_drake.drivers.panda_lcm import add_lcm_panda
 
 CONTROLLER_DIRECTIVES = "package://uadt_drake_models/controller.dmd.yaml"
@@ -173,14 +177,16 @@ def make_station(scenario: Scenario, *, lcm_buses=None, hardware: bool | None = 
                  controller_plant: MultibodyPlant | None = None, q0: np.ndarray | None = None) -> Station:
     """The patient side of ``scenario``, as one Diagram named ``station``.
 
-    ``hardware`` (default: the scenario's ``panda`` is not ``!SimPanda``) picks the real arm
-    over LCM (``lcm_buses``, the top builder's LcmBuses, then needed) or the simulated one.
+    ``hardware`` (default: the scenario's ``panda`` is not ``!SimPanda`` or ``!KinematicPanda``)
+    picks the real arm over LCM (``lcm_buses``, the top builder's LcmBuses, then needed) or the
+    simulated one: dynamic (``!SimPanda``: plant, joint controller, contact) or kinematic
+    (``!KinematicPanda``: the command integrated to the joints, the plant for geometry only).
     ``controller_plant`` (default: a new ``make_controller_plant()``) is the simulated joint
     controller's model. ``q0``, the simulated arm's initial posture, defaults to the one
     ``solve_initial_posture`` finds at ``X_WL``. The scene is parsed once: the simulated
     plant gives the entrance's pose, the hardware station parses the directives for it."""
     if hardware is None:
-        hardware = not isinstance(scenario.panda, SimPanda)
+        hardware = not isinstance(scenario.panda, SIMULATED_PANDAS)
     if hardware:
         if lcm_buses is None:
             raise ScenarioError("panda: a hardware station needs the Diagram's LCM buses")
@@ -189,7 +195,158 @@ def make_station(scenario: Scenario, *, lcm_buses=None, hardware: bool | None = 
                        entrance_pose(scenario, X_WL_scene))
     if controller_plant is None:
         controller_plant = make_controller_plant()
+    if isinstance(scenario.panda, KinematicPanda):
+        return _kinematic_station(scenario, controller_plant, q0)
     return _simulated_station(scenario, controller_plant, q0)
+
+
+def _add_scene(plant: MultibodyPlant, scenario: Scenario):
+    """The scene of ``scenario.directives`` and the forceps' jaw, on its hinge, into ``plant``
+    (not finalized): (the Panda's model instance, the jaw's, the jaw joint)."""
+    _load_directives(plant, scenario.directives)
+    ee = plant.GetModelInstanceByName("forceps_ee")
+    jaw_instance = configure_parser(Parser(plant)).AddModels(str(JAW_MODEL))[0]
+    jaw_joint = plant.AddJoint(RevoluteJoint(
+        "jaw", plant.GetFrameByName("jaw_hinge", ee), plant.GetBodyByName("jaw", jaw_instance).body_frame(),
+        [0.0, 0.0, 1.0], pos_lower_limit=scenario.gripper.jaw_closed,
+        pos_upper_limit=scenario.gripper.jaw_open, damping=1e-4))
+    return plant.GetModelInstanceByName("panda"), jaw_instance, jaw_joint
+
+
+class BodyPoses(LeafSystem):
+    """The poses in W of a plant's bodies at given positions, on the port a MultibodyPlant
+    gives them on (the kinematic station's ``body_poses``, whose plant is no system of the
+    Diagram).
+
+    .. pydrake_system::
+
+        name: BodyPoses
+        input_ports:
+        - q
+        output_ports:
+        - body_poses
+
+    - ``q`` (the plant's num_positions): the plant's generalized positions (rad, m).
+    - ``body_poses`` (abstract): X_WB of each body B in BodyIndex order, the value type of
+      MultibodyPlant's ``body_poses`` port. Computed only when evaluated.
+    """
+
+    def __init__(self, plant: MultibodyPlant):
+        super().__init__()
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._q = self.DeclareVectorInputPort("q", plant.num_positions())
+        model = plant.get_body_poses_output_port().Allocate()
+        self.DeclareAbstractOutputPort("body_poses", model.Clone, self._calc)
+
+    def _calc(self, context, output) -> None:
+        plant, plant_context = self._plant, self._plant_context
+        plant.SetPositions(plant_context, self._q.Eval(context))
+        output.set_value([plant.EvalBodyPoseInWorld(plant_context, plant.get_body(BodyIndex(i)))
+                          for i in range(plant.num_bodies())])
+
+
+def _kinematic_station(scenario: Scenario, controller_plant: MultibodyPlant, q0) -> Station:
+    """The kinematic simulated patient side (``!KinematicPanda``; ``make_station``): the
+    simulated station's ports, the joints the integral of their velocity command.
+
+    With h = ``panda.time_step`` and e = q - q0, one discrete update every h:
+    e[k+1] = clamp(e[k] + h v[k], q_lower - q0, q_upper - q0) (a joint at its position limit
+    stops there, as on the arm, and moves off it at once when told to), and the joints'
+    velocity ``panda.velocity_estimated`` = (e[k+1] - e[k]) / h, the velocity they moved at
+    over the step just made. All Drake primitives (Saturation, MatrixGain, ZeroOrderHold):
+    nothing of it runs in Python. The plant is no system of the Diagram: it gives the
+    geometry its poses (MultibodyPositionToGeometryPose into the SceneGraph, so Meshcat and
+    the console draw the arm) and ``body_poses``; it has no dynamics and no contact.
+
+    The jaw follows its set-point kinematically, one step h later, inside [jaw_closed,
+    jaw_open] (with an ``!Epos4Gripper``, where the drive says it is); it has no actuator, so
+    ``panda.net_actuation`` and ``gripper.net_actuation`` are zero (the latter is the
+    EPOS4's torque with one)."""
+    from uadt_drake.config import Epos4Gripper
+
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    panda, _, jaw_joint = _add_scene(plant, scenario)
+    plant.Finalize()
+    X_WL_scene = plant.GetFrameByName("entrance").CalcPoseInWorld(plant.CreateDefaultContext())
+    X_WL = entrance_pose(scenario, X_WL_scene)
+    if q0 is None:
+        q0 = solve_initial_posture(controller_plant, X_WL, scenario)
+    q0 = np.asarray(q0, float)
+    n = plant.num_positions(panda)
+    if (plant.num_positions() != n + 1 or jaw_joint.position_start() != n
+            or not np.array_equal(plant.GetPositionsFromArray(panda, np.arange(n + 1.0)), np.arange(n))):
+        raise ScenarioError(f"panda: the kinematic station needs the scene's positions to be the arm's {n} "
+                            "then the jaw's (the directives add other moving joints)")
+    plant.SetDefaultPositions(panda, q0)
+    h, I, Z = scenario.panda.time_step, np.eye(n), np.zeros((n, n))
+
+    velocity_input = builder.AddNamedSystem("panda.velocity_commanded", PassThrough(n))
+    e_and_v = builder.AddNamedSystem("panda.offset_and_command", Multiplexer([n, n]))
+    step = builder.AddNamedSystem("panda.integration_step", MatrixGain(np.hstack([I, h * I])))
+    limits = builder.AddNamedSystem("panda.position_limits", Saturation(
+        plant.GetPositionLowerLimits()[:n] - q0, plant.GetPositionUpperLimits()[:n] - q0))
+    next_and_now = builder.AddNamedSystem("panda.next_and_offset", Multiplexer([n, n]))
+    next_and_moved = builder.AddNamedSystem("panda.next_and_velocity", MatrixGain(
+        np.block([[I, Z], [I / h, -I / h]])))
+    state = builder.AddNamedSystem("panda.joint_state", ZeroOrderHold(h, 2 * n))
+    offset_and_velocity = builder.AddNamedSystem("panda.state_demux", Demultiplexer([n, n]))
+    q0_source = builder.AddNamedSystem("panda.q0", ConstantVectorSource(q0))
+    positions = builder.AddNamedSystem("panda.positions", Adder(2, n))
+    builder.Connect(offset_and_velocity.get_output_port(0), e_and_v.get_input_port(0))
+    builder.Connect(velocity_input.get_output_port(), e_and_v.get_input_port(1))
+    builder.Connect(e_and_v.get_output_port(), step.get_input_port())
+    builder.Connect(step.get_output_port(), limits.get_input_port())
+    builder.Connect(limits.get_output_port(), next_and_now.get_input_port(0))
+    builder.Connect(offset_and_velocity.get_output_port(0), next_and_now.get_input_port(1))
+    builder.Connect(next_and_now.get_output_port(), next_and_moved.get_input_port())
+    builder.Connect(next_and_moved.get_output_port(), state.get_input_port())
+    builder.Connect(state.get_output_port(), offset_and_velocity.get_input_port())
+    builder.Connect(offset_and_velocity.get_output_port(0), positions.get_input_port(0))
+    builder.Connect(q0_source.get_output_port(), positions.get_input_port(1))
+    builder.ExportInput(velocity_input.get_input_port(), "panda.velocity_commanded")
+    builder.ExportOutput(positions.get_output_port(), "panda.position_measured")
+    builder.ExportOutput(offset_and_velocity.get_output_port(1), "panda.velocity_estimated")
+
+    if isinstance(scenario.gripper_drive, Epos4Gripper):
+        jaw_in, jaw_out = add_epos4(builder, scenario)
+    else:
+        jaw_range = builder.AddNamedSystem("gripper.range", Saturation(
+            [scenario.gripper.jaw_closed], [scenario.gripper.jaw_open]))
+        jaw_hold = builder.AddNamedSystem("gripper.position", ZeroOrderHold(h, 1))
+        builder.Connect(jaw_range.get_output_port(), jaw_hold.get_input_port())
+        jaw_in, jaw_out = jaw_range.get_input_port(), jaw_hold.get_output_port()
+        builder.ExportOutput(builder.AddNamedSystem("gripper.zero_actuation", ConstantVectorSource(
+            np.zeros(1))).get_output_port(), "gripper.net_actuation")
+    builder.ExportInput(jaw_in, "gripper.position_commanded")
+    builder.ExportOutput(jaw_out, "gripper.position_measured")
+    builder.ExportOutput(builder.AddNamedSystem("panda.zero_actuation", ConstantVectorSource(
+        np.zeros(n))).get_output_port(), "panda.net_actuation")
+
+    q_plant = builder.AddNamedSystem("plant.positions", Multiplexer([n, 1]))
+    builder.Connect(positions.get_output_port(), q_plant.get_input_port(0))
+    builder.Connect(jaw_out, q_plant.get_input_port(1))
+    to_pose = builder.AddNamedSystem("plant.geometry_pose", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(q_plant.get_output_port(), to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+    x_plant = builder.AddNamedSystem("plant.state_mux", Multiplexer([n + 1, n, 1]))
+    builder.Connect(q_plant.get_output_port(), x_plant.get_input_port(0))
+    builder.Connect(offset_and_velocity.get_output_port(1), x_plant.get_input_port(1))
+    builder.Connect(builder.AddNamedSystem("gripper.zero_velocity", ConstantVectorSource(
+        np.zeros(1))).get_output_port(), x_plant.get_input_port(2))
+    body_poses = builder.AddNamedSystem("plant.body_poses", BodyPoses(plant))
+    builder.Connect(q_plant.get_output_port(), body_poses.get_input_port())
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(body_poses.get_output_port(), "body_poses")
+    builder.ExportOutput(x_plant.get_output_port(), "plant.state")
+    diagram = builder.Build()
+    diagram.set_name("station")
+    # The plant is no system of the Diagram: the Diagram's Python object keeps it alive.
+    diagram.kinematic_plant = plant
+    return Station(diagram, X_WL_scene, X_WL, q0, plant, scene_graph, panda, jaw_joint)
 
 
 def _simulated_station(scenario: Scenario, controller_plant: MultibodyPlant, q0) -> Station:
@@ -198,14 +355,7 @@ def _simulated_station(scenario: Scenario, controller_plant: MultibodyPlant, q0)
     config = MultibodyPlantConfig(time_step=scenario.panda.time_step,
                                   discrete_contact_approximation="sap")
     plant, scene_graph = AddMultibodyPlant(config, builder)
-    _load_directives(plant, scenario.directives)
-    panda = plant.GetModelInstanceByName("panda")
-    ee = plant.GetModelInstanceByName("forceps_ee")
-    jaw_instance = configure_parser(Parser(plant)).AddModels(str(JAW_MODEL))[0]
-    jaw_joint = plant.AddJoint(RevoluteJoint(
-        "jaw", plant.GetFrameByName("jaw_hinge", ee), plant.GetBodyByName("jaw", jaw_instance).body_frame(),
-        [0.0, 0.0, 1.0], pos_lower_limit=scenario.gripper.jaw_closed,
-        pos_upper_limit=scenario.gripper.jaw_open, damping=1e-4))
+    panda, jaw_instance, jaw_joint = _add_scene(plant, scenario)
     jaw_motor = plant.AddJointActuator("jaw_motor", jaw_joint, effort_limit=scenario.gripper.max_motor_torque)
     # The simulated jaw's PD servo (with a real EPOS4 it shows where the drive says the jaw is).
     jaw_gains = scenario.gripper_drive if hasattr(scenario.gripper_drive, "kp") else SimGripper()

@@ -170,6 +170,18 @@ class SimPanda:
 
 
 @dc.dataclass
+class KinematicPanda:
+    """A kinematic simulated Panda in joint-velocity mode: the velocity command is integrated
+    to the joint positions every ``time_step`` (each joint stopped at its position limit, as
+    the real arm's limits stop it) and the joints are where the integral says, at once: no
+    dynamics, no joint controller, no contact. The plant gives the scene's kinematics and
+    geometry only (the Meshcat scene, the console). The jaw follows its set-point
+    kinematically. The browser console runs on it (``interactive``): it costs a fraction of
+    ``!SimPanda``'s physics."""
+    time_step: float = bounded(0.001, gt=0, le=0.002, what="an integration time step", unit="s")
+
+
+@dc.dataclass
 class LcmPanda:
     """The real Panda (or `uadt-drake panda-sim-driver`) over LCM in joint-velocity mode
     (uadt_drake/drivers/panda_lcm.py)."""
@@ -296,3 +308,5 @@ class Epos4Gripper:
 
 LCM_DEVICES = (LcmHaptic, LcmPedals, LcmPanda)
 """The device configs that talk LCM: a scenario using one needs a real LCM bus."""
+SIMULATED_PANDAS = (SimPanda, KinematicPanda)
+"""The ``panda`` configs that make_station simulates (the others are real arms)."""

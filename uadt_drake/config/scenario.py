@@ -18,7 +18,7 @@ from pydrake.lcm import DrakeLcmParams
 
 from uadt_drake.config.constants import FORCEPS_SHAFT_LENGTH, PAPER_TORQUE_LIMIT
 from uadt_drake.config.devices import (LCM_DEVICES, BrowserHaptic, BrowserPedals, ConstantPedals,
-                                       Epos4Gripper, HandOnHaptic, LcmHaptic, LcmPanda, LcmPedals, Omega7,
+                                       Epos4Gripper, HandOnHaptic, KinematicPanda, LcmHaptic, LcmPanda, LcmPedals, Omega7,
                                        ScriptedHaptic, ScriptedPedals, SerialPedals, SimGripper, SimPanda,
                                        ZeroHaptic)
 from uadt_drake.config.fields import bounded, checked
@@ -233,7 +233,7 @@ class Scenario:
         default_factory=ScriptedHaptic)
     pedals: typing.Union[ScriptedPedals, ConstantPedals, LcmPedals, SerialPedals, BrowserPedals] = dc.field(
         default_factory=ScriptedPedals)
-    panda: typing.Union[SimPanda, LcmPanda] = dc.field(default_factory=SimPanda)
+    panda: typing.Union[SimPanda, KinematicPanda, LcmPanda] = dc.field(default_factory=SimPanda)
     gripper_drive: typing.Union[SimGripper, Epos4Gripper] = dc.field(default_factory=SimGripper)
     mapping: Mapping = dc.field(default_factory=Mapping)
     robot: Robot = dc.field(default_factory=Robot)
