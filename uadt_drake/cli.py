@@ -6,8 +6,8 @@
     uadt-drake diagram [--out DIR]
     uadt-drake export LOG --mcap FILE.mcap
     uadt-drake lcm-spy-jar [--out FILE.jar]
-    uadt-drake bench [--scenario NAME] [--duration S] [--json FILE]
-    uadt-drake bench --console [--duration S] [--json FILE]
+    uadt-drake bench [--scenario NAME] [--scenario-text YAML] [--duration S] [--json FILE]
+    uadt-drake bench --console [--scenario-text YAML] [--duration S] [--json FILE]
     uadt-drake bench --run [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz] [--record-lcm FILE]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
@@ -225,6 +225,9 @@ def make_parser() -> argparse.ArgumentParser:
     bench.add_argument("--scenario", default="default", help="scenario to measure: NAME, FILE.yaml or FILE.yaml:NAME")
     bench.add_argument("--duration", type=float, metavar="S",
                        help="simulated time in s (default: the scenario's; with --console 20)")
+    bench.add_argument("--scenario-text", metavar="YAML",
+                       help="fields of the scenario to override, as YAML, e.g. '{panda: !SimPanda {}}' "
+                            "(with --console: of the console's scenario, interactive; default: none)")
     bench.add_argument("--json", metavar="FILE", help="also write the figures to this JSON file (default: none)")
     bench.add_argument("--console", action="store_true",
                        help="instead: the browser console under headless Chromium (post round trip, input age, "

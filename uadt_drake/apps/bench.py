@@ -15,7 +15,8 @@ def main(args) -> int:
         from uadt_drake.validation.console_bench import run_console_benchmark
 
         try:
-            results = run_console_benchmark(20.0 if args.duration is None else args.duration)
+            results = run_console_benchmark(20.0 if args.duration is None else args.duration,
+                                            scenario_text=args.scenario_text)
         except (RuntimeError, TimeoutError) as e:
             print(f"uadt-drake bench --console: {e}", file=sys.stderr)
             return 2
@@ -28,7 +29,7 @@ def main(args) -> int:
             print(f"uadt-drake bench --run: {e}", file=sys.stderr)
             return 2
     else:
-        results = run_benchmark(args.scenario, args.duration)
+        results = run_benchmark(args.scenario, args.duration, scenario_text=args.scenario_text)
     for key, value in results.items():
         print(f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}")
     if args.json:

@@ -9,9 +9,12 @@
   kinematics of the tip and the flange and the flange Jacobian at the same recorded joint
   positions; tick_over_floor = controller_tick_us_median / floor_us_median.
 - control_period_us, tick_p99_over_period: the tick's p99 against the control period.
-- sim_rtf: the closed-loop default scenario, simulated time / wall time.
-- plant_only_rtf: the same station (plant, joint controller, velocity interface) driven by
-  the same run's recorded commands, without the teleoperation controller.
+- sim_rtf: the closed-loop scenario, simulated time / wall time (a browser scenario on the
+  default session's scripted hand and pedals: ``bench_scenario``).
+- panda: the station the scenario runs on (``SimPanda``: plant, joint controller, velocity
+  interface; ``KinematicPanda``: the velocity command integrated to the joints).
+- plant_only_rtf: that same station driven by the same run's recorded commands, without
+  the teleoperation controller.
 - sim_over_plant_rtf = sim_rtf / plant_only_rtf (the share of the closed loop's wall time
   that is the physics; 0.5 when the controller costs as much as the plant).
 - sim_cpu_rtf, plant_only_cpu_rtf, sim_over_plant_cpu_rtf: the same on the thread's CPU
@@ -114,10 +117,24 @@ def plant_only_run(scenario: Scenario, q0: np.ndarray, log: dict) -> tuple[float
     return wall, np.array(q_final)
 
 
-def run_benchmark(scenario_name: str = "default", duration: float | None = None) -> dict:
-    scenario = load_scenario(scenario_name)
+def bench_scenario(scenario_name: str = "default", duration: float | None = None,
+                   scenario_text: str | None = None) -> Scenario:
+    """The scenario ``run_benchmark`` measures. One the browser console plays (``interactive``)
+    keeps its station, mapping and the rest, with the default session's scripted hand and
+    pedals and its duration in the console's place (its own figures: ``bench --console``)."""
+    scenario = load_scenario(scenario_name, scenario_text)
+    if scenario.uses_browser():
+        session = load_scenario("default")
+        scenario.haptic = dataclasses.replace(session.haptic, file=str(session.resolve(session.haptic.file)))
+        scenario.pedals, scenario.duration = session.pedals, session.duration
     if duration is not None:
         scenario.duration = duration
+    return scenario
+
+
+def run_benchmark(scenario_name: str = "default", duration: float | None = None,
+                  scenario_text: str | None = None) -> dict:
+    scenario = bench_scenario(scenario_name, duration, scenario_text)
     teleop = build_teleop_diagram(scenario)
     cpu_start = time.thread_time()
     result = simulate(teleop)
@@ -141,6 +158,7 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None)
 
     return {
         "scenario": scenario_name,
+        "panda": type(scenario.panda).__name__,
         "machine": f"{platform.machine()}, {platform.processor() or 'unknown cpu'}, "
                    f"Python {platform.python_version()}",
         "controller_ticks": int(len(ticks_us)),

@@ -7,7 +7,8 @@ seconds. Measured:
 - the round trip of the page's posts;
 - the age of the input the Diagram samples;
 - the share of the time the gate stays engaged while held;
-- the real-time rate of the simulation.
+- the real-time rate of the simulation;
+- ``panda``: the station it ran on (the ``interactive`` scenario's ``panda``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 
 import numpy as np
 
+from uadt_drake.config import load_scenario
 from uadt_drake.validation.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
 
 POST_TIMER = """
@@ -32,10 +34,13 @@ window.fetch = async (resource, options) => {
 """
 
 
-def run_console_benchmark(duration: float = 20.0) -> dict:
+def run_console_benchmark(duration: float = 20.0, scenario_text: str | None = None) -> dict:
+    """The figures of the module docstring; ``scenario_text`` (YAML) overrides fields of the
+    console's scenario (``sim --interactive --scenario-text``), e.g. its ``panda``."""
     if not duration > 0:
         raise ValueError(f"--duration must be > 0 s, got {duration}")
-    with interactive_simulation("--duration", f"{duration + 300:g}") as (process, url), \
+    extra = () if scenario_text is None else ("--scenario-text", scenario_text)
+    with interactive_simulation("--duration", f"{duration + 300:g}", *extra) as (process, url), \
             headless_chromium() as browser:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.add_init_script(POST_TIMER)
@@ -67,6 +72,7 @@ def run_console_benchmark(duration: float = 20.0) -> dict:
     ages = np.array([s["input_age_s"] for s in samples if s.get("input_age_s") is not None]) * 1000
     rates = np.array([s["realtime_rate"] for s in samples if s.get("realtime_rate")])
     return {
+        "panda": type(load_scenario("interactive", scenario_text).panda).__name__,
         "duration_s": duration,
         "posts": int(post_ms.size),
         "post_round_trip_ms_median": float(np.median(post_ms)),
