@@ -177,3 +177,31 @@ def test_commands_to_the_arm_respect_the_cartesian_limits_with_margin():
     assert norm(V, "v") <= 0.5 * 1.7 and norm(V, "w") <= 0.5 * 2.5
     assert norm(A, "v") <= 0.5 * 13.0 and norm(A, "w") <= 0.5 * 25.0
     assert norm(Jk, "v") <= 0.5 * 6500.0 and norm(Jk, "w") <= 0.5 * 12500.0
+
+
+# The kinematic arm against the dynamic one on the default session's first 4 s (engage at
+# 1 s, the whole of its 5.2 mm tip travel): the dynamic arm lags its joint reference by its
+# PD tracking error, the kinematic one has none. Measured: 0.017 mm at most over these 4 s
+# (0.035 mm over all 12 s), against 5.2 mm of travel and 30 mm of path; the bound is three
+# times that, half the RCM bound.
+KINEMATIC_PATH_BOUND = 0.05e-3   # m
+KINEMATIC_COMPARED = 4.0         # s
+
+
+def test_the_kinematic_arm_keeps_the_rcm_and_follows_the_dynamic_arm_s_path():
+    from uadt_drake.config import KinematicPanda
+
+    scenario = load_scenario("default")
+    scenario.panda = KinematicPanda()
+    teleop, kinematic = run(scenario)
+    assert type(teleop.station.diagram.GetSubsystemByName("panda.joint_state")).__name__ == "ZeroOrderHold"
+    assert np.nanmax(kinematic["rcm_error"]) < RCM_BOUND    # the whole default session
+    dynamic_scenario = load_scenario("default")
+    dynamic_scenario.duration = KINEMATIC_COMPARED
+    _, dynamic = run(dynamic_scenario)
+    n = len(dynamic["t"])
+    np.testing.assert_array_equal(kinematic["t"][:n], dynamic["t"])
+    travel = np.linalg.norm(dynamic["p_WF"] - dynamic["p_WF"][0], axis=1).max()
+    assert travel > 5e-3                                    # the comparison covers the motion
+    apart = np.linalg.norm(kinematic["p_WF"][:n] - dynamic["p_WF"], axis=1)
+    assert apart.max() < KINEMATIC_PATH_BOUND

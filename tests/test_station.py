@@ -11,11 +11,11 @@ from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.lcm import LcmBuses
 
-from uadt_drake.config import Entrance, LcmHaptic, LcmPanda, LcmPedals, load_scenario
+from uadt_drake.config import Entrance, KinematicPanda, LcmHaptic, LcmPanda, LcmPedals, load_scenario
 from uadt_drake.drivers.panda_lcm import zero_velocity_command
 from uadt_drake.standins.panda_driver import ControlLoopException
 from uadt_drake.standins.panda_emulator import FrankaDriverEmulator
-from uadt_drake.station import Station, make_station, scene_pose
+from uadt_drake.station import TIP_FRAME, Station, make_station, scene_pose, tip_pose
 from uadt_drake.teleop import one_lcm_buses
 
 COMMON_INPUTS = {"panda.velocity_commanded", "gripper.position_commanded"}
@@ -50,6 +50,82 @@ def test_simulated_and_hardware_stations_are_one_type_with_the_same_ports():
     for station in (simulated, hardware):
         np.testing.assert_allclose(station.X_WL_scene.GetAsMatrix4(), model, atol=1e-12)
         np.testing.assert_allclose(station.X_WL.GetAsMatrix4(), model, atol=1e-12)
+
+
+def _kinematic_scenario():
+    scenario = load_scenario("default")
+    scenario.panda = KinematicPanda()
+    return scenario
+
+
+def _port_shapes(diagram):
+    def shape(port):
+        return port.size() if port.get_data_type().name == "kVectorValued" else type(port.Allocate()).__name__
+    return ({diagram.get_input_port(i).get_name(): shape(diagram.get_input_port(i))
+             for i in range(diagram.num_input_ports())},
+            {diagram.get_output_port(i).get_name(): shape(diagram.get_output_port(i))
+             for i in range(diagram.num_output_ports())})
+
+
+def test_the_kinematic_station_has_the_simulated_station_s_ports_and_fields():
+    dynamic = make_station(load_scenario("default"))
+    kinematic = make_station(_kinematic_scenario())
+    assert type(kinematic) is Station and kinematic.diagram.get_name() == "station"
+    assert _port_shapes(kinematic.diagram) == _port_shapes(dynamic.diagram)
+    for field in ("plant", "scene_graph", "panda", "jaw_joint"):
+        assert getattr(kinematic, field) is not None
+    np.testing.assert_array_equal(kinematic.q0, dynamic.q0)   # the same initial posture
+    np.testing.assert_allclose(kinematic.X_WL.GetAsMatrix4(), dynamic.X_WL.GetAsMatrix4(), atol=1e-12)
+
+
+def _kinematic_run(station):
+    simulator = Simulator(station.diagram)
+    context = simulator.get_mutable_context()
+    ports = station.diagram.GetInputPort("panda.velocity_commanded"), station.diagram.GetInputPort(
+        "gripper.position_commanded")
+
+    def run(T, v, jaw=0.1):
+        ports[0].FixValue(context, v)
+        ports[1].FixValue(context, [jaw])
+        simulator.AdvanceTo(T)
+        return [station.diagram.GetOutputPort(name).Eval(context).copy() for name in (
+            "panda.position_measured", "panda.velocity_estimated", "gripper.position_measured")]
+    return simulator, run
+
+
+def test_a_commanded_joint_velocity_moves_the_kinematic_joints_by_v_t_and_stops_at_their_limits():
+    station = make_station(_kinematic_scenario())
+    h = _kinematic_scenario().panda.time_step
+    upper = station.plant.GetPositionUpperLimits()[:7]
+    lower = station.plant.GetPositionLowerLimits()[:7]
+    v = np.array([0.3, -0.2, 0.1, 0.25, -0.4, 0.35, -0.15])
+    simulator, run = _kinematic_run(station)
+    T = 200 * h
+    q, v_measured, jaw = run(T, v)
+    np.testing.assert_allclose(q - station.q0, v * T, rtol=0, atol=1e-12)   # v t, to rounding
+    np.testing.assert_allclose(v_measured, v, rtol=0, atol=1e-9)
+    assert jaw[0] == 0.1                      # the jaw where it was told to be
+    # The geometry follows the joints: the scene's tip (SceneGraph's and the body poses) is
+    # where the controller's model puts it.
+    context = station.diagram.GetMyContextFromRoot(simulator.get_context())
+    frame = station.plant.GetFrameByName(TIP_FRAME)
+    X_BF = frame.GetFixedPoseInBodyFrame()
+    X_WB = station.diagram.GetOutputPort("body_poses").Eval(context)[int(frame.body().index())]
+    np.testing.assert_allclose((X_WB @ X_BF).GetAsMatrix4(), tip_pose(q).GetAsMatrix4(), atol=1e-9)
+    query = station.diagram.GetOutputPort("query_object").Eval(context)
+    frame_id = station.plant.GetBodyFrameIdOrThrow(frame.body().index())
+    np.testing.assert_allclose(query.GetPoseInWorld(frame_id).GetAsMatrix4(), X_WB.GetAsMatrix4(), atol=1e-12)
+    # Long enough for every joint to reach the limit it is driven at: each stops there.
+    t_limit = float(np.max(np.where(v > 0, upper - station.q0, lower - station.q0) / v))
+    T_end = T + np.ceil(t_limit / h) * h + 0.1
+    q, v_measured, jaw = run(T_end, v, jaw=1.0)
+    np.testing.assert_allclose(q, np.where(v > 0, upper, lower), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v_measured, np.zeros(7), rtol=0, atol=1e-9)
+    assert jaw[0] == _kinematic_scenario().gripper.jaw_open    # told past its range: held at its stop
+    # Told back, each moves off its limit at once, by v t.
+    q_back, v_back, _ = run(T_end + T, -v)
+    np.testing.assert_allclose(q_back - q, -v * T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v_back, -v, rtol=0, atol=1e-9)
 
 
 def test_a_registered_entrance_moves_the_controller_s_entrance_not_the_scene_s():

@@ -74,10 +74,14 @@ hardware_local:
 # delays posts by up to about 0.5 s (measured with `uadt-drake bench --console`), so the
 # watchdogs on it are wider than the hardware's. A page that lets go, hides or closes
 # says so at once; these only catch a page that goes silent (a lost connection, a hang).
+# The arm is kinematic (!KinematicPanda: the joints are the integral of the velocity
+# command, no dynamics, no contact), so the console keeps up with real time on a loaded
+# machine; `--scenario-text '{panda: !SimPanda {}}'` runs it on the dynamic arm.
 interactive:
   duration: 3600.0
   haptic: !BrowserHaptic {}
   pedals: !BrowserPedals {}
+  panda: !KinematicPanda {}
   mapping: *paper_mapping
   # The feedback the Omega.7 would render, shown as an arrow at the tip and a bar (and a
   # gamepad's rumble).
@@ -92,6 +96,7 @@ interactive_corridor:
   duration: 3600.0
   haptic: !BrowserHaptic {}
   pedals: !BrowserPedals {}
+  panda: !KinematicPanda {}
   mapping: *paper_mapping
   feedback: {}
   view_corridor: {}
