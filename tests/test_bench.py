@@ -4,8 +4,9 @@ import json
 
 import numpy as np
 
-from uadt_drake.validation.bench import controller_tick_times, plant_only_run, run_benchmark, write_json
-from uadt_drake.config import load_scenario
+from uadt_drake.validation.bench import (bench_scenario, controller_tick_times, plant_only_run, run_benchmark,
+                                         write_json)
+from uadt_drake.config import KinematicPanda, ScriptedHaptic, ScriptedPedals, load_scenario
 from uadt_drake.session import simulate
 from uadt_drake.teleop import build_teleop_diagram
 
@@ -41,3 +42,19 @@ def test_benchmark_reports_every_figure(tmp_path):
             assert np.isfinite(results[key]) and results[key] >= 0, key
     path = write_json(results, tmp_path / "bench.json")
     assert json.loads(path.read_text())["controller_tick_us_median"] == results["controller_tick_us_median"]
+
+
+def test_a_browser_scenario_is_benched_on_its_own_station_with_the_default_session():
+    scenario = bench_scenario("interactive")
+    default = load_scenario("default")
+    assert isinstance(scenario.panda, KinematicPanda)                 # the console's station
+    assert isinstance(scenario.haptic, ScriptedHaptic) and isinstance(scenario.pedals, ScriptedPedals)
+    assert scenario.resolve(scenario.haptic.file) == default.resolve(default.haptic.file)
+    assert scenario.duration == default.duration and scenario.feedback is not None   # the rest its own
+    scenario.duration = 2.5
+    teleop = build_teleop_diagram(scenario)
+    log = simulate(teleop).log
+    assert np.abs(log["q"][-1] - teleop.q0).max() > 1e-3
+    _, q_final = plant_only_run(scenario, teleop.q0, log)             # the kinematic station replays it
+    assert np.abs(q_final - log["q"][-1]).max() < 1e-4
+    assert run_benchmark("interactive", duration=0.3)["panda"] == "KinematicPanda"
