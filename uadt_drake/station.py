@@ -14,7 +14,8 @@ drives:
   ``gripper.homing`` (out, 2: [homed, homing runs completed]) and ``gripper.net_actuation`` (out, 1: the torque at the forceps, N·m, from the drive's
   current x torque constant x gear).
 - simulation only: ``query_object``, ``body_poses``, ``plant.state``,
-  ``panda.net_actuation``, ``gripper.net_actuation`` (the simulated jaw's actuator).
+  ``panda.net_actuation``, ``gripper.net_actuation`` (the simulated jaw's actuator; on the
+  kinematic station, ``!KinematicPanda``, the same ports, the actuation zero).
 
 The scene's poses the rest of the Diagram needs are computed once per build and carried by
 the Station: ``X_WL_scene``, the laryngoscope entrance of the scene model, and ``X_WL``, the
