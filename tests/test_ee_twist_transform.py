@@ -112,3 +112,11 @@ def test_property_linear_in_the_twist():
         np.testing.assert_allclose(shift_twist_to_ee(2 * a - 3 * b, X_WC, X_WE),
                                    2 * shift_twist_to_ee(a, X_WC, X_WE)
                                    - 3 * shift_twist_to_ee(b, X_WC, X_WE), atol=1e-12)
+
+
+def test_property_scalar_code_matches_drake():
+    from uadt_drake.systems.ee_twist_transform import shift_twist_to_ee_drake
+    for rng, X_WC, X_WE in random_frames(50, 35):
+        V_WC_C = rng.normal(size=6)
+        np.testing.assert_allclose(shift_twist_to_ee(V_WC_C, X_WC, X_WE),
+                                   shift_twist_to_ee_drake(V_WC_C, X_WC, X_WE), rtol=0, atol=1e-13)
