@@ -228,7 +228,7 @@ class LumenFixture(LeafSystem):
     def _calc_result(self, context, abstract_value):
         # Scalars from one matrix read each: in the common case (far from every boundary)
         # the step is a few scalar operations, no numpy and no constraint geometry.
-        (r00, _, _, px), (r10, _, _, py), (r20, _, _, pz), _ = self._X_WF_port.Eval(context).GetAsMatrix4().tolist()
+        (r00, _, _, px), (r10, _, _, py), (r20, _, _, pz) = self._X_WF_port.Eval(context).GetAsMatrix34().tolist()
         (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = self._R_LW_rows
         ox, oy, oz = self._p_WL_tuple
         dx, dy, dz = px - ox, py - oy, pz - oz
@@ -242,15 +242,15 @@ class LumenFixture(LeafSystem):
             if not limited:
                 abstract_value.set_value(result)
                 return
-            T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+            T_WC = self._X_WC_port.Eval(context).GetAsMatrix34()
         else:
-            T_WC = self._X_WC_port.Eval(context).GetAsMatrix4()
+            T_WC = self._X_WC_port.Eval(context).GetAsMatrix34()
             R_LC = self._R_LW @ T_WC[:3, :3]
             p_LC = self._R_LW @ (T_WC[:3, 3] - self._p_WL)
             result = admissible_twist(np.asarray(self._V_port.Eval(context)), R_LC, p_LC, np.array(p_LF),
                                       np.array(x_L), self.params)
         if limited:
-            (c00, c01, c02, cx), (c10, c11, c12, cy), (c20, c21, c22, cz), _ = T_WC.tolist()
+            (c00, c01, c02, cx), (c10, c11, c12, cy), (c20, c21, c22, cz) = T_WC.tolist()
             ex, ey, ez = px - cx, py - cy, pz - cz                       # p_CF, in W
             result = speed_limited(result, (c00 * ex + c10 * ey + c20 * ez, c01 * ex + c11 * ey + c21 * ez,
                                             c02 * ex + c12 * ey + c22 * ez),

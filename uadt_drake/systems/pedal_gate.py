@@ -172,7 +172,6 @@ class PedalGate(LeafSystem):
         # Only a pedal signal that is itself fresh can say "released": a silent link reads as
         # released too, but it must not count as the surgeon letting go.
         released = not pressed and self._pedal_fresh(context)
-        V_in = self._V_in_port.Eval(context)
         if not sample_ok:
             rejected += 1.0
         if now_rejected is not None:
@@ -202,7 +201,7 @@ class PedalGate(LeafSystem):
         discrete_state.set_value(self._memory, memory)
         if mode == ENGAGED:   # the filter on floats: 6 numbers, where numpy's per-call cost would dominate
             g = self._filter_gain
-            target = V_in.tolist() if sample_ok else _ZERO_TWIST
+            target = self._V_in_port.Eval(context).tolist() if sample_ok else _ZERO_TWIST
             discrete_state.set_value(self._filtered, [f + g * (x - f) for f, x in zip(
                 context.get_discrete_state(self._filtered).value().tolist(), target)])
         else:

@@ -155,11 +155,7 @@ class RcmMapper(LeafSystem):
         self.DeclareAbstractOutputPort(
             name="X_WC", alloc=lambda: AbstractValue.Make(RigidTransform(self._R_WC_rotation, np.zeros(3))),
             calc=self._calc_X_WC, prerequisites_of_calc={self._geometry_cache.ticket()})
-        self.DeclareVectorOutputPort(
-            name="p_W_rcm", size=3,
-            calc=lambda context, output: output.SetFromVector(
-                context.get_discrete_state(self._p_W_rcm_index).value()),
-            prerequisites_of_calc={self.discrete_state_ticket(self._p_W_rcm_index)})
+        self.DeclareStateOutputPort("p_W_rcm", self._p_W_rcm_index)   # a copy in C++, no Python call
         self.DeclareStateOutputPort("rcm_latched", self._latched_index)
         self.DeclareVectorOutputPort(
             name="rcm_error", size=1, calc=self._calc_rcm_error,
@@ -211,8 +207,8 @@ class RcmMapper(LeafSystem):
     def _calc_geometry(self, context, abstract_value):
         # Scalars from one matrix read (a handful of 3-vector operations: numpy's per-call
         # cost would be most of the step).
-        (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz), _ = \
-            self._X_WF_port.Eval(context).GetAsMatrix4().tolist()
+        (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = \
+            self._X_WF_port.Eval(context).GetAsMatrix34().tolist()
         cx, cy, cz = context.get_discrete_state(self._p_W_rcm_index).value().tolist()
         s = (cx - px) * r00 + (cy - py) * r10 + (cz - pz) * r20          # along x_F
         dx, dy, dz = cx - px - s * r00, cy - py - s * r10, cz - pz - s * r20   # p_W_rcm - p_WC
