@@ -86,15 +86,27 @@ class VelocityBox:
         self._a_dt = np.tile(a_max * dt, 2)
         self._j_dt2 = None if j_max is None else np.tile(np.asarray(j_max, dtype=float) * (dt * dt), 2)
         self._n = n
+        # The same constants per joint (one side), for the common case below.
+        self._v_max7, self._a_dt7 = self._v_max[:n].copy(), self._a_dt[:n].copy()
+        self._minus_v_max7 = -self._v_max7
+        self._j_dt27 = None if self._j_dt2 is None else self._j_dt2[:n].copy()
 
     def __call__(self, q, v_prev, a_prev=None) -> tuple[np.ndarray, np.ndarray]:
         d = self._offset + self._sign * np.concatenate((q, q))
         if np.logical_and.reduce(d >= self._far):            # every joint farther from its limits than the
-            b = self._v_max                   # position bound can reach below v_max
-        else:
-            d = np.maximum(d, 0.0)
-            b = np.minimum(np.minimum(np.sqrt(self._half2 + self._two_a * d) - self._half, d / self._dt),
-                           self._v_max)
+            # position bound can reach below v_max: the velocity, acceleration and jerk bounds on
+            # the 7-vectors (lo = -min(v_max, -v_prev + a dt, ...) = max(-v_max, v_prev - a dt, ...)
+            # exactly, negation commuting with rounding): fewer numpy calls than the stacked form.
+            hi = np.minimum(self._v_max7, v_prev + self._a_dt7)
+            lo = np.maximum(self._minus_v_max7, v_prev - self._a_dt7)
+            if self._j_dt27 is not None and a_prev is not None:
+                base = v_prev + a_prev * self._dt
+                hi = np.minimum(hi, base + self._j_dt27)
+                lo = np.maximum(lo, base - self._j_dt27)
+            return lo, hi
+        d = np.maximum(d, 0.0)
+        b = np.minimum(np.minimum(np.sqrt(self._half2 + self._two_a * d) - self._half, d / self._dt),
+                       self._v_max)
         b = np.minimum(b, np.concatenate((v_prev, -v_prev)) + self._a_dt)
         if self._j_dt2 is not None and a_prev is not None:
             base = v_prev + a_prev * self._dt
