@@ -195,17 +195,22 @@ class PedalGate(LeafSystem):
                 armed = 1.0
             elif armed and fault == NO_FAULT:
                 mode, ramp, armed, fault_code = ENGAGED, min(1.0, self._ramp_step), 0.0, float(NO_FAULT)
-        state[_MODE], state[_RAMP], state[_FAULT], state[_DROPPED] = mode, ramp, fault_code, rejected
-        memory[_ARMED], memory[_SOURCE_REJECTED] = armed, source_rejected
-        discrete_state.set_value(self._state, state)
-        discrete_state.set_value(self._memory, memory)
+        # ``discrete_state`` comes holding the current state (Drake copies it in before the
+        # handler runs): a group that did not change is not written (most steps, ~1.4 µs each).
+        new_state, new_memory = state[:], memory[:]
+        new_state[_MODE], new_state[_RAMP], new_state[_FAULT], new_state[_DROPPED] = mode, ramp, fault_code, rejected
+        new_memory[_ARMED], new_memory[_SOURCE_REJECTED] = armed, source_rejected
+        if new_state != state:
+            discrete_state.set_value(self._state, new_state)
+        if new_memory != memory:
+            discrete_state.set_value(self._memory, new_memory)
         if mode == ENGAGED:   # the filter on floats: 6 numbers, where numpy's per-call cost would dominate
             g = self._filter_gain
             target = self._V_in_port.Eval(context).tolist() if sample_ok else _ZERO_TWIST
             discrete_state.set_value(self._filtered, [f + g * (x - f) for f, x in zip(
                 context.get_discrete_state(self._filtered).value().tolist(), target)])
         else:
-            discrete_state.set_value(self._filtered, np.zeros(6))
+            discrete_state.set_value(self._filtered, _ZEROS6)
 
     # Outputs -------------------------------------------------------------------------
     def _read_inputs(self, context) -> tuple:
@@ -238,3 +243,4 @@ class PedalGate(LeafSystem):
 
 
 _ZERO_TWIST = (0.0,) * 6
+_ZEROS6 = np.zeros(6)   # written by copy, never changed
