@@ -206,7 +206,11 @@ heartbeats show the drive, the bus and this process all running. A pause of this
 loaded machine; ~150 ms measured) stalls the heartbeats too and is not the drive's silence; a
 drive that really went quiet fails at the bound plus this allowance. An SDO time-out with
 fewer than two heartbeats of the drive during the transfer is such a pause too: the transfer
-is tried again until this allowance has passed since the first try."""
+is tried again until this allowance has passed since the first try.
+
+"Arrived twice" means two heartbeats received at least half a heartbeat period apart: after a
+pause, the heartbeats held back in the receive queue come in one burst, within a millisecond,
+and say nothing of whether the drive answers now (a loaded machine failed a reset that way)."""
 
 
 class Epos4Driver:
@@ -236,6 +240,7 @@ class Epos4Driver:
         self._event_log: typing.List[typing.Tuple[float, str]] = []
         self._last_heartbeat: typing.Optional[float] = None
         self._heartbeats = 0
+        self._beat_times: typing.Deque[float] = collections.deque(maxlen=256)   # arrivals (monotonic s)
         self._watching = False
         self._nmt_state: typing.Optional[int] = None
         self._rebooted = False
@@ -327,15 +332,16 @@ class Epos4Driver:
         missing drive)."""
         started = time.monotonic()
         while True:
-            beats = self._heartbeats
+            since = time.monotonic()
             try:
                 return transfer()
             except SdoCommunicationError:
-                if (self._last_heartbeat is None or self._heartbeats - beats >= 2 or self._stop.is_set()
+                if (self._last_heartbeat is None or self._drive_beat_since(since) or self._stop.is_set()
                         or time.monotonic() - started > STALL_ALLOWANCE):
                     raise
-                logger.info("EPOS4 node %d: SDO time-out with %d heartbeats of the drive meanwhile: "
-                            "a pause of this process, tried again", self.config.node_id, self._heartbeats - beats)
+                logger.info("EPOS4 node %d: SDO time-out with %d heartbeats of the drive meanwhile (none or one "
+                            "burst): a pause of this process, tried again", self.config.node_id,
+                            len(self._beats_since(since)))
 
     def _bring_up_steps(self):
         config = self.config
@@ -495,33 +501,46 @@ class Epos4Driver:
     def _wait_status(self, predicate, timeout) -> bool:
         """Waits for a statusword that satisfies ``predicate``: False once ``timeout`` has passed
         and the drive's heartbeat arrived twice meanwhile, or STALL_ALLOWANCE later."""
-        beats, deadline = self._heartbeats, time.monotonic() + max(timeout, 0.0)
+        since = time.monotonic()
+        deadline = since + max(timeout, 0.0)
         with self._events:
             while not (self._statusword is not None and predicate(self._statusword)):
-                if self._overdue(beats, deadline):
+                if self._overdue(since, deadline):
                     return False
                 self._events.wait(0.01)
         return True
 
-    def _overdue(self, beats: int, deadline: float) -> bool:
-        """The drive's answer is overdue: past ``deadline`` with two heartbeats of the drive
-        since the wait began (``beats`` then), or past it by STALL_ALLOWANCE."""
+    def _overdue(self, since: float, deadline: float) -> bool:
+        """The drive's answer is overdue: past ``deadline`` with the drive's heartbeat arrived
+        twice since the wait began (at ``since``), or past it by STALL_ALLOWANCE."""
         now = time.monotonic()
-        return now > deadline and (self._heartbeats - beats >= 2 or now > deadline + STALL_ALLOWANCE)
+        return now > deadline and (self._drive_beat_since(since) or now > deadline + STALL_ALLOWANCE)
+
+    def _beats_since(self, since: float) -> list:
+        with self._lock:
+            return [t for t in self._beat_times if t >= since]
+
+    def _drive_beat_since(self, since: float) -> bool:
+        """The drive's heartbeat arrived twice since ``since`` (monotonic s), at least half a
+        heartbeat period apart: the drive and this process both ran meanwhile (a burst after
+        a pause of this process does not count; see STALL_ALLOWANCE)."""
+        beats = self._beats_since(since)
+        return len(beats) >= 2 and beats[-1] - beats[0] >= 0.5e-3 * self.config.heartbeat_period_ms
 
     def _walk_to(self, target_state: str, timeout: float = 1.0):
         """CiA 402 device control by RxPDO until ``target_state`` (OPERATION ENABLED or SWITCH
         ON DISABLED) is in the statusword."""
-        beats, deadline = self._heartbeats, time.monotonic() + timeout
+        since = time.monotonic()
+        deadline = since + timeout
         steps = {"SWITCH ON DISABLED": CW_SHUTDOWN, "READY TO SWITCH ON": CW_SWITCH_ON,
                  "SWITCHED ON": CW_ENABLE, "QUICK STOP ACTIVE": CW_ENABLE}
         while True:
             state = _state_name(self._statusword)
             if state == target_state:
                 return
-            if self._overdue(beats, deadline):
+            if self._overdue(since, deadline):
                 raise Epos4Error(self.config, f"state {state}, not {target_state} after {timeout:g} s "
-                                              f"({self._heartbeats - beats} heartbeats of the drive meanwhile)")
+                                              f"({len(self._beats_since(since))} heartbeats of the drive meanwhile)")
             if target_state == "SWITCH ON DISABLED":
                 controlword = CW_DISABLE_VOLTAGE
             elif state == "FAULT":
@@ -595,6 +614,7 @@ class Epos4Driver:
             self._nmt_state = state
             self._last_heartbeat = time.monotonic()
             self._heartbeats += 1
+            self._beat_times.append(self._last_heartbeat)
             self._events.notify_all()
 
     def _on_emcy(self, emcy: EmcyError):
@@ -679,13 +699,13 @@ class Epos4Driver:
         while not self._stop.wait(self.config.supervision_period):
             if not self.heartbeat_ok() or self._message:
                 continue
-            beats = self._heartbeats
+            since = time.monotonic()
             try:
                 with self._sdo_lock:
                     register = self.node.sdo[0x1001].raw
             except SdoCommunicationError as exc:
-                if not self._stop.is_set() and self._heartbeats - beats >= 2:
-                    self._set_fault(f"SDO time-out reading 0x1001 ({exc}; {self._heartbeats - beats} "
+                if not self._stop.is_set() and self._drive_beat_since(since):
+                    self._set_fault(f"SDO time-out reading 0x1001 ({exc}; {len(self._beats_since(since))} "
                                     "heartbeats of the drive meanwhile)")
                 continue
             except (can.CanError, OSError) as exc:
