@@ -28,4 +28,4 @@ last changed, and 1.0 while the stream is frozen."""
 def index(view, field: str) -> int:
     """The position of ``field`` in ``view`` (for a tick that reads one number without
     building a view, about 1 µs)."""
-    return view._fields.index(field)
+    return view.get_fields().index(field)

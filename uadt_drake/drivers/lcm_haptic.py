@@ -51,7 +51,9 @@ from pydrake.systems.lcm import LcmSubscriberSystem
 
 from uadt_drake.config import LcmHaptic, LcmPedals
 from uadt_drake.lcmtypes.uadt import lcmt_haptic_state, lcmt_pedal_state
-from uadt_drake.signals import SequenceStatus, SourceStatus
+from uadt_drake.signals import SequenceStatus, SourceStatus, index
+
+_AGE, _REJECTED = index(SourceStatus, "age"), index(SourceStatus, "rejected")
 
 #: A haptic message whose linear speed |v| exceeds this (m/s) is rejected.
 MAX_LINEAR_SPEED = 1.0
@@ -209,8 +211,9 @@ class _LatchingReceiver(LeafSystem):
         return math.isfinite(age) and (self._timeout_s is None or age <= self._timeout_s)
 
     def _calc_status(self, context, output: BasicVector):
-        status = SourceStatus(output.get_mutable_value())
-        status.age, status.rejected = self._age(context), self._x(context)[self._n + 1]
+        # By index, not a view: this runs every tick (a view costs about 1 µs to build).
+        output.SetAtIndex(_AGE, self._age(context))
+        output.SetAtIndex(_REJECTED, self._x(context)[self._n + 1])
 
     def _state_and_time(self):
         return {self.all_state_ticket(), self.time_ticket()}

@@ -49,7 +49,9 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from uadt_drake.config import OmegaConfig
 from uadt_drake.drivers.lcm_haptic import haptic_message_problem
-from uadt_drake.signals import SourceStatus
+from uadt_drake.signals import SourceStatus, index
+
+_AGE, _REJECTED = index(SourceStatus, "age"), index(SourceStatus, "rejected")
 
 PIP_PACKAGE = "forcedimension-core"
 MODULE = "forcedimension_core"
@@ -389,8 +391,9 @@ class OmegaHapticSource(LeafSystem):
 
     def _calc_status(self, context, output: BasicVector):
         x = self._x(context)
-        status = SourceStatus(output.get_mutable_value())
-        status.age, status.rejected = context.get_time() - x[7] if x[9] else math.inf, x[8]
+        # By index, not a view: this runs every tick (a view costs about 1 µs to build).
+        output.SetAtIndex(_AGE, context.get_time() - x[7] if x[9] else math.inf)
+        output.SetAtIndex(_REJECTED, x[8])
 
     def close(self) -> None:
         if self._owns:

@@ -21,8 +21,8 @@ GateMemory = namedview("GateMemory", ["armed", "source_rejected"])
 rejected count at the last step."""
 # The fields' indices, from the views (for the per-tick code, where building a view costs
 # about a microsecond).
-_MODE, _RAMP, _FAULT, _DROPPED = (SafetyState._fields.index(f) for f in ("mode", "ramp", "fault", "dropped"))
-_ARMED, _SOURCE_REJECTED = (GateMemory._fields.index(f) for f in ("armed", "source_rejected"))
+_MODE, _RAMP, _FAULT, _DROPPED = (index(SafetyState, f) for f in ("mode", "ramp", "fault", "dropped"))
+_ARMED, _SOURCE_REJECTED = (index(GateMemory, f) for f in ("armed", "source_rejected"))
 _AGE, _REJECTED = index(SourceStatus, "age"), index(SourceStatus, "rejected")
 _DRIVE_FAULT, _HEARTBEAT_OK = index(GripperStatus, "fault"), index(GripperStatus, "heartbeat_ok")
 # Why the gate latched (``SafetyState.fault``).

@@ -20,9 +20,9 @@ _HOMED, _RUNS = index(GripperHoming, "homed"), index(GripperHoming, "runs")
 ROUTINE_LIMITS = (SMOOTHING, BRAKING)
 # The fields' indices, from the views (this runs every control step, where building a view
 # costs about a microsecond).
-_MODE, _FAULT, _DROPPED = (SafetyState._fields.index(f) for f in ("mode", "fault", "dropped"))
-_CODE = FixtureStatus._fields.index("code")
-assert CorridorStatus._fields.index("code") == _CODE
+_MODE, _FAULT, _DROPPED = (index(SafetyState, f) for f in ("mode", "fault", "dropped"))
+_CODE = index(FixtureStatus, "code")
+assert index(CorridorStatus, "code") == _CODE
 
 FIXTURE_NAMES = {0: "none", 1: "shaft at the laryngoscope wall", 2: "tip at the workspace radius",
                  3: "tip at the shallowest depth", 4: "tip at the deepest depth",

@@ -47,6 +47,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from uadt_drake.config import FORCEPS_SHAFT_LENGTH
 from uadt_drake.config import ViewCorridor as ViewCorridorConfig
 from uadt_drake.maths.spatial import cross3
 from uadt_drake.systems.lumen_fixture import (FixtureParams, _nearest_admissible, _project, _satisfied,
@@ -277,12 +278,10 @@ def corridor_points(scenario, exoscope):
 def corridor_cone(scenario, exoscope) -> Cone:
     """The scenario's corridor geometry (what ViewCorridor checks); ``exoscope`` as in
     ``corridor_points``."""
-    from uadt_drake.systems.rcm_mapper import MAX_RCM_DISTANCE
-
     eye, target = corridor_points(scenario, exoscope)
     axis = eye - target
     return Cone(target, axis / np.linalg.norm(axis), math.radians(scenario.view_corridor.half_angle_deg),
-                scenario.view_corridor.tip_length, MAX_RCM_DISTANCE, h_max=float(np.linalg.norm(axis)))
+                scenario.view_corridor.tip_length, FORCEPS_SHAFT_LENGTH, h_max=float(np.linalg.norm(axis)))
 
 
 def add_view_corridor(builder, scenario, controller, meshcat=None, *, X_WL, exoscope):
@@ -290,13 +289,11 @@ def add_view_corridor(builder, scenario, controller, meshcat=None, *, X_WL, exos
     transform; returns it. ``X_WL``: the laryngoscope entrance of the scene; ``exoscope``: the
     exoscope camera's (eye, target) (both from the station). With ``meshcat``, draws the cone
     (``view_corridor/cone``)."""
-    from uadt_drake.systems.rcm_mapper import MAX_RCM_DISTANCE
-
     config = scenario.view_corridor
     eye, target = corridor_points(scenario, exoscope)
     fixture = controller.lumen_fixture
     corridor = builder.AddNamedSystem("view_corridor", ViewCorridor(
-        config, p_W_target=target, p_W_eye=eye, shaft_length=MAX_RCM_DISTANCE,
+        config, p_W_target=target, p_W_eye=eye, shaft_length=FORCEPS_SHAFT_LENGTH,
         period=scenario.robot.control_period, X_WL=X_WL,
         fixture=fixture.params))
     admissible = fixture.GetOutputPort("V_WC_C_admissible")
