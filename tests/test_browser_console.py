@@ -12,12 +12,15 @@ import pytest
 
 from uadt_drake.validation.browser import headless_chromium, interactive_simulation, read_state, wait_for_state
 from uadt_drake.config import load_scenario
+from uadt_drake.station import entrance_pose
 from uadt_drake.teleop import view_rotation
 
 DEADLINE = 60.0  # s of wall clock for anything to happen (the machine may be loaded)
 
 R_WC = view_rotation(load_scenario("interactive")).matrix()
 RIGHT_W, UP_W = R_WC @ [0.0, -1.0, 0.0], R_WC @ [0.0, 0.0, 1.0]
+X_WL = entrance_pose(load_scenario("interactive"))   # x along the laryngoscope's axis
+OPEN_PAGES = []
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +28,17 @@ def sim():
     """The interactive simulation in its own process: (process, the console's URL)."""
     with interactive_simulation("--duration", "600") as running:
         yield running
+
+
+@pytest.fixture(autouse=True)
+def close_pages():
+    """A test that fails with its page open would keep the console's one seat taken and fail
+    every test after it: whatever a test leaves open is closed when it ends."""
+    yield
+    while OPEN_PAGES:
+        page = OPEN_PAGES.pop()
+        if not page.is_closed():
+            page.close()
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +53,7 @@ def wait_for(url, predicate, what):
 
 def open_console(browser, url, init_script=None):
     page = browser.new_page(viewport={"width": 900, "height": 650})
+    OPEN_PAGES.append(page)
     if init_script:
         page.add_init_script(init_script)
     page.goto(url + "?fps=15")  # software rendering: leave the 2-core machine time for the rest
@@ -166,7 +181,14 @@ def test_the_feedback_shows_as_an_arrow_a_bar_and_a_gamepad_rumble_at_the_wall(s
     page.evaluate("window.testPad.axes[1] = 1")                       # tip down, into the lumen wall
     pushed = wait_for(url, lambda s: s["feedback_N"] > 0.3, "the wall to push back")
     assert pushed["feedback_N"] <= pushed["feedback_max_N"] == 3.0
-    assert np.dot(pushed["feedback_W"], UP_W) > 0.5                  # back up, away from the wall
+    # Back away from the wall: along the tip's way back toward the laryngoscope's axis. (Where
+    # the tip meets the wall depends on how far the earlier tests moved it right and up, so
+    # the wall's normal there is not simply "up".)
+    offset = np.subtract(pushed["p_WF"], X_WL.translation())
+    axis = X_WL.rotation().matrix()[:, 0]
+    inward = -(offset - np.dot(offset, axis) * axis)
+    assert np.dot(pushed["feedback_W"], inward / np.linalg.norm(inward)) > 0.5
+    assert np.dot(pushed["feedback_W"], UP_W) > 0.0                  # against the push down
     page.wait_for_function("window.rumbles.some(r => r[0] === 'dual-rumble' && r[1] > 0.05)",
                            timeout=DEADLINE * 1000)
     assert float(page.locator("#feedback-bar").evaluate("e => parseFloat(e.style.width)")) > 5
