@@ -10,6 +10,7 @@
     uadt-drake bench --console [--scenario-text YAML] [--duration S] [--load N] [--browser-cpus LIST] [--json FILE]
     uadt-drake bench --run [--duration S] [--load N] [--code DIR] [--json FILE]
     uadt-drake bench --sweep [SPEC.yaml] [--json FILE]
+    uadt-drake bench --framework [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz] [--record-lcm FILE]
     uadt-drake panda-sim-driver [--scenario NAME] [--lcm-url URL] [--duration S]
     uadt-drake faults [NAME ...]
@@ -291,6 +292,10 @@ def make_parser() -> argparse.ArgumentParser:
                        help="instead: the sweep's benchmark (default spec uadt_drake/sweeps/bench.yaml) serially "
                             "and on every core: runs per minute of each, their ratio, and whether the two tables "
                             "are identical (tables in out/sweep_bench)")
+    bench.add_argument("--framework", action="store_true",
+                       help="instead: what pydrake's framework alone costs a tick (the controller chain's "
+                            "structure and two leaner ones, with bodies that do no work) against the "
+                            "kinematics floor (default --duration 2)")
     bench.set_defaults(app="bench")
     return parser
 

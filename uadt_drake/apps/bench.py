@@ -2,7 +2,8 @@
 (uadt_drake.validation.bench); ``--console`` the browser console's figures
 (uadt_drake.validation.console_bench), ``--run`` the real-time rate of ``run`` against
 ``panda-sim-driver``; ``--load N`` with N CPU-bound processes beside either; ``--sweep`` the
-sweep's runs per minute serially and on every core (uadt_drake.validation.sweep.bench_sweep)."""
+sweep's runs per minute serially and on every core (uadt_drake.validation.sweep.bench_sweep);
+``--framework`` what the framework alone costs a tick (uadt_drake.validation.framework_cost)."""
 
 from __future__ import annotations
 
@@ -46,6 +47,10 @@ def main(args) -> int:
         except (RuntimeError, TimeoutError, OSError) as e:
             print(f"uadt-drake bench --run: {e}", file=sys.stderr)
             return 2
+    elif args.framework:
+        from uadt_drake.validation.framework_cost import run_framework_cost
+
+        results = run_framework_cost(2.0 if args.duration is None else args.duration)
     elif args.sweep is not None:
         from uadt_drake.validation.sweep import bench_sweep, load_spec
 
