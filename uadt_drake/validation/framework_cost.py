@@ -72,7 +72,8 @@ class Block:
     update_writes: tuple = ()
     outputs: tuple = ()
     optional: tuple = ()
-    """Inputs that the real block checks with HasValue (unconnected in the benchmark's chain)."""
+    """Inputs that the cache entry checks with HasValue (and reads if connected), as the real
+    block does each step (unconnected in the benchmark's chain)."""
 
 
 MIRROR = (
@@ -88,8 +89,9 @@ MIRROR = (
                    ("safety_state", 4, ("state", 0)))),
     Block("tool_kinematics", inputs=(("q", 7),), cache=("q",),
           outputs=(("X_WF", POSE, ("cache",)), ("X_WE", POSE, ("cache",)), ("J_WE_E", JACOBIAN, ("cache",)))),
+    # (The mapper checks its rcm_distance input only when it latches: not a per-tick read.)
     Block("rcm_mapper", inputs=(("V_in", 6), ("X_WF", POSE), ("enabled", 1), ("rcm_distance", 1)),
-          optional=("rcm_distance",), state=(3, 1), cache=("X_WF",), cache_reads_state=True,
+          state=(3, 1), cache=("X_WF",), cache_reads_state=True,
           update=("enabled",), update_reads_state=(1,),
           outputs=(("V_WC_C", 6, ("enabled", "xd:1", "cache", "V_in")), ("X_WC", POSE, ("cache",)),
                    ("p_W_rcm", 3, ("state", 0)), ("rcm_latched", 1, ("state", 1)), ("rcm_error", 1, ("cache",)))),
