@@ -66,3 +66,24 @@ def test_bench_framework_from_the_command_line(tmp_path):
     for key in ("floor_median", "mirror_over_floor", "bundled_over_floor", "vector_system_over_floor"):
         assert f"{key}: " in run.stdout, run.stdout
     assert out.exists()
+
+
+def test_each_structure_computes_the_floors_kinematics_every_tick(monkeypatch):
+    """The premise of ``*_over_floor`` as a lower bound: every tick of every structure makes the
+    floor's Drake calls once."""
+    from pydrake.systems.analysis import Simulator
+
+    from uadt_drake.validation import framework_cost
+
+    calls = []
+    kinematics = framework_cost._Kinematics.__call__
+    monkeypatch.setattr(framework_cost._Kinematics, "__call__",
+                        lambda self, *args: calls.append(1) or kinematics(self, *args))
+    for name, build in STRUCTURES.items():
+        builder = DiagramBuilder()
+        build(builder, framework_cost.joint_positions(builder))
+        simulator = Simulator(builder.Build())
+        simulator.Initialize()
+        calls.clear()
+        simulator.AdvanceTo(0.1)
+        assert len(calls) == 100, (name, len(calls))

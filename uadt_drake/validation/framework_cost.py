@@ -36,7 +36,8 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, ValueProducer, VectorSystem
-from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer
+from pydrake.systems.primitives import Demultiplexer, Multiplexer, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant
 
@@ -44,6 +45,16 @@ POSE, JACOBIAN = "pose", "jacobian"
 """Abstract port kinds: a RigidTransform, the 6 x 7 Jacobian (an ndarray)."""
 PERIOD = 0.001
 Q0 = (0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.8)
+SPAN = 100.0
+
+
+def joint_positions(builder):
+    """The joint positions every structure's kinematics reads: moving, so that each tick
+    computes the kinematics again, as the recorded ones of ``bench``'s harness do (from a
+    C++ TrajectorySource too); ``SPAN`` s long."""
+    q0 = np.array(Q0)
+    knots = np.column_stack([q0, q0 + 0.1])
+    return builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold([0.0, SPAN], knots))).get_output_port()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,18 +265,18 @@ def _advance(builder, clock, duration) -> float:
     return float(np.median(np.diff(stamps)))
 
 
-def mirror_chain(builder) -> dict:
+def mirror_chain(builder, q=None) -> dict:
     """``MIRROR`` into ``builder``, connected as ``MIRROR_CONNECTIONS``, the joint positions
-    constant; returns the blocks by name."""
+    from ``q`` (an output port; default ``joint_positions``); returns the blocks by name."""
     kinematics = _Kinematics()
     blocks = {b.name: builder.AddNamedSystem(b.name, _MirrorBlock(b, kinematics if b.name == "tool_kinematics" else None))
               for b in MIRROR}
     for source, sink in MIRROR_CONNECTIONS:
         (a, out), (b, inp) = source.split("."), sink.split(".")
         builder.Connect(blocks[a].GetOutputPort(out), blocks[b].GetInputPort(inp))
-    q = builder.AddSystem(ConstantVectorSource(np.array(Q0)))
+    q = joint_positions(builder) if q is None else q
     for name in ("tool_kinematics", "cartesian_velocity_controller"):
-        builder.Connect(q.get_output_port(), blocks[name].GetInputPort("q"))
+        builder.Connect(q, blocks[name].GetInputPort("q"))
     return blocks
 
 
@@ -298,22 +309,23 @@ class _BundledBlock(LeafSystem):
         discrete_state.set_value(self._x, discrete_state.value(self._x))
 
 
-def bundled_chain(builder) -> None:
+def bundled_chain(builder, q) -> None:
     kinematics = _Kinematics()
     plant_context = kinematics.plant.CreateDefaultContext()
     add = builder.AddSystem
     haptic, pedal = add(_BundledBlock(())), add(_BundledBlock(()))
-    q = add(ConstantVectorSource(np.array(Q0)))
     gate = add(_BundledBlock((("V_in", 6), ("pedal", 6)), state=12))
     kin = add(_BundledBlock((("q", 7),), body=lambda reads: kinematics(plant_context, reads[0])))
     mapper = add(_BundledBlock((("gate", 0), ("kinematics", 0)), state=4))
     fixture = add(_BundledBlock((("mapper", 0), ("kinematics", 0))))
     transform = add(_BundledBlock((("fixture", 0), ("kinematics", 0))))
     controller = add(_BundledBlock((("transform", 0), ("q", 7), ("kinematics", 0)), state=30))
-    for sink, sources in ((gate, (haptic, pedal)), (kin, (q,)), (mapper, (gate, kin)), (fixture, (mapper, kin)),
-                          (transform, (fixture, kin)), (controller, (transform, q, kin))):
+    out = {block: block.get_output_port(0) for block in (haptic, pedal, gate, kin, mapper, fixture, transform)}
+    for sink, sources in ((gate, (out[haptic], out[pedal])), (kin, (q,)), (mapper, (out[gate], out[kin])),
+                          (fixture, (out[mapper], out[kin])), (transform, (out[fixture], out[kin])),
+                          (controller, (out[transform], q, out[kin]))):
         for i, source in enumerate(sources):
-            builder.Connect(source.get_output_port(0), sink.get_input_port(i))
+            builder.Connect(source, sink.get_input_port(i))
 
 
 class _Vector(VectorSystem):
@@ -354,7 +366,7 @@ class _VectorSource(VectorSystem):
         y[:] = context.get_time()
 
 
-def vector_system_chain(builder) -> None:
+def vector_system_chain(builder, q) -> None:
     add, connect = builder.AddSystem, builder.Connect
 
     def mux(sizes, sources):
@@ -369,7 +381,6 @@ def vector_system_chain(builder) -> None:
         return [d.get_output_port(i) for i in range(len(sizes))]
 
     haptic, pedal = add(_VectorSource(6)), add(_VectorSource(1))
-    q = add(ConstantVectorSource(np.array(Q0))).get_output_port()
     gate = add(_Vector(7, 7, state=12))
     connect(mux([6, 1], [haptic.get_output_port(), pedal.get_output_port()]), gate.get_input_port())
     kin = add(_VectorKinematics(_Kinematics()))
@@ -403,7 +414,7 @@ def run_framework_cost(duration: float = 2.0, *, wall_clock: bool = False) -> di
     results = {"unit": unit, "floor_median": floor}
     for name, build in STRUCTURES.items():
         builder = DiagramBuilder()
-        build(builder)
+        build(builder, joint_positions(builder))
         cost = _advance(builder, clock, duration)
         results[f"{name}_median"] = cost
         results[f"{name}_over_floor"] = cost / floor
