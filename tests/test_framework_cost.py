@@ -10,7 +10,12 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from uadt_drake.station import make_controller_plant
 from uadt_drake.teleop import add_teleop_controller
 from uadt_drake.validation import bench
-from uadt_drake.validation.framework_cost import STRUCTURES, mirror_chain, run_framework_cost
+from uadt_drake.validation.framework_cost import MIRROR, STRUCTURES, mirror_chain, run_framework_cost
+
+
+# The chain's blocks (the joint positions' source is not one of them; the first test holds
+# these names to the real chain's).
+NAMES = {block.name for block in MIRROR}
 
 
 def _ports(system, count, get):
@@ -43,10 +48,6 @@ def test_the_mirror_has_the_benchmarked_chains_blocks_ports_states_and_connectio
     for name, system in mirror.items():
         assert _shape(system) == _shape(real[name]), name
     assert _connections(mirror_builder) == _connections(real_builder)
-
-
-NAMES = {"haptic_source", "pedal_source", "pedal_gate", "tool_kinematics", "rcm_mapper", "lumen_fixture",
-         "ee_twist_transform", "cartesian_velocity_controller", "gripper_controller"}
 
 
 def test_each_structure_builds_and_simulates_and_is_reported_against_the_floor():
