@@ -74,7 +74,6 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from uadt_drake.config import Feedback, Mapping
-from uadt_drake.maths.spatial import cross3
 from uadt_drake.systems.rcm_mapper import R_C_in_from, map_twist
 from uadt_drake.systems.cartesian_velocity_controller import (CARTESIAN_SPEED, JOINT_POSITION, JOINT_VELOCITY,
                                                               SINGULARITY)
@@ -186,12 +185,14 @@ class HapticFeedback(LeafSystem):
             alpha = float(self._alpha.Eval(context)[0])
         V_cmd = self._V_cmd.Eval(context)
         V_adm = self._V_adm.Eval(context)
-        if alpha == 1.0 and np.array_equal(V_cmd, V_adm):
+        if alpha == 1.0 and V_cmd.tolist() == V_adm.tolist():
             return None                                       # nothing removed: the common case
-        X_WC = self._X_WC.Eval(context)
-        p_CF_C = X_WC.rotation().inverse().multiply(
-            self._X_WF.Eval(context).translation() - X_WC.translation())
-        return removed_hand_velocity(V_cmd, alpha * np.asarray(V_adm), p_CF_C, self.params)
+        (r00, r01, r02, cx), (r10, r11, r12, cy), (r20, r21, r22, cz) = \
+            self._X_WC.Eval(context).GetAsMatrix34().tolist()
+        fx, fy, fz = self._X_WF.Eval(context).translation().tolist()
+        dx, dy, dz = fx - cx, fy - cy, fz - cz
+        p_CF_C = (r00 * dx + r10 * dy + r20 * dz, r01 * dx + r11 * dy + r21 * dz, r02 * dx + r12 * dy + r22 * dz)
+        return removed_hand_velocity(V_cmd, alpha * V_adm if alpha != 1.0 else V_adm, p_CF_C, self.params)
 
     def _update(self, context, discrete_state):
         e = context.get_discrete_state(self._e_index).get_value()
@@ -250,10 +251,11 @@ class HapticFeedback(LeafSystem):
 
 class FeedbackParams:
     """HapticFeedback's constants: alpha_t, R_in_C (3 x 3, {C} to {in}), K, B, f_max, dt."""
-    __slots__ = ("alpha_t", "R_in_C", "stiffness", "damping", "max_force", "period")
+    __slots__ = ("alpha_t", "R_in_C", "R_in_C_rows", "stiffness", "damping", "max_force", "period")
 
     def __init__(self, *, alpha_t, R_in_C, stiffness, damping, max_force, period):
         self.alpha_t, self.R_in_C = alpha_t, R_in_C
+        self.R_in_C_rows = tuple(tuple(row) for row in np.asarray(R_in_C, dtype=float).tolist())
         self.stiffness, self.damping, self.max_force, self.period = stiffness, damping, max_force, period
 
 
@@ -263,33 +265,43 @@ def removed_hand_velocity(V_cmd, V_realised, p_CF_C, params: FeedbackParams) -> 
     Args:
         V_cmd, V_realised: (6,) [w; v] about C's origin, in C: the command and what is executed.
         p_CF_C: (3,) the tip from C's origin, in C (m).
+
+    Written out on floats (it runs every step while a boundary removes motion).
     """
-    dV = np.asarray(V_cmd, dtype=float) - np.asarray(V_realised, dtype=float)
-    dv_tip_C = dV[3:] + cross3(dV[:3], np.asarray(p_CF_C, dtype=float))
-    return (params.R_in_C @ dv_tip_C) / params.alpha_t
+    c0, c1, c2, c3, c4, c5 = np.asarray(V_cmd, dtype=float).tolist()
+    r0, r1, r2, r3, r4, r5 = np.asarray(V_realised, dtype=float).tolist()
+    w0, w1, w2 = c0 - r0, c1 - r1, c2 - r2                 # dw_C
+    p0, p1, p2 = np.asarray(p_CF_C, dtype=float).tolist()
+    # dv_tip_C = dv_C + dw_C x p_CF_C
+    t0, t1, t2 = (c3 - r3) + (w1 * p2 - w2 * p1), (c4 - r4) + (w2 * p0 - w0 * p2), (c5 - r5) + (w0 * p1 - w1 * p0)
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = params.R_in_C_rows
+    alpha_t = params.alpha_t
+    return np.array([(m00 * t0 + m01 * t1 + m02 * t2) / alpha_t, (m10 * t0 + m11 * t1 + m12 * t2) / alpha_t,
+                     (m20 * t0 + m21 * t1 + m22 * t2) / alpha_t])
 
 
 def next_excess(e_in, dv_in, v_in, params: FeedbackParams) -> np.ndarray:
-    """One step of the spring's state e_in (module docstring); dv_in None: nothing removed."""
-    e = np.array(e_in, dtype=float)
-    rate = np.zeros(3) if dv_in is None else np.array(dv_in, dtype=float)
-    norm = math.sqrt(float(e.dot(e)))
+    """One step of the spring's state e_in (module docstring); dv_in None: nothing removed.
+    Written out on floats, as ``removed_hand_velocity``."""
+    e0, e1, e2 = np.asarray(e_in, dtype=float).tolist()
+    q0, q1, q2 = (0.0, 0.0, 0.0) if dv_in is None else np.asarray(dv_in, dtype=float).tolist()   # the rate
+    norm = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
     if norm > 0.0:
-        e_hat = e / norm
-        back = float(np.dot(v_in, e_hat))
-        if back < 0.0:
-            rate += back * e_hat                     # the hand moving back unloads the spring
-    e += params.period * rate
-    if norm > 0.0 and float(e.dot(e_hat)) < 0.0:
-        e[:] = 0.0                                   # moved back past where it started: unloaded
-    if params.stiffness > 0.0:
-        cap = params.max_force / params.stiffness
-        norm = math.sqrt(float(e.dot(e)))
-        if norm > cap:
-            e *= cap / norm
-    else:
-        e[:] = 0.0
-    return e
+        h0, h1, h2 = e0 / norm, e1 / norm, e2 / norm    # e_hat
+        u0, u1, u2 = np.asarray(v_in, dtype=float).tolist()
+        back = u0 * h0 + u1 * h1 + u2 * h2
+        if back < 0.0:                               # the hand moving back unloads the spring
+            q0, q1, q2 = q0 + back * h0, q1 + back * h1, q2 + back * h2
+    dt = params.period
+    e0, e1, e2 = e0 + dt * q0, e1 + dt * q1, e2 + dt * q2
+    if params.stiffness <= 0.0 or (norm > 0.0 and e0 * h0 + e1 * h1 + e2 * h2 < 0.0):
+        return np.zeros(3)                           # no spring, or moved back past where it started
+    cap = params.max_force / params.stiffness
+    norm = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if norm > cap:
+        k = cap / norm
+        e0, e1, e2 = e0 * k, e1 * k, e2 * k
+    return np.array([e0, e1, e2])
 
 
 def feedback_force(e_in, dv_in, params: FeedbackParams) -> np.ndarray:

@@ -94,7 +94,6 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uadt_drake.config import Safety
-from uadt_drake.maths.spatial import cross3
 
 NONE, LUMEN_WALL, TIP_RADIUS, TIP_TOO_SHALLOW, TIP_TOO_DEEP, TIP_SPEED, ROLL_SPEED = range(7)
 """The ``FixtureStatus.code`` codes (uadt_drake.systems.safety_events.FIXTURE_NAMES)."""
@@ -247,8 +246,7 @@ class LumenFixture(LeafSystem):
             T_WC = self._X_WC_port.Eval(context).GetAsMatrix34()
             R_LC = self._R_LW @ T_WC[:3, :3]
             p_LC = self._R_LW @ (T_WC[:3, 3] - self._p_WL)
-            result = admissible_twist(np.asarray(self._V_port.Eval(context)), R_LC, p_LC, np.array(p_LF),
-                                      np.array(x_L), self.params)
+            result = admissible_twist(self._V_port.Eval(context), R_LC, p_LC, p_LF, x_L, self.params)
         if limited:
             (c00, c01, c02, cx), (c10, c11, c12, cy), (c20, c21, c22, cz) = T_WC.tolist()
             ex, ey, ez = px - cx, py - cy, pz - cz                       # p_CF, in W
@@ -323,35 +321,42 @@ def constraint_geometry(p_LF, x_L, params: FixtureParams):
     (for the lumen ends, where the shaft line crosses the depth plane, or the tip) and n its
     outward normal (the effective one for the sliding lumen ends; None if the point is on
     the axis), in the order lumen at ``lumen_length``, lumen at the entrance, tip radius,
-    tip too shallow, tip too deep.
+    tip too shallow, tip too deep. p and n are 3-tuples of floats (p_LF and x_L: arrays or
+    3-tuples): this runs every control step near a boundary, where numpy's per-call cost on
+    3-vectors would be most of it.
     """
-    depth_F = float(p_LF[0])
-    cosine = float(x_L[0])
+    tip = tuple(p_LF.tolist()) if hasattr(p_LF, "tolist") else tuple(p_LF)
+    depth_F, y_F, z_F = tip
+    cosine, x1, x2 = x_L.tolist() if hasattr(x_L, "tolist") else x_L
     out = []
     for depth in (params.lumen_length, 0.0):
         if depth_F <= depth or cosine < _MIN_AXIAL_COSINE:
-            p = p_LF                                   # the segment ends at the tip
+            p = tip                                    # the segment ends at the tip
             sliding = False
         else:
-            p = p_LF + ((depth - depth_F) / cosine) * x_L
+            k = (depth - depth_F) / cosine
+            p = (depth_F + k * cosine, y_F + k * x1, z_F + k * x2)
             sliding = True
-        y, z = float(p[1]), float(p[2])
+        y, z = p[1], p[2]
         rho = math.hypot(y, z)
         n = None
         if rho > _MIN_RADIAL:
             ny, nz = y / rho, z / rho
             # The crossing point slides along the shaft to stay at this depth: its radial
             # rate is (n - (n.x / x.e_x) e_x).v_p for the material velocity v_p at p.
-            nx = -(ny * float(x_L[1]) + nz * float(x_L[2])) / cosine if sliding else 0.0
-            n = np.array([nx, ny, nz])
+            nx = -(ny * x1 + nz * x2) / cosine if sliding else 0.0
+            n = (nx, ny, nz)
         out.append((LUMEN_WALL, params.lumen_allowance - rho, p, n))
-    y, z = float(p_LF[1]), float(p_LF[2])
-    rho = math.hypot(y, z)
-    out.append((TIP_RADIUS, params.tip_radius - rho, p_LF,
-                np.array([0.0, y / rho, z / rho]) if rho > _MIN_RADIAL else None))
-    out.append((TIP_TOO_SHALLOW, depth_F - params.depth_min, p_LF, np.array([-1.0, 0.0, 0.0])))
-    out.append((TIP_TOO_DEEP, params.depth_max - depth_F, p_LF, np.array([1.0, 0.0, 0.0])))
+    rho = math.hypot(y_F, z_F)
+    out.append((TIP_RADIUS, params.tip_radius - rho, tip, (0.0, y_F / rho, z_F / rho) if rho > _MIN_RADIAL else None))
+    out.append((TIP_TOO_SHALLOW, depth_F - params.depth_min, tip, (-1.0, 0.0, 0.0)))
+    out.append((TIP_TOO_DEEP, params.depth_max - depth_F, tip, (1.0, 0.0, 0.0)))
     return out
+
+
+def _dot4(a, b) -> float:
+    """a.b for two 4-tuples of floats."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
 
 
 def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
@@ -364,6 +369,10 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
         params: FixtureParams.
     Returns:
         (V_WC_C_admissible (6,), status (3,) [code, lumen margin, tip margin]).
+
+    The arithmetic is written out on Python floats, not numpy arrays: it runs every control
+    step while the tool is near a boundary, where numpy's cost per call on 3- and 4-vectors
+    would be most of it.
     """
     constraints = constraint_geometry(p_LF, x_L, params)
     margin = params.margin
@@ -373,74 +382,76 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
     if not near:
         return np.array(V_WC_C, dtype=float), np.array([NONE, lumen_margin, tip_margin])
 
-    R_CL = R_LC.T
-    w = R_LC @ V_WC_C[:3]
-    v = R_LC @ V_WC_C[3:]
-    s = float(v.dot(x_L))
-    v_corr = v - s * x_L                               # lateral: the drift correction
-    x0 = np.array([w[0], w[1], w[2], s])
-    x = x0.copy()
-    x_norm = math.sqrt(float(x0.dot(x0)))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R_LC, dtype=float).tolist()
+    V = np.asarray(V_WC_C, dtype=float).tolist()
+    a0, a1, a2, b0, b1, b2 = V
+    w0, w1, w2 = r00 * a0 + r01 * a1 + r02 * a2, r10 * a0 + r11 * a1 + r12 * a2, r20 * a0 + r21 * a1 + r22 * a2
+    v0, v1, v2 = r00 * b0 + r01 * b1 + r02 * b2, r10 * b0 + r11 * b1 + r12 * b2, r20 * b0 + r21 * b1 + r22 * b2
+    e0, e1, e2 = np.asarray(x_L, dtype=float).tolist()
+    c0, c1, c2 = np.asarray(p_LC, dtype=float).tolist()
+    s = v0 * e0 + v1 * e1 + v2 * e2
+    u0, u1, u2 = v0 - s * e0, v1 - s * e1, v2 - s * e2   # lateral: the drift correction
+    x0 = (w0, w1, w2, s)
+    x = x0
+    x_norm = math.sqrt(_dot4(x0, x0))
 
     # Per constraint: a (4,), |a|^2 and the bound on a.x, from this step's command.
     rows = []
-    for code, g, p, n in near:
-        r = p - p_LC                                   # lever from C's origin
-        a = np.empty(4)
-        a[:3] = cross3(r, n)
-        a[3] = float(n.dot(x_L))
-        aa = float(a.dot(a))
+    for code, g, (p0, p1, p2), (n0, n1, n2) in near:
+        q0, q1, q2 = p0 - c0, p1 - c1, p2 - c2          # lever r from C's origin
+        a = (q1 * n2 - q2 * n1, q2 * n0 - q0 * n2, q0 * n1 - q1 * n0, n0 * e0 + n1 * e1 + n2 * e2)   # [r x n; n.x_L]
+        aa = _dot4(a, a)
         if aa < 1e-24:
             continue                                   # x cannot move this point
-        v_p = v + cross3(w, r)
-        speed = math.sqrt(float(v_p.dot(v_p))) * math.sqrt(float(n.dot(n)))
+        s0, s1, s2 = v0 + w1 * q2 - w2 * q1, v1 + w2 * q0 - w0 * q2, v2 + w0 * q1 - w1 * q0   # v_p = v + w x r
+        speed = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) * math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
         if g >= 0.0:
             allowed = min(g / margin * speed, g / params.period)
         else:
             allowed = max(g / margin, -1.0) * speed
-        rows.append((code, a, aa, allowed - float(n.dot(v_corr)), math.sqrt(aa) * x_norm))
+        rows.append((code, a, aa, allowed - (n0 * u0 + n1 * u1 + n2 * u2), math.sqrt(aa) * x_norm))
 
     # The constraints in turn, twice (a projection for one can push x back out of another's
     # half space; the second pass repairs the common cases).
     reduction = {}
     for _ in range(2):
         for code, a, aa, target, scale in rows:
-            ax = float(a.dot(x))
+            ax = _dot4(a, x)
             if _satisfied(ax, target, scale):
                 continue
             x_new = _project(x, a, aa, ax, target)
-            dx = x_new - x
-            step = math.sqrt(float(dx.dot(dx)))
+            d0, d1, d2, d3 = x_new[0] - x[0], x_new[1] - x[1], x_new[2] - x[2], x_new[3] - x[3]
+            step = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3)
             if step > 0.0:                             # 0: already all inward, nothing to take
                 reduction[code] = reduction.get(code, 0.0) + step
                 x = x_new
 
-    if len(rows) > 1 and not all(_satisfied(float(a.dot(x)), t, scale)
-                                 for _, a, _, t, scale in rows):
+    if len(rows) > 1 and not all(_satisfied(_dot4(a, x), t, scale) for _, a, _, t, scale in rows):
         # Two constraints at an obtuse angle (the tip at the wall and at a depth bound):
         # alternating projections only converge geometrically. Take the exact nearest x
         # instead, if it does not grow the command (it cannot when every target >= 0);
         # otherwise slow what the passes left down until every target >= 0 holds.
-        exact = _nearest_admissible(x0, rows)
+        exact = _nearest_admissible(np.array(x0), rows)
         if exact is not None and float(exact[0].dot(exact[0])) <= x_norm * x_norm * (1 + 1e-12):
-            x, reduction = exact
+            x, reduction = tuple(exact[0].tolist()), exact[1]
         else:
             scale, binding = 1.0, NONE
             for code, a, _, target, _ in rows:
-                ax = float(a.dot(x))
+                ax = _dot4(a, x)
                 if target >= 0.0 and ax > target and target < scale * ax:
                     scale, binding = target / ax, code
             if binding != NONE:
-                reduction[binding] = reduction.get(binding, 0.0) + (1.0 - scale) * math.sqrt(
-                    float(x.dot(x)))
-                x = scale * x
+                reduction[binding] = reduction.get(binding, 0.0) + (1.0 - scale) * math.sqrt(_dot4(x, x))
+                x = (scale * x[0], scale * x[1], scale * x[2], scale * x[3])
 
     if not reduction:
         return np.array(V_WC_C, dtype=float), np.array([NONE, lumen_margin, tip_margin])
     code = max(reduction, key=reduction.get)
-    dx = x - x0
-    dV = np.concatenate([R_CL @ dx[:3], (R_CL @ x_L) * dx[3]])
-    return (np.asarray(V_WC_C, dtype=float) + dV,
+    d0, d1, d2, d3 = x[0] - w0, x[1] - w1, x[2] - w2, x[3] - s
+    # dV = [R_CL dx_w; (R_CL x_L) dx_s], R_CL = R_LC^T.
+    return (np.array([a0 + (r00 * d0 + r10 * d1 + r20 * d2), a1 + (r01 * d0 + r11 * d1 + r21 * d2),
+                      a2 + (r02 * d0 + r12 * d1 + r22 * d2), b0 + (r00 * e0 + r10 * e1 + r20 * e2) * d3,
+                      b1 + (r01 * e0 + r11 * e1 + r21 * e2) * d3, b2 + (r02 * e0 + r12 * e1 + r22 * e2) * d3]),
             np.array([float(code), lumen_margin, tip_margin]))
 
 
@@ -496,18 +507,25 @@ def _nearest_admissible(x, rows):
 
 
 def _project(x, a, aa, ax, target):
-    """The x' nearest x with a.x' <= target and |x'| <= |x| (a.x > target)."""
-    x_new = x - ((ax - target) / aa) * a
+    """The x' nearest x with a.x' <= target and |x'| <= |x| (a.x > target); x and a
+    4-sequences of floats, x' a 4-tuple."""
+    x0, x1, x2, x3 = x
+    a0, a1, a2, a3 = a
+    k = (ax - target) / aa
+    x_new = (x0 - k * a0, x1 - k * a1, x2 - k * a2, x3 - k * a3)
     if target >= 0.0:
         return x_new                                   # only a.x shrinks: |x'| <= |x|
-    xx = float(x.dot(x))
-    if float(x_new.dot(x_new)) <= xx:
+    xx = x0 * x0 + x1 * x1 + x2 * x2 + x3 * x3
+    if _dot4(x_new, x_new) <= xx:
         return x_new
     # Adding inward motion would grow the command: shorten the rest of it to pay.
     normal_sq = target * target / aa                   # |component along a|^2 at a.x' = target
     if normal_sq >= xx:
-        return (-math.sqrt(xx / aa)) * a               # all of it inward, same norm
-    x_t = x - (ax / aa) * a
-    tt = float(x_t.dot(x_t))
-    beta = math.sqrt((xx - normal_sq) / tt) if tt > 0.0 else 0.0
-    return (target / aa) * a + min(beta, 1.0) * x_t
+        k = -math.sqrt(xx / aa)
+        return (k * a0, k * a1, k * a2, k * a3)         # all of it inward, same norm
+    k = ax / aa
+    t0, t1, t2, t3 = x0 - k * a0, x1 - k * a1, x2 - k * a2, x3 - k * a3
+    tt = t0 * t0 + t1 * t1 + t2 * t2 + t3 * t3
+    beta = min(math.sqrt((xx - normal_sq) / tt) if tt > 0.0 else 0.0, 1.0)
+    k = target / aa
+    return (k * a0 + beta * t0, k * a1 + beta * t1, k * a2 + beta * t2, k * a3 + beta * t3)

@@ -251,7 +251,7 @@ def reduce_twist(V_WC_C, R_WC, p_WC, x_F, corridor, lumen, margin, lumen_margin,
     ax = float(a.dot(x0))
     if _satisfied(ax, target, scale):
         return np.array(V_WC_C, dtype=float), False
-    x = _project(x0, a, aa, ax, target)
+    x = np.array(_project(x0, a, aa, ax, target))
     # The lumen's half spaces that the input met must still be met.
     kept = [r for r in rows[1:] if _satisfied(float(r[1].dot(x0)), r[3], r[4])]
     if not all(_satisfied(float(r[1].dot(x)), r[3], r[4]) for r in kept):
