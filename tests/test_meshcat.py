@@ -1,4 +1,5 @@
 """--meshcat: the scene, the robot, the forceps and the nominal RCM point are drawn."""
+import pytest
 
 from pydrake.geometry import StartMeshcat
 
@@ -130,3 +131,24 @@ def test_a_foreign_origin_on_meshcats_websocket_changes_nothing_in_the_diagram()
     np.testing.assert_array_equal(attacked[1], quiet[1])
     np.testing.assert_array_equal(attacked[2], quiet[2])
     assert meshcat.GetSliderNames() == ["probe"] and meshcat.GetButtonNames() == []
+
+
+def test_the_console_scene_is_published_at_the_pages_frame_rate_the_plain_one_at_drakes():
+    """The console's page draws at most 1 / FRAME_PERIOD frames a second: the scene is published
+    at that rate (a recording's frame rate is the visualizer's publish rate), the plain Meshcat
+    scene of ``sim --meshcat`` at Drake's default."""
+    from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
+
+    from uadt_drake.console.channel import ConsoleChannel
+    from uadt_drake.console.console_display import FRAME_PERIOD
+
+    meshcat = Meshcat()
+    rates = {}
+    for name, console in (("interactive", ConsoleChannel()), ("default", None)):
+        teleop = build_teleop_diagram(load_scenario(name), meshcat=meshcat, log=False, console=console)
+        visualizer, = [s for s in teleop.diagram.GetSystems() if isinstance(s, MeshcatVisualizer)]
+        visualizer.StartRecording()
+        rates[name] = visualizer.get_mutable_recording().frames_per_second()
+    assert rates["interactive"] == pytest.approx(1 / FRAME_PERIOD)
+    assert rates["default"] == pytest.approx(1 / MeshcatVisualizerParams().publish_period)
+    assert rates["interactive"] < rates["default"]

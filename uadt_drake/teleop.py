@@ -38,7 +38,7 @@ from uadt_drake.systems.ee_twist_transform import EeTwistTransform
 from uadt_drake.systems.gripper_controller import GripperController
 from uadt_drake.systems.lumen_fixture import LumenFixture
 from uadt_drake.systems.motion_caps import add_cap_approach
-from uadt_drake.console.console_display import ConsoleDisplay, ConsoleRcmDistance
+from uadt_drake.console.console_display import FRAME_PERIOD, ConsoleDisplay, ConsoleRcmDistance
 from uadt_drake.systems.pedal_gate import ROBOT_STALE, PedalGate
 from uadt_drake.systems.rcm_mapper import R_C_in_from, RcmMapper
 from uadt_drake.systems.safety_events import SafetyEventLog
@@ -273,8 +273,10 @@ def build_teleop_diagram(scenario: Scenario, *, meshcat: Meshcat | None = None,
     p_W_rcm = None if q0 is None else controller.rcm_mapper.nominal_rcm_from_tip(
         controller_plant.GetFrameByName(TIP_FRAME).CalcPoseInWorld(_context_at(controller_plant, q0)))
     if meshcat is not None and station.plant is not None:
-        MeshcatVisualizer.AddToBuilder(builder, station.diagram.GetOutputPort("query_object"), meshcat,
-                                       MeshcatVisualizerParams(role=Role.kIllustration))
+        params = MeshcatVisualizerParams(role=Role.kIllustration)
+        if console is not None:
+            params.publish_period = FRAME_PERIOD   # what the console's page draws; more is not seen
+        MeshcatVisualizer.AddToBuilder(builder, station.diagram.GetOutputPort("query_object"), meshcat, params)
         if console is None:
             meshcat.SetObject("rcm/nominal_point", Sphere(0.003), Rgba(1.0, 0.1, 0.1, 1.0))
             meshcat.SetTransform("rcm/nominal_point", RigidTransform(p_W_rcm))

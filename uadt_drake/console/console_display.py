@@ -20,6 +20,11 @@ from uadt_drake.systems.pedal_gate import ENGAGED, FAULT_NAMES, LATCHED, SafetyS
 _LOG = logging.getLogger("uadt_drake.console")
 SHAFT_LENGTH = FORCEPS_SHAFT_LENGTH  # drawn from the tip back along the shaft (m)
 ERROR_MAGNIFICATION = 100.0
+FRAME_PERIOD = 1 / 30
+"""The console's drawing period (s): console.js draws at most 30 frames a second unless the
+page's ``?fps=`` says otherwise, so the scene (MeshcatVisualizer) and the drawings here are
+published at that rate, not at Meshcat's default 64 Hz (which the page would not show, and
+which costs the simulation and the browser a message each)."""
 """The RCM error segment is drawn this many times its length (a tenth of a millimetre is
 invisible at the scene's scale)."""
 # The RCM point's colour: where it would latch, then by its error (the paper's 0.1 / 0.5 mm).
@@ -104,7 +109,7 @@ class ConsoleDisplay(LeafSystem):
     """
 
     def __init__(self, meshcat: Meshcat, channel: ConsoleChannel, mapping: Mapping, gripper: Gripper, *,
-                 period: float = 1 / 30):
+                 period: float = FRAME_PERIOD):
         super().__init__()
         self._meshcat, self._channel = meshcat, channel
         self._alpha_t, self._alpha_r, self._jaw_open = mapping.alpha_t, mapping.alpha_r, gripper.jaw_open
