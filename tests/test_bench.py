@@ -40,6 +40,12 @@ def test_benchmark_reports_every_figure(tmp_path):
             assert np.isnan(results[key]), key
         else:
             assert np.isfinite(results[key]) and results[key] >= 0, key
+    if np.isfinite(results["controller_tick_instructions_median"]):   # the kernel grants the counter
+        # The whole Diagram's tick holds the controller chain's tick, and more (the plant, the
+        # safety layer, the logs).
+        assert results["sim_instructions_per_tick"] > results["controller_tick_instructions_median"]
+    else:
+        assert np.isnan(results["sim_instructions_per_tick"])
     path = write_json(results, tmp_path / "bench.json")
     assert json.loads(path.read_text())["controller_tick_us_median"] == results["controller_tick_us_median"]
 

@@ -26,6 +26,9 @@
   others' load, the instruction counts hardly at all, so two versions compare on them; NaN
   where the kernel refuses the counter (``/proc/sys/kernel/perf_event_paranoid`` above 2, or a
   container without it).
+- sim_instructions_per_tick: the closed loop's instructions (the simulation alone) over its
+  control ticks: what one tick of the whole Diagram costs, plant, controller, safety layer and
+  logs, to compare versions or scenarios on (e.g. a session against a boundary).
 - rcm_error_rms_mm / _max_mm: distance from the nominal RCM point to the shaft line over the
   default session; the same with k = 0 for contrast.
 """
@@ -198,7 +201,8 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None,
 
     counter = instruction_counter()
     instructions = dict.fromkeys(("controller_tick_instructions_median", "floor_instructions_median",
-                                  "tick_over_floor_instructions", "sim_over_plant_instructions"), math.nan)
+                                  "tick_over_floor_instructions", "sim_over_plant_instructions",
+                                  "sim_instructions_per_tick"), math.nan)
     if counter is not None:
         tick_i = float(np.median(controller_tick_times(scenario, log["t"], log["q"], clock=counter)))
         floor_i = float(np.median(floor_times(np.repeat(log["q"], 5, axis=0), clock=counter)))
@@ -208,7 +212,8 @@ def run_benchmark(scenario_name: str = "default", duration: float | None = None,
         sim_i = counter() - start
         plant_i, _ = plant_only_run(scenario, teleop.q0, log, clock=counter)
         instructions.update(controller_tick_instructions_median=tick_i, floor_instructions_median=floor_i,
-                            tick_over_floor_instructions=tick_i / floor_i, sim_over_plant_instructions=plant_i / sim_i)
+                            tick_over_floor_instructions=tick_i / floor_i, sim_over_plant_instructions=plant_i / sim_i,
+                            sim_instructions_per_tick=sim_i / (duration / scenario.robot.control_period))
 
     no_k = copy.deepcopy(scenario)
     no_k.mapping = dataclasses.replace(scenario.mapping, k=0.0)
