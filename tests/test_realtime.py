@@ -103,6 +103,42 @@ def test_a_granted_cfs_weight_is_on_every_thread_and_restored_after():
         idle.set()
 
 
+ENDED_THREAD = """
+import os, sys, threading
+from uadt_drake import realtime
+ended = threading.Thread(target=lambda: None)
+ended.start()
+ended.join()
+listed = realtime._threads()
+# /proc/self/task as it was read a moment before that thread exited: it is listed, and gone.
+realtime._threads = lambda: listed + [ended.native_id]
+grant = realtime.enter(priority=int(sys.argv[1]) or None, nice=int(sys.argv[2]), lock_memory=False, freeze_gc=False)
+print(grant.line())
+print(os.getpriority(os.PRIO_PROCESS, 0), os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK)
+"""
+
+
+@pytest.mark.parametrize("priority, nice", [(0, 5), (1, -10)])
+def test_a_thread_that_ends_during_the_grant_is_not_a_refusal(priority, nice):
+    """A thread listed in /proc/self/task may exit before its turn (ESRCH: a loaded machine's
+    start-up, a test suite's threads): the others still get the grant, and nothing is reported
+    refused. In its own process (a nice value above 0 cannot be undone without privileges);
+    SCHED_FIFO and a nice value below 0 as root or with CAP_SYS_NICE."""
+    if (priority or nice < 0) and os.geteuid() != 0:
+        return
+    done = subprocess.run([sys.executable, "-c", ENDED_THREAD, str(priority), str(nice)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    line, (got_nice, policy) = done.stdout.splitlines()[0], map(int, done.stdout.splitlines()[1].split())
+    assert "refused" not in line, line
+    if priority:
+        assert line.startswith(f"realtime: SCHED_FIFO priority {priority}"), line
+        assert policy == os.SCHED_FIFO
+    else:
+        assert line == f"realtime: nice {nice} (CFS weight, not SCHED_FIFO)"
+        assert (got_nice, policy) == (nice, os.SCHED_OTHER)
+
+
 def test_fifo_loop_puts_only_the_loops_thread_on_fifo_and_its_cpus():
     """(As root or with CAP_SYS_NICE.) ``scheduler: fifo_loop``: the calling thread SCHED_FIFO on the
     CPU set, the other threads (a web server's) ordinary at the nice value on every CPU."""

@@ -181,6 +181,20 @@ class Grant:
         self._previous = {}
 
 
+_GONE = object()
+
+
+def _if_alive(call, *args):
+    """What ``call(*args)`` returns, a call on one thread (its id among ``args``), or ``_GONE``
+    if that thread has ended: a thread listed in /proc/self/task may exit before its turn
+    (ESRCH), and one that is gone needs no priority, which is not a refusal. Any other error
+    (EPERM: not allowed) is raised."""
+    try:
+        return call(*args)
+    except ProcessLookupError:
+        return _GONE
+
+
 def _threads() -> list[int]:
     """The thread ids of this process."""
     try:
@@ -248,7 +262,7 @@ def enter(*, priority: int | None, lock_memory: bool = True, cpus=None, freeze_g
         try:
             grant._previous["cpus"] = os.sched_getaffinity(0)
             for tid in rt_threads:
-                os.sched_setaffinity(tid, wanted)
+                _if_alive(os.sched_setaffinity, tid, wanted)
             grant.cpus = tuple(sorted(wanted))
         except OSError as e:
             grant.refused.append((f"CPU set {sorted(wanted)}", _error_name(e.errno),
@@ -258,7 +272,7 @@ def enter(*, priority: int | None, lock_memory: bool = True, cpus=None, freeze_g
         previous = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
         try:
             for tid in rt_threads:
-                os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+                _if_alive(os.sched_setscheduler, tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
             grant._previous["policy"] = previous
             grant.priority = priority
         except OSError as e:
@@ -268,12 +282,16 @@ def enter(*, priority: int | None, lock_memory: bool = True, cpus=None, freeze_g
         previous_nice = {}
         try:
             for tid in (others if loop_only else _threads()):
-                previous_nice[tid] = os.getpriority(os.PRIO_PROCESS, tid)
-                os.setpriority(os.PRIO_PROCESS, tid, nice)
-            policies = {tid: os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK for tid in previous_nice}
+                value = _if_alive(os.getpriority, os.PRIO_PROCESS, tid)
+                if value is not _GONE and _if_alive(os.setpriority, os.PRIO_PROCESS, tid, nice) is not _GONE:
+                    previous_nice[tid] = value
+            policies = {}
             for tid in previous_nice:   # a child (a browser the simulation starts) at nice 0
-                os.sched_setscheduler(tid, os.SCHED_OTHER | os.SCHED_RESET_ON_FORK, os.sched_param(0))
-            grant._previous["nice"] = {tid: (value, policies[tid]) for tid, value in previous_nice.items()}
+                policy = _if_alive(os.sched_getscheduler, tid)
+                if policy is not _GONE and _if_alive(os.sched_setscheduler, tid, os.SCHED_OTHER | os.SCHED_RESET_ON_FORK,
+                                                    os.sched_param(0)) is not _GONE:
+                    policies[tid] = policy & ~os.SCHED_RESET_ON_FORK
+            grant._previous["nice"] = {tid: (previous_nice[tid], policy) for tid, policy in policies.items()}
             grant.nice = nice
             grant.loop_only = loop_only
         except OSError as e:
