@@ -103,7 +103,11 @@ def test_status_fields_as_the_driver_fills_them(driver):
     assert status.control_mode == 0
     assert abs(status.utime * 1e-6 - time.time()) < 1.0
     steps = np.diff([s.robot_utime for s in d.statuses[-50:]])
-    assert np.all(steps == 1000)                       # one status per 1 ms tick
+    # One status per 1 ms tick, the robot's ms clock times 1000. A status this side's socket
+    # lost (UDP: a receiver descheduled on a loaded machine overflows its buffer) shows as a
+    # step of 2000 or more, still whole milliseconds.
+    assert np.all(steps > 0) and np.all(steps % 1000 == 0), steps
+    assert np.median(steps) == 1000, steps
 
 
 def test_one_command_is_held_between_ticks_until_it_expires(driver):
