@@ -72,7 +72,7 @@ def test_the_interactive_scenarios_ask_for_a_cfs_weight_and_a_refusal_says_how_t
     assert done.returncode == 0, done.stderr
     line, state = done.stdout.splitlines()[-2:]
     assert line.startswith("realtime: garbage collector frozen ("), line
-    assert "; nice -10 refused (EACCES" in line and "RLIMIT_NICE is 0" in line and "CAP_SYS_NICE" in line, line
+    assert "; nice -15 refused (EACCES" in line and "RLIMIT_NICE is 0" in line and "CAP_SYS_NICE" in line, line
     assert "SCHED_FIFO" not in line.split(";")[0]
     assert state == f"nice 0 policy {os.SCHED_OTHER}"
 

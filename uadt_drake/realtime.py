@@ -35,8 +35,10 @@ Or, for a simulation that shares the machine with the surgeon's input (``sim --i
 and its browser on the same 2-core host), a CFS weight instead of SCHED_FIFO (``nice``: every
 thread at that nice value, with SCHED_RESET_ON_FORK; the same CAP_SYS_NICE / ``rtprio``-class
 grant lowers a nice value below 0, RLIMIT_NICE otherwise). At nice -10 a thread weighs 9548
-against an ordinary one's 1024 (the kernel's sched_prio_to_weight), so with two CPU-bound
-processes beside it the simulation gets about nine tenths of a CPU while the browser keeps a
+against an ordinary one's 1024, at nice -15 29154 (the kernel's sched_prio_to_weight), so with
+two CPU-bound processes and a browser's threads beside it the simulation gets nearly all of a
+CPU whenever it needs it (the console's scenarios take -15: at -10 the browser's several
+threads together still took the simulation below real time at times) while the browser keeps a
 share of every CPU; SCHED_FIFO instead runs the simulation whenever it is runnable, and a
 simulation that needs all of a CPU starves the browser that feeds it (measured: posts 1.35 s
 late, the gate engaged 29 % of the time the pedals were held).

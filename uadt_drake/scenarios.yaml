@@ -92,10 +92,13 @@ interactive:
   # A CFS weight, not SCHED_FIFO: the surgeon's input is a browser on this machine, and a
   # SCHED_FIFO simulation starves it (measured with `bench --console --load 2`: 1.00x real
   # time, but posts 1.2-2.2 s late and the gate engaged 19-47 % of the time the pedals were
-  # held). At nice -10 the simulation outweighs an ordinary process 9.3 to 1 and the browser
-  # keeps its share (uadt_drake/realtime.py).
+  # held). At nice -15 the simulation outweighs an ordinary process 28 to 1 and the browser
+  # keeps its share (uadt_drake/realtime.py). Measured beside two CPU-bound processes and the
+  # headless browser, 2026-12-21: nice -10 kept 0.84-1.00x real time over the run (five
+  # runs), nice -15 1.00x in five, posts as prompt (median 14-29 ms either way).
   realtime:
     scheduler: nice
+    nice: -15
 
 # The browser console with the view corridor on: the shaft is kept out of the exoscope's line
 # of sight (drawn as a translucent cone in the scene).
@@ -113,7 +116,10 @@ interactive_corridor:
   # A CFS weight, not SCHED_FIFO: the surgeon's input is a browser on this machine, and a
   # SCHED_FIFO simulation starves it (measured with `bench --console --load 2`: 1.00x real
   # time, but posts 1.2-2.2 s late and the gate engaged 19-47 % of the time the pedals were
-  # held). At nice -10 the simulation outweighs an ordinary process 9.3 to 1 and the browser
-  # keeps its share (uadt_drake/realtime.py).
+  # held). At nice -15 the simulation outweighs an ordinary process 28 to 1 and the browser
+  # keeps its share (uadt_drake/realtime.py). Measured beside two CPU-bound processes and the
+  # headless browser, 2026-12-21: nice -10 kept 0.84-1.00x real time over the run (five
+  # runs), nice -15 1.00x in five, posts as prompt (median 14-29 ms either way).
   realtime:
     scheduler: nice
+    nice: -15
