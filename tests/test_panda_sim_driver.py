@@ -240,7 +240,11 @@ def test_undecodable_datagrams_are_dropped_and_counted(driver):
     for garbage in (b"", b"\x00" * 3, b"not an lcmt_panda_command at all"):
         d.bus.publish(d.command, garbage)
     first = len(d.statuses)
-    d.stream(joint7(0.05), 0.2)
+    # Commands until the filtered velocity is near the command's, within a deadline (not a
+    # fixed 0.2 s of wall time: beside two CPU-bound processes that was too few ticks once).
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and not any(s.joint_velocity_desired[6] > 0.04 for s in d.statuses[first:]):
+        d.stream(joint7(0.05), 0.05)
     assert max(s.joint_velocity_desired[6] for s in d.statuses[first:]) > 0.04
     out = d.stop()
     assert "3 undecodable datagrams dropped" in out

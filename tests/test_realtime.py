@@ -340,7 +340,10 @@ def test_run_refuses_to_start_when_the_tick_does_not_fit_and_nothing_moves(tmp_p
     line = next(line for line in run.stdout.splitlines() if line.startswith("run: step "))
     assert "against the 500 us control period" in line and "not starting" in line and "would fit" in line
     assert "stopped: not started: the step does not fit the control period (the arm was held" in run.stdout
-    assert len(commands) > 100 and all(not any(c.joint_velocity) for c in commands)
+    # Commands came (so that "all zero" says something), and every one held the arm. How many
+    # this side's socket takes varies: a listener descheduled on a loaded machine loses UDP
+    # datagrams (60 of the warm-up's arrived beside two CPU-bound processes once).
+    assert len(commands) >= 10 and all(not any(c.joint_velocity) for c in commands), len(commands)
 
 
 _PLANT = []
