@@ -112,15 +112,25 @@ def test_status_fields_as_the_driver_fills_them(driver):
 
 def test_one_command_is_held_between_ticks_until_it_expires(driver):
     """DFD 405 (the command is never cleared after use) and 383-390 (expiry by utime, here at
-    the driver's own default --expire_sec 0.1): a single command runs on every tick for 0.1 s,
-    then the velocity is zero."""
+    the driver's own default --expire_sec 0.1): a single command runs on every tick until the
+    driver's clock is 0.1 s past its utime, then the velocity is zero. Judged on the driver's
+    clock (each status's utime), as the 20 ms test below, not by counting statuses: a loaded
+    host runs fewer, late ticks in those 0.1 s (44 instead of ~100, once in CI)."""
     d = driver("--expire-sec", "0.1")
     first = len(d.statuses)
-    d.send(joint7(0.05))
+    stamp = int(time.time() * 1e6)
+    d.send(joint7(0.05), utime=stamp)
     assert d.wait(lambda: len(d.statuses) > first + 400, 10)
-    dq_d = np.array([s.joint_velocity_desired[6] for s in d.statuses[first:]])
-    running = np.flatnonzero(dq_d > 0.04)
-    assert 60 <= running.size <= 110, running.size     # ~100 ticks of one command (filtered in)
+    statuses = d.statuses[first:]
+    dq_d = np.array([s.joint_velocity_desired[6] for s in statuses])
+    peak = int(np.argmax(dq_d))
+    # As below: status k carries tick k - 1's filter output. The command still ran at tick
+    # peak - 1 (clock within 0.1 s), no more at tick peak (clock past it).
+    used, cut = statuses[peak - 1].utime - stamp, statuses[peak + 1].utime - stamp
+    assert used <= 100_000 < cut, (used, cut)
+    # Held, not used once: the 30 Hz filter reaches 0.04 of the command's 0.05 only after 10
+    # or more ticks of it.
+    assert dq_d.max() > 0.04, dq_d.max()
     assert abs(dq_d[-1]) < 1e-6                        # expired: commanded zero, filtered out
 
 
