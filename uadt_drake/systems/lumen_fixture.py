@@ -359,6 +359,29 @@ def _dot4(a, b) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
 
 
+def half_space(code, g, p, n, p_C, x, w, v, v_corr, margin, period):
+    """One constraint's half space a.x' <= target on x = [w; s] (the module docstring), on
+    floats: (code, a (4-tuple), |a|^2, target), or None if x cannot move the point. All
+    3-sequences in one frame: the point p, its outward normal n, C's origin p_C, the shaft
+    axis x, the command's w and v and its lateral part v_corr; g the margin left (m)."""
+    p0, p1, p2 = p
+    n0, n1, n2 = n
+    c0, c1, c2 = p_C
+    e0, e1, e2 = x
+    w0, w1, w2 = w
+    v0, v1, v2 = v
+    u0, u1, u2 = v_corr
+    q0, q1, q2 = p0 - c0, p1 - c1, p2 - c2              # lever r from C's origin
+    a = (q1 * n2 - q2 * n1, q2 * n0 - q0 * n2, q0 * n1 - q1 * n0, n0 * e0 + n1 * e1 + n2 * e2)   # [r x n; n.x]
+    aa = _dot4(a, a)
+    if aa < 1e-24:
+        return None                                    # x cannot move this point
+    s0, s1, s2 = v0 + w1 * q2 - w2 * q1, v1 + w2 * q0 - w0 * q2, v2 + w0 * q1 - w1 * q0   # v_p = v + w x r
+    speed = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) * math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    allowed = min(g / margin * speed, g / period) if g >= 0.0 else max(g / margin, -1.0) * speed
+    return code, a, aa, allowed - (n0 * u0 + n1 * u1 + n2 * u2)
+
+
 def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
     """The reduction on plain arrays.
 
@@ -397,19 +420,11 @@ def admissible_twist(V_WC_C, R_LC, p_LC, p_LF, x_L, params: FixtureParams):
 
     # Per constraint: a (4,), |a|^2 and the bound on a.x, from this step's command.
     rows = []
-    for code, g, (p0, p1, p2), (n0, n1, n2) in near:
-        q0, q1, q2 = p0 - c0, p1 - c1, p2 - c2          # lever r from C's origin
-        a = (q1 * n2 - q2 * n1, q2 * n0 - q0 * n2, q0 * n1 - q1 * n0, n0 * e0 + n1 * e1 + n2 * e2)   # [r x n; n.x_L]
-        aa = _dot4(a, a)
-        if aa < 1e-24:
-            continue                                   # x cannot move this point
-        s0, s1, s2 = v0 + w1 * q2 - w2 * q1, v1 + w2 * q0 - w0 * q2, v2 + w0 * q1 - w1 * q0   # v_p = v + w x r
-        speed = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) * math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-        if g >= 0.0:
-            allowed = min(g / margin * speed, g / params.period)
-        else:
-            allowed = max(g / margin, -1.0) * speed
-        rows.append((code, a, aa, allowed - (n0 * u0 + n1 * u1 + n2 * u2), math.sqrt(aa) * x_norm))
+    for code, g, p, n in near:
+        row = half_space(code, g, p, n, (c0, c1, c2), (e0, e1, e2), (w0, w1, w2), (v0, v1, v2), (u0, u1, u2),
+                         margin, params.period)
+        if row is not None:
+            rows.append(row + (math.sqrt(row[2]) * x_norm,))
 
     # The constraints in turn, twice (a projection for one can push x back out of another's
     # half space; the second pass repairs the common cases).

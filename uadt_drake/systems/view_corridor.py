@@ -49,9 +49,8 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uadt_drake.config import FORCEPS_SHAFT_LENGTH
 from uadt_drake.config import ViewCorridor as ViewCorridorConfig
-from uadt_drake.maths.spatial import cross3
 from uadt_drake.systems.lumen_fixture import (FixtureParams, _nearest_admissible, _project, _satisfied,
-                                              constraint_geometry)
+                                              constraint_geometry, half_space)
 
 NONE, VIEW_CORRIDOR = 0, 7
 """The ``CorridorStatus.code`` codes (7 continues the lumen fixture's 0-4 and the speed limits' 5-6)."""
@@ -213,21 +212,6 @@ class Cone:
         return best_g, p, s * self.axis - c * e_r
 
 
-def _row(code, g, p, n, p_WC, x_F, w, v, v_corr, margin, period):
-    """The fixture's half space for one constraint (lumen_fixture module docstring), in W."""
-    r = p - p_WC
-    a = np.empty(4)
-    a[:3] = cross3(r, n)
-    a[3] = float(n.dot(x_F))
-    aa = float(a.dot(a))
-    if aa < 1e-24:
-        return None
-    v_p = v + cross3(w, r)
-    speed = math.sqrt(float(v_p.dot(v_p))) * math.sqrt(float(n.dot(n)))
-    allowed = min(g / margin * speed, g / period) if g >= 0.0 else max(g / margin, -1.0) * speed
-    return code, a, aa, allowed - float(n.dot(v_corr))
-
-
 def reduce_twist(V_WC_C, R_WC, p_WC, x_F, corridor, lumen, margin, lumen_margin, period):
     """(V_WC_C reduced, whether it was): the corridor's half space, the lumen's kept."""
     w = R_WC @ V_WC_C[:3]
@@ -239,22 +223,23 @@ def reduce_twist(V_WC_C, R_WC, p_WC, x_F, corridor, lumen, margin, lumen_margin,
     code, g, p, n = corridor
     if n is None:
         return np.array(V_WC_C, dtype=float), False
-    row = _row(code, g, p, n, p_WC, x_F, w, v, v_corr, margin, period)
+    floats = p_WC.tolist(), x_F.tolist(), w.tolist(), v.tolist(), v_corr.tolist()
+    row = half_space(code, g, p.tolist(), n.tolist(), *floats, margin, period)
     if row is None:
         return np.array(V_WC_C, dtype=float), False
     rows = [row + (math.sqrt(row[2]) * x_norm,)]
     for c in lumen:
-        lumen_row = _row(*c, p_WC, x_F, w, v, v_corr, lumen_margin, period)
+        lumen_row = half_space(c[0], c[1], c[2].tolist(), c[3].tolist(), *floats, lumen_margin, period)
         if lumen_row is not None:
             rows.append(lumen_row + (math.sqrt(lumen_row[2]) * x_norm,))
     _, a, aa, target, scale = rows[0]
-    ax = float(a.dot(x0))
+    ax = float(np.dot(a, x0))
     if _satisfied(ax, target, scale):
         return np.array(V_WC_C, dtype=float), False
     x = np.array(_project(x0, a, aa, ax, target))
     # The lumen's half spaces that the input met must still be met.
-    kept = [r for r in rows[1:] if _satisfied(float(r[1].dot(x0)), r[3], r[4])]
-    if not all(_satisfied(float(r[1].dot(x)), r[3], r[4]) for r in kept):
+    kept = [r for r in rows[1:] if _satisfied(float(np.dot(r[1], x0)), r[3], r[4])]
+    if not all(_satisfied(float(np.dot(r[1], x)), r[3], r[4]) for r in kept):
         exact = _nearest_admissible(x0, [rows[0]] + kept)
         if exact is not None and float(exact[0].dot(exact[0])) <= x_norm * x_norm * (1 + 1e-12):
             x = exact[0]
