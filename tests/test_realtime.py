@@ -17,7 +17,8 @@ import pytest
 from drake import lcmt_panda_command, lcmt_panda_status
 
 from uadt_drake import realtime
-from uadt_drake.hardware_run import headroom
+from uadt_drake.hardware_run import headroom, instruction_line
+from uadt_drake.validation.bench import INSTRUCTION_LINE
 
 from conftest import write_session
 
@@ -276,6 +277,19 @@ def test_headroom_names_the_control_period_that_would_fit():
     assert ok and "not starting" not in line
 
 
+def test_the_step_is_counted_in_instructions_and_the_bench_reads_the_count():
+    """``run``'s closing line gives the step's user-space instructions in the warm-up and after
+    it, the figure two versions compare on where the host's speed varies; the bench parses it;
+    a kernel that refuses the counter is said, not printed as numbers."""
+    warm, after = np.r_[np.full(90, 1.7e6), np.full(10, 2.5e6)], np.r_[np.full(90, 1.8e6), np.full(10, 2.2e6)]
+    line = instruction_line(warm, after)
+    assert "warm-up 1700 k median, 2500 k p99; after 1800 k median, 2200 k p99" in line, line
+    counted = INSTRUCTION_LINE.search(line)
+    assert counted and counted.groups() == ("1700", "2500", "1800", "2200")
+    refused = instruction_line(np.full(10, np.nan), np.full(10, np.nan))
+    assert "not counted" in refused and INSTRUCTION_LINE.search(refused) is None
+
+
 # ------------------------------------------------------------------ run against the driver
 def _bus():
     return f"udpm://239.255.76.67:{7700 + secrets.randbelow(250)}?ttl=0"
@@ -450,3 +464,6 @@ def test_a_stall_of_run_moves_the_tool_at_most_half_a_millimetre(tmp_path):
     log = np.load(tmp_path / "run.npz")
     assert (any(cause.startswith("controller overrun: the Diagram was") for cause in log["events_cause"])
             or "stopped: device error: panda: no status" in output), output
+    # Its closing lines count the step's instructions (where the kernel allows the counter).
+    if realtime.instruction_counter() is not None:
+        assert INSTRUCTION_LINE.search(output), output

@@ -159,6 +159,17 @@ def headroom(costs, period: float, max_fraction: float) -> tuple[bool, str]:
                    f"{fit:g} would fit (or a quieter machine, or realtime granted)")
 
 
+def instruction_line(warm, after) -> str:
+    """The step's user-space instructions (per control period, as ``tick_costs`` adds them up)
+    in the warm-up and after it: the figure that compares machines and versions of the code
+    on a host whose speed varies."""
+    def figures(counts):
+        if not len(counts) or np.isnan(counts).all():
+            return "not counted (the kernel refuses the counter)"
+        return f"{np.median(counts) / 1e3:.0f} k median, {np.percentile(counts, 99) / 1e3:.0f} k p99"
+    return f"run: instructions a tick (user space, the loop's thread): warm-up {figures(warm)}; after {figures(after)}"
+
+
 def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print, clock=None,
         stop=None, realtime_rate: float = 1.0) -> int:
     """The hardware run; returns the process exit code.
@@ -212,10 +223,14 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
     # real-time reference plus the step's start time over the rate) or the end of the step before, whichever
     # is later, to the end of the step (the monitor runs there).
     pacing = {"wall": 0.0, "t": 0.0, "last_wall": 0.0, "last_t": 0.0, "n": 0, "overruns": 0,
-              "status_context": None}
-    # (start time, cost) of the last STEP_RECORD steps, preallocated: nothing is allocated for it
-    # in the loop.
-    steps = np.zeros((STEP_RECORD, 2))
+              "status_context": None, "instructions": math.nan}
+    # (start time, cost, user-space instructions) of the last STEP_RECORD steps, preallocated:
+    # nothing is allocated for it in the loop. The instructions (this thread's, from the end of
+    # one step to the end of the next) compare machines and versions where the cost, on a
+    # shared or virtual machine, varies with the others' load; NaN where the kernel refuses
+    # the counter.
+    steps = np.zeros((STEP_RECORD, 3))
+    instructions = realtime.instruction_counter() or (lambda: math.nan)
 
     def monitor(context):
         message = device_fault(watches, context)
@@ -227,6 +242,8 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
         last_t = pacing["last_t"]
         row = steps[pacing["n"] % STEP_RECORD]
         row[0], row[1] = last_t, now - max(pacing["last_wall"], pacing["wall"] + (last_t - pacing["t"]) / realtime_rate)
+        count = instructions()
+        row[2], pacing["instructions"] = count - pacing["instructions"], count
         pacing["n"] += 1
         pacing["last_wall"], pacing["last_t"] = now, t
         status_context = pacing["status_context"]
@@ -271,6 +288,7 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
         simulator.ResetStatistics()
         pacing["wall"] = pacing["last_wall"] = time.perf_counter()
         pacing["t"] = pacing["last_t"] = simulator.get_context().get_time()
+        pacing["instructions"] = instructions()
         simulator.AdvanceTo(min(warmup, end))
         # Stopped during the warm-up (the arm held all along): the stop's path below, with the
         # log of what ran; a warm-up cut short has too few steps to judge the headroom.
@@ -278,8 +296,9 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
             # The second half of the warm-up: its first ticks are a fresh process's slow ones (first
             # calls, caches), which the warm-up is there to keep out of the check.
             warm = steps[:pacing["n"]]
-            ok, line = headroom(tick_costs(warm[warm[:, 0] >= warm[-1, 0] / 2] if len(warm) else warm, period), period,
-                                scenario.realtime.max_step_fraction)
+            warm = warm[warm[:, 0] >= warm[-1, 0] / 2] if len(warm) else warm
+            ok, line = headroom(tick_costs(warm[:, :2], period), period, scenario.realtime.max_step_fraction)
+            warm_instructions = tick_costs(warm[:, ::2], period)
             if not ok and (status_monitor is None or clock is not None):
                 # Only an arm on the wall clock runs each command until the next one: a simulated
                 # arm, or one in lockstep with the caller's clock, is not moved by a slow tick.
@@ -297,6 +316,7 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
                 pacing["armed"] = True
                 simulator.ResetStatistics()   # pace from the end of the warm-up
                 pacing["wall"], pacing["t"] = time.perf_counter(), simulator.get_context().get_time()
+                pacing["instructions"] = instructions()
                 simulator.AdvanceTo(end)
         if stopping.requested() and simulator.get_context().get_time() < end:
             stopped_by = stopping.reason(simulator.get_context().get_time())
@@ -310,11 +330,13 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
         wall = time.perf_counter() - start
         print_events(simulator.get_context())
         if pacing.get("armed") and pacing["n"]:
-            costs = tick_costs(steps[:min(pacing["n"], STEP_RECORD)][np.argsort(
-                steps[:min(pacing["n"], STEP_RECORD), 0], kind="stable")], period)
+            kept = steps[:min(pacing["n"], STEP_RECORD)]
+            kept = kept[np.argsort(kept[:, 0], kind="stable")]
+            costs = tick_costs(kept[:, :2], period)
             if len(costs):
                 out(f"run: step {np.median(costs) * 1e6:.0f} us median, {np.percentile(costs, 99) * 1e6:.0f} us p99 "
                     f"over {len(costs)} ticks after the warm-up; {pacing['overruns']} controller overruns")
+                out(instruction_line(warm_instructions, tick_costs(kept[:, ::2], period)))
         stamp = None if publisher is None else (lambda: publisher.clock(simulator.get_context()))
         for line in shutdown(scenario, teleop, stamp):   # the arm stopped first, then the rest
             out(line)

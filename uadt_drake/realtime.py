@@ -56,6 +56,7 @@ import dataclasses
 import errno
 import gc
 import os
+import platform
 import resource
 import sys
 import threading
@@ -380,3 +381,38 @@ def enter_config(config, who: str, out=print) -> Grant | None:
 def cyclic_garbage() -> int:
     """Objects a full collection frees now (with the collector off, what the loop left in cycles)."""
     return gc.collect()
+
+
+class _PerfEventAttr(ctypes.Structure):
+    """struct perf_event_attr (linux/perf_event.h), as far as PERF_ATTR_SIZE_VER7 (128 bytes)."""
+    _fields_ = [("type", ctypes.c_uint32), ("size", ctypes.c_uint32), ("config", ctypes.c_uint64),
+                ("sample_period", ctypes.c_uint64), ("sample_type", ctypes.c_uint64),
+                ("read_format", ctypes.c_uint64), ("flags", ctypes.c_uint64),
+                ("wakeup_events", ctypes.c_uint32), ("bp_type", ctypes.c_uint32),
+                ("config1", ctypes.c_uint64), ("config2", ctypes.c_uint64), ("rest", ctypes.c_uint64 * 8)]
+
+
+_PERF_EVENT_OPEN = {"x86_64": 298, "aarch64": 241}   # the syscall's number (asm/unistd.h)
+
+
+def instruction_counter():
+    """A clock that counts the user-space instructions this thread has retired (Linux
+    perf_event_open: PERF_TYPE_HARDWARE, PERF_COUNT_HW_INSTRUCTIONS, exclude_kernel and
+    exclude_hv), or None where the kernel refuses it. Reading it costs one read() of 8 bytes."""
+    number = _PERF_EVENT_OPEN.get(platform.machine())
+    if number is None or sys.platform != "linux":
+        return None
+    attr = _PerfEventAttr(type=0, size=ctypes.sizeof(_PerfEventAttr), config=1, flags=(1 << 5) | (1 << 6))
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fd = libc.syscall(number, ctypes.byref(attr), 0, -1, -1, 0)
+    except (OSError, AttributeError):
+        return None
+    if fd < 0:
+        return None
+
+    def count() -> float:
+        return float(int.from_bytes(os.read(fd, 8), sys.byteorder, signed=True))
+
+    count()   # a counter that opens but cannot be read is refused too
+    return count

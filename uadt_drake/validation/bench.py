@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import ctypes
 import dataclasses
 import gc
 import json
@@ -61,6 +60,7 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from uadt_drake.config import PACKAGE_DIR, Scenario, load_scenario
+from uadt_drake.realtime import instruction_counter  # (re-exported: the bench's counter)
 from uadt_drake.session import simulate, summarize
 from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant, make_station
 from uadt_drake.teleop import add_teleop_controller, build_teleop_diagram
@@ -85,41 +85,6 @@ def controller_tick_times(scenario: Scenario, t: np.ndarray, q: np.ndarray, cloc
     gc.collect()
     simulator.AdvanceTo(float(t[-1]))
     return np.diff(np.array(stamps))
-
-
-class _PerfEventAttr(ctypes.Structure):
-    """struct perf_event_attr (linux/perf_event.h), as far as PERF_ATTR_SIZE_VER7 (128 bytes)."""
-    _fields_ = [("type", ctypes.c_uint32), ("size", ctypes.c_uint32), ("config", ctypes.c_uint64),
-                ("sample_period", ctypes.c_uint64), ("sample_type", ctypes.c_uint64),
-                ("read_format", ctypes.c_uint64), ("flags", ctypes.c_uint64),
-                ("wakeup_events", ctypes.c_uint32), ("bp_type", ctypes.c_uint32),
-                ("config1", ctypes.c_uint64), ("config2", ctypes.c_uint64), ("rest", ctypes.c_uint64 * 8)]
-
-
-_PERF_EVENT_OPEN = {"x86_64": 298, "aarch64": 241}   # the syscall's number (asm/unistd.h)
-
-
-def instruction_counter():
-    """A clock that counts the user-space instructions this thread has retired (Linux
-    perf_event_open: PERF_TYPE_HARDWARE, PERF_COUNT_HW_INSTRUCTIONS, exclude_kernel and
-    exclude_hv), or None where the kernel refuses it. Reading it costs one read() of 8 bytes."""
-    number = _PERF_EVENT_OPEN.get(platform.machine())
-    if number is None or sys.platform != "linux":
-        return None
-    attr = _PerfEventAttr(type=0, size=ctypes.sizeof(_PerfEventAttr), config=1, flags=(1 << 5) | (1 << 6))
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        fd = libc.syscall(number, ctypes.byref(attr), 0, -1, -1, 0)
-    except (OSError, AttributeError):
-        return None
-    if fd < 0:
-        return None
-
-    def count() -> float:
-        return float(int.from_bytes(os.read(fd, 8), sys.byteorder, signed=True))
-
-    count()   # a counter that opens but cannot be read is refused too
-    return count
 
 
 def floor_times(q: np.ndarray, clock=time.perf_counter) -> np.ndarray:
@@ -257,6 +222,8 @@ def write_json(results: dict, path: str | Path) -> Path:
 
 RUN_RATE = re.compile(r"^log .*: ([0-9.]+) s at ([0-9.]+)x real time", re.M)
 SECOND_RATE = re.compile(r"^run: t = [0-9.]+ s, ([0-9.]+)x real time", re.M)
+INSTRUCTION_LINE = re.compile(r"^run: instructions a tick .*: warm-up ([0-9]+) k median, ([0-9]+) k p99; "
+                              r"after ([0-9]+) k median, ([0-9]+) k p99", re.M)
 STEP_LINE = re.compile(r"^run: step ([0-9]+) us median, ([0-9]+) us p99 over [0-9]+ (warm-up ticks|ticks after)", re.M)
 
 
@@ -319,8 +286,11 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
     a user runs them, with ``load`` CPU-bound processes beside them. Reported: the real-time
     rate the run reports on its log line and the lowest of its per-second rates, how long it
     ran and what stopped it, its controller overruns (events of its log), the tick's median and
-    p99 in the warm-up and after it (its own lines) against the control period, and the tool's
-    path against the pure simulation's (``path_deviation``).
+    p99 in the warm-up and after it (its own lines) against the control period, the same in
+    user-space instructions of its loop's thread (``tick_instructions_k_*``, thousands; NaN
+    where the kernel refuses the counter or the code does not count them: on a host whose
+    speed varies, the figure two versions compare on), and the tool's path against the pure
+    simulation's (``path_deviation``).
 
     Only the stand-in's command line is relied on (``--lcm-url``, ``--command-channel``,
     ``--status-channel``, ``--duration``; Ctrl-C/SIGTERM stops it), so a rewritten stand-in
@@ -380,5 +350,9 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
                "control_period_us": load_scenario("default").robot.control_period * 1e6,
                "tick_us_median_warmup": warm[0], "tick_us_p99_warmup": warm[1],
                "tick_us_median": after[0], "tick_us_p99": after[1]}
+    counted = INSTRUCTION_LINE.search(run.stdout)
+    for i, key in enumerate(("tick_instructions_k_median_warmup", "tick_instructions_k_p99_warmup",
+                             "tick_instructions_k_median", "tick_instructions_k_p99")):
+        results[key] = float(counted.group(i + 1)) if counted else math.nan
     results.update(path_deviation(log, pure_simulation_path(float(log["t"][-1]))))
     return results
