@@ -131,6 +131,10 @@ STEP_RECORD = 600_000
 """Steps whose cost ``run`` keeps (the last ones; 600 000 steps is 2 minutes or more at 1 kHz)."""
 
 
+HEADROOM_NOT_ENFORCED = "(not enforced: realtime.check_headroom is false)"
+"""What the warm-up's line says, where the refusal would be, when the scenario turns the check off."""
+
+
 def tick_costs(steps, period: float) -> np.ndarray:
     """The cost (s) of each control period's work, from (start time, cost) of the Simulator's
     steps: the steps that start within one period (its events at the period's start, and any
@@ -304,7 +308,7 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
                 # arm, or one in lockstep with the caller's clock, is not moved by a slow tick.
                 ok, line = True, line.replace("; not starting:", "; (not enforced: no arm on the wall clock)")
             elif not ok and not scenario.realtime.check_headroom:
-                ok, line = True, line.replace("; not starting:", "; (not enforced: realtime.check_headroom is false)")
+                ok, line = True, line.replace("; not starting:", f"; {HEADROOM_NOT_ENFORCED}")
             out(line)
             pacing["n"] = 0
             if not ok:

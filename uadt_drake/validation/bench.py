@@ -286,7 +286,9 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
     a user runs them, with ``load`` CPU-bound processes beside them. Reported: the real-time
     rate the run reports on its log line and the lowest of its per-second rates, how long it
     ran and what stopped it, its controller overruns (events of its log), the tick's median and
-    p99 in the warm-up and after it (its own lines) against the control period, the same in
+    p99 in the warm-up and after it (its own lines) against the control period, whether its
+    warm-up's headroom check (reported, not enforced here) would have let a real arm's run
+    start (``headroom_check``), the same in
     user-space instructions of its loop's thread (``tick_instructions_k_*``, thousands; NaN
     where the kernel refuses the counter or the code does not count them: on a host whose
     speed varies, the figure two versions compare on), and the tool's path against the pure
@@ -328,6 +330,8 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
             except subprocess.TimeoutExpired:
                 driver.kill()
         load_after = os.getloadavg()
+        from uadt_drake.hardware_run import HEADROOM_NOT_ENFORCED
+
         match = RUN_RATE.search(run.stdout)
         stopped = re.search(r"^stopped: (.*)$", run.stdout, re.M)
         if match is None or stopped is None:
@@ -350,6 +354,8 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
                "control_period_us": load_scenario("default").robot.control_period * 1e6,
                "tick_us_median_warmup": warm[0], "tick_us_p99_warmup": warm[1],
                "tick_us_median": after[0], "tick_us_p99": after[1]}
+    # Would a real arm's run have started? (The bench does not enforce the warm-up's check.)
+    results["headroom_check"] = "would refuse to start" if HEADROOM_NOT_ENFORCED in run.stdout else "passed"
     counted = INSTRUCTION_LINE.search(run.stdout)
     for i, key in enumerate(("tick_instructions_k_median_warmup", "tick_instructions_k_p99_warmup",
                              "tick_instructions_k_median", "tick_instructions_k_p99")):
