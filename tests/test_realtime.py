@@ -82,7 +82,7 @@ def test_a_granted_cfs_weight_is_on_every_thread_and_restored_after():
     """(As root or with CAP_SYS_NICE.) ``nice``: every thread at that nice value under the ordinary
     scheduler, a child process at nice 0 (SCHED_RESET_ON_FORK); restore puts all back."""
     if os.geteuid() != 0:
-        return
+        pytest.skip("needs root (a nice value below 0 and its restoring need CAP_SYS_NICE)")
     idle = threading.Event()
     worker = threading.Thread(target=idle.wait, daemon=True)
     worker.start()
@@ -126,7 +126,7 @@ def test_a_thread_that_ends_during_the_grant_is_not_a_refusal(priority, nice):
     refused. In its own process (a nice value above 0 cannot be undone without privileges);
     SCHED_FIFO and a nice value below 0 as root or with CAP_SYS_NICE."""
     if (priority or nice < 0) and os.geteuid() != 0:
-        return
+        pytest.skip("needs root (SCHED_FIFO and a nice value below 0 need CAP_SYS_NICE)")
     done = subprocess.run([sys.executable, "-c", ENDED_THREAD, str(priority), str(nice)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
@@ -144,7 +144,7 @@ def test_fifo_loop_puts_only_the_loops_thread_on_fifo_and_its_cpus():
     """(As root or with CAP_SYS_NICE.) ``scheduler: fifo_loop``: the calling thread SCHED_FIFO on the
     CPU set, the other threads (a web server's) ordinary at the nice value on every CPU."""
     if os.geteuid() != 0:
-        return
+        pytest.skip("needs root (SCHED_FIFO needs CAP_SYS_NICE)")
     from uadt_drake.config import Realtime
 
     idle = threading.Event()
