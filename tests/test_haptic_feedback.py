@@ -36,6 +36,15 @@ def test_removed_insertion_maps_back_to_the_hand_push():
     np.testing.assert_allclose(dv, [-0.01, 0, 0], atol=1e-15)
 
 
+def test_a_rotation_assigned_later_is_the_one_the_feedback_uses():
+    """``R_in_C`` is one value: assigning it changes what the per-tick path reads (its rows)."""
+    changed = params()
+    changed.R_in_C = np.eye(3)
+    dv = removed_hand_velocity([0, 0, 0, 0.002, 0, 0], np.zeros(6), [0.13, 0, 0], changed)
+    np.testing.assert_allclose(dv, [0.01, 0, 0], atol=1e-15)            # R = I: no yaw 180 deg
+    np.testing.assert_array_equal(changed.R_in_C, np.eye(3))
+
+
 def test_removed_pivot_maps_back_to_the_hand_lateral_motion():
     # A pivot w_C = (0, 0, 0.1) rad/s about C with the tip 0.13 m ahead moves the tip at
     # w x p = (0, 0.013, 0) m/s (image left); R_C_in^T gives (0, -0.013, 0); / 0.2 = -0.065.

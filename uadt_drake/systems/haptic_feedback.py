@@ -251,12 +251,21 @@ class HapticFeedback(LeafSystem):
 
 class FeedbackParams:
     """HapticFeedback's constants: alpha_t, R_in_C (3 x 3, {C} to {in}), K, B, f_max, dt."""
-    __slots__ = ("alpha_t", "R_in_C", "R_in_C_rows", "stiffness", "damping", "max_force", "period")
+    __slots__ = ("alpha_t", "R_in_C_rows", "stiffness", "damping", "max_force", "period")
 
     def __init__(self, *, alpha_t, R_in_C, stiffness, damping, max_force, period):
         self.alpha_t, self.R_in_C = alpha_t, R_in_C
-        self.R_in_C_rows = tuple(tuple(row) for row in np.asarray(R_in_C, dtype=float).tolist())
         self.stiffness, self.damping, self.max_force, self.period = stiffness, damping, max_force, period
+
+    @property
+    def R_in_C(self) -> np.ndarray:
+        """The rotation (3 x 3); kept as ``R_in_C_rows``, its rows as tuples of floats, which the
+        per-tick path reads (an assignment sets them)."""
+        return np.array(self.R_in_C_rows)
+
+    @R_in_C.setter
+    def R_in_C(self, R_in_C) -> None:
+        self.R_in_C_rows = tuple(tuple(row) for row in np.asarray(R_in_C, dtype=float).tolist())
 
 
 def removed_hand_velocity(V_cmd, V_realised, p_CF_C, params: FeedbackParams) -> np.ndarray:
