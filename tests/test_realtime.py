@@ -1,6 +1,7 @@
 """The real-time process (uadt_drake/realtime.py) granted and refused, ``run``'s headroom check,
 and the stall bound: ``run`` stopped with SIGSTOP mid-motion against ``panda-sim-driver``."""
 
+import json
 import os
 import secrets
 import signal
@@ -467,3 +468,24 @@ def test_a_stall_of_run_moves_the_tool_at_most_half_a_millimetre(tmp_path):
     # Its closing lines count the step's instructions (where the kernel allows the counter).
     if realtime.instruction_counter() is not None:
         assert INSTRUCTION_LINE.search(output), output
+
+
+def test_bench_run_reads_what_run_prints(tmp_path):
+    """``uadt-drake bench --run``, as a user runs it (its own process, ``run`` and
+    ``panda-sim-driver`` as two more): the figures it reports are read from ``run``'s own
+    lines (a line that changed would read as NaN), and ``--scenario-text`` reaches ``run``:
+    here the 2 ms control period."""
+    out = tmp_path / "run.json"
+    done = subprocess.run(CLI + ["bench", "--run", "--duration", "1.5", "--json", str(out), "--scenario-text",
+                                 "{robot: {control_period: 0.002}}"],
+                          capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    figures = json.loads(out.read_text())
+    assert figures["control_period_us"] == 2000, figures
+    assert figures["headroom_check"] in ("passed", "would refuse to start")
+    assert np.isfinite(figures["tick_us_median_warmup"]) and np.isfinite(figures["tick_us_median"]), figures
+    if realtime.instruction_counter() is not None:
+        # A tick of the whole loop is hundreds of thousands of instructions (the controller
+        # chain alone is more than 10 times the floor's 50 000).
+        assert figures["tick_instructions_k_median_warmup"] > 100 and figures["tick_instructions_k_median"] > 100
+    assert np.isfinite(figures["path_deviation_max_mm"]), figures

@@ -8,7 +8,7 @@
     uadt-drake lcm-spy-jar [--out FILE.jar]
     uadt-drake bench [--scenario NAME] [--scenario-text YAML] [--duration S] [--json FILE]
     uadt-drake bench --console [--scenario-text YAML] [--duration S] [--load N] [--browser-cpus LIST] [--json FILE]
-    uadt-drake bench --run [--duration S] [--load N] [--code DIR] [--json FILE]
+    uadt-drake bench --run [--scenario-text YAML] [--duration S] [--load N] [--code DIR] [--json FILE]
     uadt-drake bench --sweep [SPEC.yaml] [--json FILE]
     uadt-drake bench --framework [--duration S] [--json FILE]
     uadt-drake run --scenario FILE [--duration S] [--log FILE.npz] [--record-lcm FILE]
@@ -271,7 +271,8 @@ def make_parser() -> argparse.ArgumentParser:
                        help="simulated time in s (default: the scenario's; with --console 20)")
     bench.add_argument("--scenario-text", metavar="YAML",
                        help="fields of the scenario to override, as YAML, e.g. '{panda: !SimPanda {}}' "
-                            "(with --console: of the console's scenario, interactive; default: none)")
+                            "(with --console: of the console's scenario, interactive; with --run: given to "
+                            "`uadt-drake run`, e.g. '{robot: {control_period: 0.002}}'; default: none)")
     bench.add_argument("--json", metavar="FILE", type=output_file, help="also write the figures to this JSON file (default: none)")
     bench.add_argument("--console", action="store_true",
                        help="instead: the browser console under headless Chromium (post round trip, input age, "

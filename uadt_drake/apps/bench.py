@@ -43,7 +43,7 @@ def main(args) -> int:
 
         try:
             results = run_against_sim_driver(10.0 if args.duration is None else args.duration, load=args.load,
-                                             code=args.code)
+                                             code=args.code, scenario_text=args.scenario_text)
         except (RuntimeError, TimeoutError, OSError) as e:
             print(f"uadt-drake bench --run: {e}", file=sys.stderr)
             return 2

@@ -281,7 +281,7 @@ def path_deviation(run_log: dict, sim_log: dict) -> dict:
 
 
 def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: float | None = None,
-                           code: str | None = None) -> dict:
+                           code: str | None = None, scenario_text: str | None = None) -> dict:
     """`uadt-drake run` against `uadt-drake panda-sim-driver`, both as separate processes, as
     a user runs them, with ``load`` CPU-bound processes beside them. Reported: the real-time
     rate the run reports on its log line and the lowest of its per-second rates, how long it
@@ -299,7 +299,9 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
     works the same. The bus is a private multicast port on loopback (ttl=0) and the channels
     carry a random tag, so other LCM traffic on the host cannot mix in. ``code``: a checkout
     whose ``run`` and ``panda-sim-driver`` are measured instead (to compare commits; one
-    without uadt_drake/realtime.py gets no ``realtime`` section)."""
+    without uadt_drake/realtime.py gets no ``realtime`` section). ``scenario_text``: YAML that
+    ``run`` applies over its scenario (its ``--scenario-text``), e.g.
+    ``{robot: {control_period: 0.002}}`` for the period a warm-up's check named."""
     timeout = duration + 120.0 if timeout is None else timeout
     tag = uuid.uuid4().hex[:8]
     url = f"udpm://239.255.76.67:{7700 + secrets.randbelow(200)}?ttl=0"
@@ -319,7 +321,8 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=folder)
         try:
             run = subprocess.run(cli + ["run", "--scenario", str(scenario_file), "--duration", str(duration),
-                                        "--log", str(log_file)],
+                                        "--log", str(log_file)]
+                                 + ([] if scenario_text is None else ["--scenario-text", scenario_text]),
                                  capture_output=True, text=True, timeout=timeout, env=env, cwd=folder)
         except subprocess.TimeoutExpired as e:
             raise TimeoutError(f"`uadt-drake run` against panda-sim-driver took over {timeout} s") from e
@@ -343,6 +346,7 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
     warm, after = steps.get("warm-up ticks", (math.nan, math.nan)), steps.get("ticks after", (math.nan, math.nan))
     overruns = [cause for cause in log["events_cause"] if str(cause).startswith("controller overrun")]
     granted = re.search(r"^realtime: (.*)$", run.stdout, re.M)
+    period = re.search(r"^run: step .* against the ([0-9]+) us control period", run.stdout, re.M)
     results = {"load_processes": load, "loadavg_1min_before": load_before[0], "loadavg_1min_after": load_after[0],
                "realtime": granted.group(1)[:90] if granted else "none (this code has no realtime set-up)",
                "run_duration_s": float(match.group(1)), "run_rtf": float(match.group(2)),
@@ -351,7 +355,7 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
                "controller_overruns": len(overruns),
                "first_overrun_s": float(log["events_t"][list(log["events_cause"]).index(overruns[0])])
                if overruns else math.nan,
-               "control_period_us": load_scenario("default").robot.control_period * 1e6,
+               "control_period_us": float(period.group(1)) if period else math.nan,
                "tick_us_median_warmup": warm[0], "tick_us_p99_warmup": warm[1],
                "tick_us_median": after[0], "tick_us_p99": after[1]}
     # Would a real arm's run have started? (The bench does not enforce the warm-up's check.)
