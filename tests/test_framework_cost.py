@@ -4,6 +4,7 @@ the chain the tick benchmark measures, and the command runs as a user runs it.""
 import math
 import subprocess
 import sys
+import time
 
 from pydrake.systems.framework import DiagramBuilder, PortDataType
 
@@ -59,12 +60,30 @@ def test_each_structure_builds_and_simulates_and_is_reported_against_the_floor()
         assert results[f"{name}_over_floor"] == results[f"{name}_median"] / results["floor_median"]
 
 
+def test_the_calls_a_block_makes_are_each_counted():
+    """Counted in instructions (where the kernel grants the counter; they hardly vary), each
+    pydrake call costs something, and an output whose Python calc runs costs more than one
+    found cached."""
+    from uadt_drake.realtime import instruction_counter
+    from uadt_drake.validation.framework_cost import call_costs
+
+    clock = instruction_counter()
+    costs = call_costs(clock or time.perf_counter, repeats=500)
+    assert {"vector_eval", "rigid_transform_eval", "matrix34_as_floats", "set_from_vector", "get_time", "has_value",
+            "cached_output_eval", "recomputed_output_eval"} <= set(costs)
+    assert all(math.isfinite(cost) for cost in costs.values()), costs
+    if clock is not None:
+        assert all(cost > 0 for cost in costs.values()), costs
+        assert costs["recomputed_output_eval"] > costs["cached_output_eval"], costs
+
+
 def test_bench_framework_from_the_command_line(tmp_path):
     out = tmp_path / "framework.json"
     run = subprocess.run([sys.executable, "-m", "uadt_drake.cli", "bench", "--framework", "--duration", "0.05",
                           "--json", str(out)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
-    for key in ("floor_median", "mirror_over_floor", "bundled_over_floor", "vector_system_over_floor"):
+    for key in ("floor_median", "mirror_over_floor", "bundled_over_floor", "vector_system_over_floor",
+                "call_vector_eval", "call_recomputed_output_eval"):
         assert f"{key}: " in run.stdout, run.stdout
     assert out.exists()
 

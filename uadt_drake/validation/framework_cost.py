@@ -19,6 +19,10 @@ each input that the real block reads):
   vector by C++ ``Multiplexer`` / ``Demultiplexer`` (poses as 3x4 matrices), so the port
   evaluations are C++ and the block's Python is one callback.
 
+``call_*``: what one pydrake call that a block makes each tick costs (``call_costs``: an input's
+``Eval``, a pose's 3x4 matrix as floats, an output written, the time read, an output found
+cached and one recomputed, its Python calc called from C++), the unit the structures add up.
+
 Each is reported against the floor (``bench.floor_times``: forward kinematics of tip and
 flange and the flange Jacobian from Python), which every structure's kinematics block also
 calls, so ``*_over_floor`` of a structure is a lower bound of its tick over floor: the real
@@ -401,6 +405,65 @@ def vector_system_chain(builder, q) -> None:
 STRUCTURES = {"mirror": mirror_chain, "bundled": bundled_chain, "vector_system": vector_system_chain}
 
 
+class _OneCalc(LeafSystem):
+    """Inputs of the two kinds the chain reads and two outputs whose Python calc does one
+    write: ``y`` recomputed whenever the time changes, ``z`` never after its first."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareVectorInputPort("u", 6)
+        self.DeclareAbstractInputPort("X", AbstractValue.Make(RigidTransform()))
+        write = lambda context, output: output.SetAtIndex(0, 1.0)   # noqa: E731
+        self.DeclareVectorOutputPort("y", 1, write, prerequisites_of_calc={self.time_ticket()})
+        self.DeclareVectorOutputPort("z", 1, write, prerequisites_of_calc={self.nothing_ticket()})
+
+
+def call_costs(clock, repeats: int = 5000) -> dict:
+    """The cost of one call (median of ``repeats``, in ``clock``'s unit, less an empty Python
+    call's) of what a block does on each tick through pydrake: read a vector input (``Eval``),
+    read a RigidTransform input, take its 3x4 matrix as floats, write a 6-vector output, read
+    the time, ask whether an input is wired, read an output that is cached; and an output
+    recomputed, its Python calc called from C++ (an ``Eval`` after the time changed, less one
+    of a cached output after the same change)."""
+    from pydrake.systems.framework import BasicVector
+
+    system = _OneCalc()
+    context = system.CreateDefaultContext()
+    u, X_port = system.get_input_port(0), system.get_input_port(1)
+    y, z = system.get_output_port(0), system.get_output_port(1)
+    u.FixValue(context, np.zeros(6))
+    X_port.FixValue(context, RigidTransform([0.1, 0.2, 0.3]))
+    X = X_port.Eval(context)
+    z.Eval(context)
+    vector, six = BasicVector(6), (0.0,) * 6
+    time = {"t": 0.0}
+
+    def later_then(port):
+        def call():
+            time["t"] += 1e-3
+            context.SetTime(time["t"])
+            port.Eval(context)
+        return call
+
+    calls = {"vector_eval": lambda: u.Eval(context), "rigid_transform_eval": lambda: X_port.Eval(context),
+             "matrix34_as_floats": lambda: X.GetAsMatrix34().tolist(), "set_from_vector": lambda: vector.SetFromVector(six),
+             "get_time": lambda: context.get_time(), "has_value": lambda: u.HasValue(context),
+             "cached_output_eval": lambda: z.Eval(context), "_recomputed": later_then(y), "_cached": later_then(z),
+             "_empty": lambda: None}
+    costs = {}
+    for name, call in calls.items():
+        samples = np.empty(repeats)
+        for k in range(repeats):
+            start = clock()
+            call()
+            samples[k] = clock() - start
+        costs[name] = float(np.median(samples))
+    empty = costs.pop("_empty")
+    costs = {name: cost - empty for name, cost in costs.items()}
+    costs["recomputed_output_eval"] = costs.pop("_recomputed") - costs.pop("_cached") + costs["cached_output_eval"]
+    return costs
+
+
 def run_framework_cost(duration: float = 2.0, *, wall_clock: bool = False) -> dict:
     """Per tick (median), each structure's cost with empty bodies and the floor, in
     instructions (or, with ``wall_clock`` or where the kernel refuses the counter, seconds of
@@ -412,6 +475,7 @@ def run_framework_cost(duration: float = 2.0, *, wall_clock: bool = False) -> di
         clock, unit = time.perf_counter, "s"
     floor = float(np.median(floor_times(np.repeat(np.array([Q0]), 2000, axis=0), clock=clock)))
     results = {"unit": unit, "floor_median": floor}
+    results.update({f"call_{name}": cost for name, cost in call_costs(clock).items()})
     for name, build in STRUCTURES.items():
         builder = DiagramBuilder()
         build(builder, joint_positions(builder))
