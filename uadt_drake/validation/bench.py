@@ -359,7 +359,8 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
                "tick_us_median_warmup": warm[0], "tick_us_p99_warmup": warm[1],
                "tick_us_median": after[0], "tick_us_p99": after[1]}
     # Would a real arm's run have started? (The bench does not enforce the warm-up's check.)
-    results["headroom_check"] = "would refuse to start" if HEADROOM_NOT_ENFORCED in run.stdout else "passed"
+    results["headroom_check"] = ("would refuse to start" if HEADROOM_NOT_ENFORCED in run.stdout
+                                 else "passed" if "warm-up ticks" in steps else "none reported (no warm-up check in this code, or none finished)")
     counted = INSTRUCTION_LINE.search(run.stdout)
     for i, key in enumerate(("tick_instructions_k_median_warmup", "tick_instructions_k_p99_warmup",
                              "tick_instructions_k_median", "tick_instructions_k_p99")):
