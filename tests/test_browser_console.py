@@ -108,17 +108,18 @@ def test_hold_the_pedals_press_right_the_tip_goes_right_and_stops_on_release(sim
 
     press_hold(page)
     wait_for(url, lambda s: s["gate"] == "engaged" and s["pedal"], "the pedals to engage")
+    page.wait_for_selector("#gate.engaged", timeout=DEADLINE * 1000)
     page.keyboard.down("ArrowRight")
     moved = wait_for(url, lambda s: np.dot(np.subtract(s["p_WF"], before["p_WF"]), RIGHT_W) > 0.002,
                      "the tip to move 2 mm right on the monitor")
+    # Let go of the pedals with the key still down, at once: the arm stops and stays. (Held
+    # on through the checks below, the tip went on toward the lumen wall on a loaded host,
+    # and the next tests started beside it.)
+    page.mouse.up()
     d = np.subtract(moved["p_WF"], before["p_WF"])
     assert abs(np.dot(d, UP_W)) < 0.3 * np.dot(d, RIGHT_W), d
     assert moved["rcm_latched"] and moved["rcm_distance_mm"] == pytest.approx(125, abs=1.0)
     assert moved["rcm_error_mm"] < 0.5
-    page.wait_for_selector("#gate.engaged", timeout=DEADLINE * 1000)
-
-    # Let go of the pedals with the key still down: the arm stops and stays.
-    page.mouse.up()
     released = wait_for(url, lambda s: s["gate"] == "idle" and not s["pedal"], "the gate to go idle")
     settled = wait_for(url, lambda s: s["t"] >= released["t"] + 0.1, "0.1 s after the release")
     later = wait_for(url, lambda s: s["t"] >= settled["t"] + 0.5, "0.5 s more")
@@ -157,9 +158,9 @@ def test_a_gamepad_both_shoulder_buttons_and_the_left_stick_move_the_tip_up(sim,
     page.evaluate("window.testPad.axes[1] = -1")  # left stick pushed up
     moved = wait_for(url, lambda s: np.dot(np.subtract(s["p_WF"], before["p_WF"]), UP_W) > 0.0015,
                      "the tip to move up on the monitor")
+    page.evaluate("window.testPad.buttons[5] = {value: 0, pressed: false}")  # one shoulder let go, at once
     d = np.subtract(moved["p_WF"], before["p_WF"])
     assert abs(np.dot(d, RIGHT_W)) < 0.3 * np.dot(d, UP_W), d
-    page.evaluate("window.testPad.buttons[5] = {value: 0, pressed: false}")  # one shoulder let go
     wait_for(url, lambda s: s["gate"] == "idle", "one released pedal to stop the motion")
     page.evaluate("window.testPad.axes[1] = 0")
     page.close()

@@ -163,9 +163,12 @@ def test_expiry_is_by_the_commands_utime_not_by_its_arrival(driver):
     arrival: commands stamped 0.2 s in the past (or in the future) never move the arm."""
     d = driver()
     for offset in (-0.2, +0.2):
+        # Until 50 of the driver's ticks have answered such commands (20 s at most: a test
+        # process that a loaded host descheduled takes its statuses in late; 32 came in a
+        # fixed 0.3 s once).
         first = len(d.statuses)
-        end = time.monotonic() + 0.3
-        while time.monotonic() < end:
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and len(d.statuses) <= first + 50:
             d.send(joint7(0.2), utime=int((time.time() + offset) * 1e6))
             d.bus.handle_timeout(5)
         assert len(d.statuses) > first + 50

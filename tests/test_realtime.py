@@ -423,7 +423,9 @@ def stall_motion(tmp_path, *driver_flags, stall=0.1):
             if statuses and speed_over(0.05) > 1e-2:   # engaged, at speed
                 moving = True
                 break
-        assert run.poll() is None and moving, "the tip never moved"
+        if run.poll() is not None:
+            raise AssertionError(f"run ended (exit {run.returncode}) before the tip moved: {run.stdout.read()[-2000:]}")
+        assert moving, "the tip never moved"
         speed = speed_over(0.05)
         run.send_signal(signal.SIGSTOP)
         stopped_at = time.time()
@@ -481,7 +483,7 @@ def test_bench_run_reads_what_run_prints(tmp_path):
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout + done.stderr
     figures = json.loads(out.read_text())
-    assert figures["control_period_us"] == 2000, figures
+    assert figures["control_period_us"] == 2000, (figures, done.stdout)
     assert figures["headroom_check"] in ("passed", "would refuse to start")
     assert np.isfinite(figures["tick_us_median_warmup"]) and np.isfinite(figures["tick_us_median"]), figures
     if realtime.instruction_counter() is not None:
