@@ -60,6 +60,7 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from uadt_drake.config import PACKAGE_DIR, Scenario, load_scenario
+from uadt_drake.hardware_run import HEADROOM_NOT_ENFORCED
 from uadt_drake.realtime import instruction_counter  # (re-exported: the bench's counter)
 from uadt_drake.session import simulate, summarize
 from uadt_drake.station import EE_FRAME, TIP_FRAME, make_controller_plant, make_station
@@ -333,8 +334,6 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
             except subprocess.TimeoutExpired:
                 driver.kill()
         load_after = os.getloadavg()
-        from uadt_drake.hardware_run import HEADROOM_NOT_ENFORCED
-
         match = RUN_RATE.search(run.stdout)
         stopped = re.search(r"^stopped: (.*)$", run.stdout, re.M)
         if match is None or stopped is None:
@@ -359,8 +358,8 @@ def run_against_sim_driver(duration: float = 10.0, *, load: int = 0, timeout: fl
                "tick_us_median_warmup": warm[0], "tick_us_p99_warmup": warm[1],
                "tick_us_median": after[0], "tick_us_p99": after[1]}
     # Would a real arm's run have started? (The bench does not enforce the warm-up's check.)
-    results["headroom_check"] = ("would refuse to start" if HEADROOM_NOT_ENFORCED in run.stdout
-                                 else "passed" if "warm-up ticks" in steps else "none reported (no warm-up check in this code, or none finished)")
+    results["headroom_check"] = ("would refuse to start" if HEADROOM_NOT_ENFORCED in run.stdout else "passed"
+                                 if "warm-up ticks" in steps else "none reported (older code, or no warm-up finished)")
     counted = INSTRUCTION_LINE.search(run.stdout)
     for i, key in enumerate(("tick_instructions_k_median_warmup", "tick_instructions_k_p99_warmup",
                              "tick_instructions_k_median", "tick_instructions_k_p99")):

@@ -436,17 +436,18 @@ def call_costs(clock, repeats: int = 5000) -> dict:
     X = X_port.Eval(context)
     z.Eval(context)
     vector, six = BasicVector(6), (0.0,) * 6
-    time = {"t": 0.0}
+    now = [0.0]
 
     def later_then(port):
         def call():
-            time["t"] += 1e-3
-            context.SetTime(time["t"])
+            now[0] += 1e-3
+            context.SetTime(now[0])
             port.Eval(context)
         return call
 
     calls = {"vector_eval": lambda: u.Eval(context), "rigid_transform_eval": lambda: X_port.Eval(context),
-             "matrix34_as_floats": lambda: X.GetAsMatrix34().tolist(), "set_from_vector": lambda: vector.SetFromVector(six),
+             "matrix34_as_floats": lambda: X.GetAsMatrix34().tolist(),
+             "set_from_vector": lambda: vector.SetFromVector(six),
              "get_time": lambda: context.get_time(), "has_value": lambda: u.HasValue(context),
              "cached_output_eval": lambda: z.Eval(context), "_recomputed": later_then(y), "_cached": later_then(z),
              "_empty": lambda: None}
