@@ -155,7 +155,10 @@ def test_a_gamepad_both_shoulder_buttons_and_the_left_stick_move_the_tip_up(sim,
     before = wait_for(url, lambda s: s["gate"] == "idle" and s["input_age_s"] is not None, "an idle gate")
     page.evaluate("for (const i of [4, 5]) window.testPad.buttons[i] = {value: 1, pressed: true}")
     wait_for(url, lambda s: s["gate"] == "engaged", "LB + RB to engage")
-    page.evaluate("window.testPad.axes[1] = -1")  # left stick pushed up
+    # The left stick pushed 40 % up: a slower tip, so that a state read late on a loaded host
+    # finds it still short of the lumen wall (at full speed it had gone 6.7 mm and slid along
+    # the wall: 4.1 mm sideways against 5.3 mm up).
+    page.evaluate("window.testPad.axes[1] = -0.4")
     moved = wait_for(url, lambda s: np.dot(np.subtract(s["p_WF"], before["p_WF"]), UP_W) > 0.0015,
                      "the tip to move up on the monitor")
     page.evaluate("window.testPad.buttons[5] = {value: 0, pressed: false}")  # one shoulder let go, at once
