@@ -7,6 +7,7 @@ import secrets
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
@@ -297,9 +298,11 @@ def _bus():
 
 
 def _driver(url, command, status, *flags):
+    # Its output to a file, not a pipe read only at the end: a pipe that fills (64 kB) blocks
+    # the driver's next print, and a blocked driver sends no status.
     return subprocess.Popen(CLI + ["panda-sim-driver", "--lcm-url", url, "--command-channel", command,
                                    "--status-channel", status, "--duration", "120", *flags],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=tempfile.TemporaryFile(), stderr=subprocess.STDOUT)
 
 
 def _scenario_file(tmp_path, url, command, status, csv, extra="", status_loss_timeout=0.1):
@@ -314,13 +317,17 @@ def _scenario_file(tmp_path, url, command, status, csv, extra="", status_loss_ti
 
 
 def _stop(process):
+    """Ends ``process``; its output (from its pipe, or from the file ``_driver`` gave it)."""
     if process.poll() is None:
         process.terminate()
     try:
-        return process.communicate(timeout=60)[0]
+        output = process.communicate(timeout=60)[0]
+        killed = ""
     except subprocess.TimeoutExpired:
         process.kill()
-        return process.communicate()[0] + "\n(killed: it did not end within 60 s of SIGTERM)"
+        output = process.communicate()[0]
+        killed = "\n(killed: it did not end within 60 s of SIGTERM)"
+    return (output or "") + killed   # (None: its output went to a file)
 
 
 def test_run_refuses_to_start_when_the_tick_does_not_fit_and_nothing_moves(tmp_path):
@@ -403,9 +410,13 @@ def stall_motion(tmp_path, *driver_flags, stall=0.1):
     bus = lcm.LCM(url)
     statuses = []
     bus.subscribe(status, lambda _, data: statuses.append(lcmt_panda_status.decode(data)))
+    printed = tempfile.TemporaryFile("w+")   # (not a pipe read only at the end: a full one blocks run)
     run = subprocess.Popen(CLI + ["run", "--scenario", str(scenario), "--duration", "40", "--log",
-                                  str(tmp_path / "run.npz")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                           text=True)
+                                  str(tmp_path / "run.npz")], stdout=printed, stderr=subprocess.STDOUT, text=True)
+
+    def run_output():
+        printed.seek(0)
+        return printed.read()
     try:
         def speed_over(seconds):
             recent = [s for s in statuses[-2000:] if s.utime >= statuses[-1].utime - seconds * 1e6]
@@ -424,7 +435,7 @@ def stall_motion(tmp_path, *driver_flags, stall=0.1):
                 moving = True
                 break
         if run.poll() is not None:
-            raise AssertionError(f"run ended (exit {run.returncode}) before the tip moved: {run.stdout.read()[-2000:]}")
+            raise AssertionError(f"run ended (exit {run.returncode}) before the tip moved: {run_output()[-2000:]}")
         assert moving, "the tip never moved"
         speed = speed_over(0.05)
         run.send_signal(signal.SIGSTOP)
@@ -445,7 +456,8 @@ def stall_motion(tmp_path, *driver_flags, stall=0.1):
             run.wait(3.0)   # (a run that ended on its own, a lost status, is still writing its log)
         except subprocess.TimeoutExpired:
             pass
-        output = _stop(run)
+        _stop(run)
+        output = run_output()
         _stop(driver)
     window = [s for s in statuses if stopped_at * 1e6 <= s.utime <= (resumed_at + 0.3) * 1e6]
     assert window and window[-1].utime >= (resumed_at + 0.25) * 1e6, "no status around the stall"
