@@ -302,7 +302,7 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
             warm = steps[:pacing["n"]]
             warm = warm[warm[:, 0] >= warm[-1, 0] / 2] if len(warm) else warm
             ok, line = headroom(tick_costs(warm[:, :2], period), period, scenario.realtime.max_step_fraction)
-            warm_instructions = tick_costs(warm[:, ::2], period)
+            warm_instructions = tick_costs(warm[:, [0, 2]], period)
             if not ok and (status_monitor is None or clock is not None):
                 # Only an arm on the wall clock runs each command until the next one: a simulated
                 # arm, or one in lockstep with the caller's clock, is not moved by a slow tick.
@@ -340,7 +340,7 @@ def run(scenario: Scenario, *, duration: float | None, log_path: str, out=print,
             if len(costs):
                 out(f"run: step {np.median(costs) * 1e6:.0f} us median, {np.percentile(costs, 99) * 1e6:.0f} us p99 "
                     f"over {len(costs)} ticks after the warm-up; {pacing['overruns']} controller overruns")
-                out(instruction_line(warm_instructions, tick_costs(kept[:, ::2], period)))
+                out(instruction_line(warm_instructions, tick_costs(kept[:, [0, 2]], period)))
         stamp = None if publisher is None else (lambda: publisher.clock(simulator.get_context()))
         for line in shutdown(scenario, teleop, stamp):   # the arm stopped first, then the rest
             out(line)
