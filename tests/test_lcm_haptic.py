@@ -614,8 +614,33 @@ def test_a_utime_beyond_max_clock_offset_is_refused():
     assert rig.pedal() == 0.0 and math.isinf(rig.pedal_status()[0])
     context = rig.pedals.GetMyContextFromRoot(rig.simulator.get_context())
     assert "utime +10.000 s from this machine's clock" in rig.pedals.fault_message(context)
-    _one_at_a_time(rig, "H", [_from(3, haptic_message(999_000_000, TWIST_A, 0.5))], lambda: None)  # -1 s
-    assert _link(rig, rig.haptic).refused == 1 and _link(rig, rig.haptic).offset == pytest.approx(-1.0)
+
+
+def test_a_late_message_is_dropped_not_refused_and_a_run_of_them_is_a_clock_offset():
+    """A stall of this process delivers the bridge's messages late (a loaded host at start-up:
+    1.17 s behind in a CI run, which refused the link and ended `run`): dropped and counted,
+    the link not refused; LATE_MESSAGES of them in a row are the sender's clock behind."""
+    from uadt_drake.drivers.lcm_haptic import CLOCK_OFFSET, LATE_MESSAGES
+
+    rig = Rig("memq://", "H", "P", max_clock_offset=0.5)
+    for receiver in (rig.haptic, rig.pedals):
+        receiver.set_clock(lambda context: 1000.0)
+    _one_at_a_time(rig, "P", [_from(3, pedal_message(999_900_000, False, True))], lambda: None)   # -0.1 s: taken
+    assert _link(rig, rig.pedals).bound == 3
+    late = [_from(3, pedal_message(998_800_000 + k, True, True)) for k in range(3)]   # -1.2 s, "pressed"
+    _one_at_a_time(rig, "P", late, lambda: None)
+    assert rig.pedal() == 0.0 and _link(rig, rig.pedals).refused == 0   # not taken, not a second voice
+    assert _sequence(rig, rig.pedals)[3] == 3
+    _one_at_a_time(rig, "P", [_from(3, pedal_message(1000_000_000, True, True))], lambda: None)   # on time again
+    assert rig.pedal() == 1.0 and _sequence(rig, rig.pedals)[6] == 0
+    # The sender's clock 1 s behind: late after late, until a run of LATE_MESSAGES is refused.
+    behind = [_from(3, haptic_message(999_000_000 + k, TWIST_A, 0.5)) for k in range(LATE_MESSAGES)]
+    _one_at_a_time(rig, "H", behind[:-1], lambda: None)
+    assert _link(rig, rig.haptic).refused == 0 and _sequence(rig, rig.haptic)[3] == LATE_MESSAGES - 1
+    np.testing.assert_array_equal(rig.V_in(), np.zeros(6))
+    _one_at_a_time(rig, "H", behind[-1:], lambda: None)
+    link = _link(rig, rig.haptic)
+    assert link.refused == 1 and int(link.why) == CLOCK_OFFSET and link.offset == pytest.approx(-1.0, abs=1e-3)
 
 
 def test_the_bridge_stamps_one_random_source_id_per_run():

@@ -6,13 +6,14 @@ import secrets
 import time
 import uuid
 
+import lcm
 from drake import lcmt_panda_status
 from pydrake.lcm import DrakeLcm, DrakeLcmParams
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.lcm import ApplyLcmBusConfig
 
-from uadt_drake.drivers.lcm_polling import LcmPoller, add_subscriber
+from uadt_drake.drivers.lcm_polling import QUEUE_CAPACITY, LcmPoller, add_subscriber
 from uadt_drake.drivers.panda_lcm import StatusMessage
 
 PERIOD = 0.001
@@ -83,6 +84,71 @@ def test_udpm_undecodable_dropped_and_counted():
             break
     assert poller.get_output_port().Eval(context).message.utime == 7
     assert poller.undecodable <= 2   # (the two bad ones, when a tick's newest was one of them)
+
+
+def _unread_datagrams(port):
+    """Bytes waiting in the UDP sockets bound to ``port`` (Linux: /proc/net/udp's rx_queue):
+    0 once every LCM instance's receive thread has read every datagram sent to it."""
+    with open("/proc/net/udp") as table:
+        rows = [line.split() for line in table.readlines()[1:]]
+    return sum(int(row[4].split(":")[1], 16) for row in rows if int(row[1].split(":")[1], 16) == port)
+
+
+def test_udpm_a_queue_filled_in_a_stall_is_dropped_not_read_as_new():
+    """A stall longer than LCM's queue: LCM keeps the oldest QUEUE_CAPACITY messages and drops
+    the rest, so the newest one in the queue is from the stall's start. The poll drops them all
+    (it would have read utime 30 of 100 as new) and takes the message that comes next."""
+    port = 7000 + secrets.randbelow(300)
+    url = f"udpm://239.255.76.67:{port}?ttl=0"
+    simulator, poller, context, channel, steps = build(url)
+    listener = lcm.LCM(url)   # on the bus like the poller: when it has all, they have come
+    heard = []
+    listener.subscribe(channel, lambda _c, data: heard.append(data)).set_queue_capacity(0)   # (0: no bound)
+    sender = DrakeLcm(url)
+    simulator.Initialize()
+    count = 3 * QUEUE_CAPACITY
+    for k in range(1, count + 1):   # the stall: sent while the Diagram does not poll
+        sender.Publish(channel, status(k))
+    deadline = time.monotonic() + 10.0
+    while len(heard) < count and time.monotonic() < deadline:
+        listener.handle_timeout(20)
+    assert len(heard) == count, "loopback lost a datagram; the queue's fill is unknown"
+    # The poller's receive thread (LCM's own) may still be reading them from its socket.
+    while _unread_datagrams(port) and time.monotonic() < deadline:
+        listener.handle_timeout(1)
+    assert _unread_datagrams(port) == 0
+    simulator.AdvanceTo(PERIOD)
+    assert poller.overflowed == 1
+    assert poller.get_output_port().Eval(context).message.utime == 0   # nothing from the stall
+    ticks, deadline = 1, time.monotonic() + 10.0
+    while poller.get_output_port().Eval(context).message.utime == 0 and time.monotonic() < deadline:
+        sender.Publish(channel, status(1000))   # the stream goes on (bounded wait)
+        ticks += 1
+        simulator.AdvanceTo(ticks * PERIOD)
+        assert poller.get_output_port().Eval(context).message.utime in (0, 1000)
+    assert poller.get_output_port().Eval(context).message.utime == 1000
+
+
+def test_udpm_a_queue_not_full_gives_its_newest():
+    url = f"udpm://239.255.76.67:{7000 + secrets.randbelow(300)}?ttl=0"
+    simulator, poller, context, channel, steps = build(url)
+    listener = lcm.LCM(url)
+    heard = []
+    listener.subscribe(channel, lambda _c, data: heard.append(data)).set_queue_capacity(0)
+    sender = DrakeLcm(url)
+    simulator.Initialize()
+    count = QUEUE_CAPACITY - 5
+    for k in range(1, count + 1):
+        sender.Publish(channel, status(k))
+    deadline = time.monotonic() + 10.0
+    while len(heard) < count and time.monotonic() < deadline:
+        listener.handle_timeout(20)
+    ticks = 0
+    while poller.get_output_port().Eval(context).message.utime != count and time.monotonic() < deadline:
+        ticks += 1   # (the poller's receive thread may still be on its way: bounded wait)
+        simulator.AdvanceTo(ticks * PERIOD)
+    assert poller.get_output_port().Eval(context).message.utime == count
+    assert poller.overflowed == 0
 
 
 def test_memq_keeps_drakes_subscriber():

@@ -18,11 +18,13 @@ GripperHoming = namedview("GripperHoming", ["homed", "runs"])
 """``gripper_homing`` of the jaw drive: position referenced (1.0 / 0.0), homing runs completed."""
 
 SequenceStatus = namedview("SequenceStatus", ["last_utime", "below_utime", "below_run", "dropped",
-                                              "changed_at", "frozen"])
+                                              "changed_at", "frozen", "late_run"])
 """``sequence_status`` of an LCM receiver: the last accepted ``utime``, the ``utime`` of the
 last message below it and how many increasing ones below it came in a row (the sender's clock
-stepped back after RESYNC_MESSAGES), the out-of-order messages dropped, the time the values
-last changed, and 1.0 while the stream is frozen."""
+stepped back after RESYNC_MESSAGES), the messages dropped (out of order, or late), the time the
+values last changed, 1.0 while the stream is frozen, and how many late messages came in a row
+(behind this machine's clock by more than ``max_clock_offset``; LATE_MESSAGES of them are a
+clock offset)."""
 
 
 def index(view, field: str) -> int:

@@ -28,9 +28,14 @@ takes the new time line; until then the link reads as silent.
 
 One voice: every message carries its bridge run's random ``source_id`` (new_source_id). A
 receiver binds to the source of the first message it hears after start-up; a message from
-another source, or (with ``max_clock_offset``) one whose ``utime`` is more than that far from
+another source, or (with ``max_clock_offset``) one whose ``utime`` is more than that far ahead of
 this machine's clock (``clock``, epoch s: the wall clock unless a test gives its own), is
-refused: it changes nothing latched, is counted in ``link_status`` (LinkStatus), and the link
+refused. A message from the bound source more than ``max_clock_offset`` behind the clock is
+late: a stall of this process (a loaded host at start-up) delivers the bridge's messages late,
+which is no second voice. It is dropped and counted with the out-of-order ones (``dropped``),
+and the link reads its age on; only ``LATE_MESSAGES`` late ones in a row, with none on time
+between, are a clock offset, refused as a second voice is. A refused message
+changes nothing latched, is counted in ``link_status`` (LinkStatus), and the link
 reads as silent (age inf, zero twist, pedals released) until no such message has come for
 ``REFUSE_HOLD`` s; the pedal gate's watchdog therefore latches at once, and
 ``fault_message`` / ``link_event`` name the second voice. (A second sender that copies the
@@ -69,6 +74,7 @@ from uadt_drake.registry import register_device
 from uadt_drake.signals import SequenceStatus, SourceStatus, index
 
 _AGE, _REJECTED = index(SourceStatus, "age"), index(SourceStatus, "rejected")
+_DROPPED, _LATE_RUN = index(SequenceStatus, "dropped"), index(SequenceStatus, "late_run")
 
 #: A haptic message whose linear speed |v| exceeds this (m/s) is rejected.
 MAX_LINEAR_SPEED = 1.0
@@ -79,6 +85,10 @@ DEFAULT_PERIOD = 1e-3
 #: Consecutive increasing messages below the last accepted ``utime`` after which the receiver
 #: takes them as the sender's new time line (its clock stepped back).
 RESYNC_MESSAGES = 100
+#: Late messages in a row (behind this machine's clock by more than ``max_clock_offset``) that
+#: are a clock offset, not a stall's backlog (after one, the LcmPoller takes the newest message
+#: queued, or drops a full queue: lcm_polling.py): 0.1 s of them at 1 kHz.
+LATE_MESSAGES = 100
 #: After a refused message (a second source, a utime beyond ``max_clock_offset``), the link reads
 #: as silent until none has come for this long (s, context time).
 REFUSE_HOLD = 0.1
@@ -253,8 +263,9 @@ class _LatchingReceiver(LeafSystem):
         return EventStatus.Succeeded()
 
     def _refuse(self, context, message, state) -> bool:
-        """Whether ``message`` is a second voice (another source, or its utime too far from
-        this machine's clock); binds to the first source heard; updates the link state."""
+        """Whether ``message`` is not to be latched: a second voice (another source, or its
+        utime too far from this machine's clock), or late (the module's docstring); binds to
+        the first source heard; updates the link and sequence state."""
         link = state.get_mutable_discrete_state(self._link_index).get_mutable_value()
         source = float(message.source_id)
         why, offset = 0, math.nan
@@ -262,6 +273,12 @@ class _LatchingReceiver(LeafSystem):
             why |= OTHER_SOURCE
         if self._max_clock_offset is not None:
             offset = message.utime * 1e-6 - self._clock(context)
+            late = offset < -self._max_clock_offset
+            seq = state.get_mutable_discrete_state(self._sequence_index).get_mutable_value()
+            seq[_LATE_RUN] = seq[_LATE_RUN] + 1.0 if late else 0.0
+            if late and not why and seq[_LATE_RUN] < LATE_MESSAGES:
+                seq[_DROPPED] += 1.0
+                return True
             if not abs(offset) <= self._max_clock_offset:
                 why |= CLOCK_OFFSET
         if not why:
@@ -343,8 +360,8 @@ class LcmHapticReceiver(_LatchingReceiver):
     - ``gripper_opening`` (1): 0 closed .. 1 open, as latched.
     - ``haptic_status`` (2): SourceStatus (uadt_drake/signals.py): age, rejected count; the age is the context time since
       the latched message arrived (inf before the first valid one).
-    - ``sequence_status`` (6): SequenceStatus (uadt_drake/signals.py); ``dropped`` counts
-      out-of-order messages, ``frozen`` is 1 while the stream is frozen.
+    - ``sequence_status`` (7): SequenceStatus (uadt_drake/signals.py); ``dropped`` counts
+      out-of-order and late messages, ``frozen`` is 1 while the stream is frozen.
     - ``link_status`` (7): LinkStatus: the bound source, and the refused messages of any
       other (see the module's docstring, "One voice").
 
@@ -405,7 +422,7 @@ class LcmPedalReceiver(_LatchingReceiver):
       the first message and, with ``timeout_s``, once the latched message is older than that.
     - ``pedal_status`` (2): SourceStatus: age, rejected count (inf age before the first message).
       A message with a negative utime is rejected.
-    - ``sequence_status`` (6): as LcmHapticReceiver's (a pedal stream is never frozen: a held
+    - ``sequence_status`` (7): as LcmHapticReceiver's (a pedal stream is never frozen: a held
       pedal repeats itself).
     - ``link_status`` (7): LinkStatus, as LcmHapticReceiver's.
     """

@@ -25,6 +25,15 @@ LcmInterfaceSystem never holds time for it. ``add_subscriber`` adds one on a ``u
 any other bus (``memq://``: in one process a second instance would hear nothing) it adds Drake's
 LcmSubscriberSystem as before.
 
+A stall (the process held back by a loaded host, or stopped) leaves the newest messages lost:
+LCM queues at most ``QUEUE_CAPACITY`` messages a subscription and drops a message for which no
+subscription has room (lcm/lcm_udpm.c, the ``lcm_try_enqueue_message`` calls: "is there a subscriber
+that still wants it?"), so a full queue holds the stall's oldest messages. A poll that takes a
+full queue therefore drops it and counts it (``overflowed``): its newest message is as old as the
+stall, and read as new it would be a stale "pedal pressed", or a sender's utime that seems far
+from this machine's clock (the LCM receivers refuse that as a second voice). The next poll takes
+what came after.
+
 A datagram the lcm_type cannot decode is dropped and counted (``undecodable``), as lcm-cpp's
 typed handler drops it before drake-franka-driver's handler sees it. Only the newest message of
 a tick is decoded. ``wait_timeout`` (s): at initialisation, drop what queued while the Diagram
@@ -40,6 +49,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from uadt_drake import stopping
+
+#: Messages LCM queues for a poller's subscription (lcm-c's default, set explicitly); a poll that
+#: takes this many found the queue full (see the module's docstring).
+QUEUE_CAPACITY = 30
 
 
 def polled_url(lcm) -> str | None:
@@ -83,10 +96,11 @@ class LcmPoller(LeafSystem):
         self._channel = channel
         self._newest: bytes | None = None
         self.undecodable = 0
+        self.overflowed = 0
         import lcm as lcm_module
 
         self._lcm = lcm_module.LCM(url)
-        self._lcm.subscribe(channel, self._receive)
+        self._lcm.subscribe(channel, self._receive).set_queue_capacity(QUEUE_CAPACITY)
         self._wait_timeout = wait_timeout
         self._state = self.DeclareAbstractState(AbstractValue.Make(lcm_type()))
         self.DeclareStateOutputPort("y0", self._state)
@@ -98,12 +112,16 @@ class LcmPoller(LeafSystem):
 
     def _pump(self, timeout_ms: int = 0) -> int:
         """Every message queued now (after waiting up to ``timeout_ms`` for the first); how many.
+        A full queue is dropped (the module's docstring).
         A stop signal that interrupts the wait (lcm raises OSError) ends it: the run stops at
         its next step (uadt_drake.stopping)."""
         handled = 0
         with stopping.interruptible():
             while self._lcm.handle_timeout(timeout_ms) > 0:
                 timeout_ms, handled = 0, handled + 1
+        if handled >= QUEUE_CAPACITY:   # a full queue: its newest is from before a stall
+            self._newest = None
+            self.overflowed += 1
         return handled
 
     def handle(self, timeout_ms: int = 0) -> int:
@@ -132,8 +150,9 @@ class LcmPoller(LeafSystem):
         # What queued while the Diagram was being built is old (and a full queue keeps its
         # oldest messages, dropping the new ones): drop it, then wait for a message sent now.
         deadline = time.monotonic() + self._wait_timeout
+        overflowed = self.overflowed
         self._pump()
-        self._newest = None
+        self._newest, self.overflowed = None, overflowed
         while self._newest is None and time.monotonic() < deadline and not stopping.requested():
             self._pump(max(1, int(1000 * min(0.05, deadline - time.monotonic()))))
         return self._take(state)
