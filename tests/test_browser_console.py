@@ -53,6 +53,7 @@ def wait_for(url, predicate, what):
 
 def open_console(browser, url, init_script=None, fps=15):
     page = browser.new_page(viewport={"width": 900, "height": 650})
+    page.set_default_timeout(DEADLINE * 1000)   # every call's, not Playwright's 30 s: a loaded host
     OPEN_PAGES.append(page)
     if init_script:
         page.add_init_script(init_script)
@@ -308,7 +309,19 @@ def test_by_default_only_this_machine_can_open_the_console(sim):
     assert not _answers(f"http://127.0.0.2:{meshcat}/")
 
 
+def test_ctrl_c_stops_the_simulation_and_its_server(sim):
+    process, url = sim
+    process.send_signal(signal.SIGINT)
+    out, _ = process.communicate(timeout=DEADLINE)
+    assert process.returncode == 130, out   # 128 + SIGINT (uadt_drake/stopping.py)
+    assert "stopped at" in out
+    with pytest.raises(OSError):
+        read_state(url)
+
+
 def test_host_0000_serves_the_console_to_another_address(browser):
+    """(Last, after the module's simulation has stopped: two simulations and a software-rendered
+    page on a 2-core host held a page's script back past Playwright's 30 s in a CI run.)"""
     with interactive_simulation("--host", "0.0.0.0", "--duration", "600") as (process, url):
         console, meshcat, path = _ports(url)
         elsewhere = f"http://127.0.0.2:{console}{path}"
@@ -323,13 +336,3 @@ def test_host_0000_serves_the_console_to_another_address(browser):
         out, _ = process.communicate(timeout=DEADLINE)
     assert process.returncode == 130, out   # 128 + SIGINT (uadt_drake/stopping.py)
     assert "Listening on every interface" in process.banner, process.banner
-
-
-def test_ctrl_c_stops_the_simulation_and_its_server(sim):
-    process, url = sim
-    process.send_signal(signal.SIGINT)
-    out, _ = process.communicate(timeout=DEADLINE)
-    assert process.returncode == 130, out   # 128 + SIGINT (uadt_drake/stopping.py)
-    assert "stopped at" in out
-    with pytest.raises(OSError):
-        read_state(url)
