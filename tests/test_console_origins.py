@@ -73,6 +73,7 @@ def browser():
 def test_a_page_from_another_origin_cannot_drive_the_console_even_knowing_the_token(console, foreign_site, browser):
     server, channel = console
     page = browser.new_page()
+    page.set_default_timeout(DEADLINE_MS)   # not Playwright's 30 s: a loaded host
     page.goto(foreign_site)
     base = server.url.rsplit("/", 2)[0] + "/"
     outcome = page.evaluate(ATTACK, {"withToken": server.url + "input", "withoutToken": base + "input"})
@@ -90,6 +91,7 @@ def test_a_page_from_another_origin_cannot_drive_the_console_even_knowing_the_to
 def test_the_consoles_own_page_from_the_printed_url_drives_it(console, browser):
     server, channel = console
     page = browser.new_page(viewport={"width": 900, "height": 650})
+    page.set_default_timeout(DEADLINE_MS)   # not Playwright's 30 s: a loaded host
     page.goto(server.url + "?fps=5")
     page.wait_for_selector("#connection.good", timeout=DEADLINE_MS)
     box = page.locator("#hold").bounding_box()
@@ -106,6 +108,7 @@ def test_the_consoles_own_page_from_the_printed_url_drives_it(console, browser):
 def test_the_console_page_without_the_token_says_where_to_find_it(console, browser):
     server, _ = console
     page = browser.new_page()
+    page.set_default_timeout(DEADLINE_MS)   # not Playwright's 30 s: a loaded host
     response = page.goto(server.url.rsplit("/", 2)[0] + "/")
     assert response.status == 403 and "token" in json.loads(page.inner_text("body"))["error"]
     page.close()
