@@ -160,9 +160,11 @@ class Safety:
     than this (s) latches the gate ("controller overrun") and stops the arm, which would
     otherwise run each command longer than the Diagram meant."""
     max_clock_offset: float = bounded(0.5, gt=0, le=5, what="a clock offset", unit="s")
-    """An LCM haptic or pedal message whose ``utime`` is further than this from the patient
+    """An LCM haptic or pedal message whose ``utime`` is further than this ahead of the patient
     machine's clock (s) is refused as a second voice and latches the gate
-    (uadt_drake/drivers/lcm_haptic.py); two hosts under NTP agree within milliseconds."""
+    (uadt_drake/drivers/lcm_haptic.py); one this far behind is late (a stall of this process
+    delivers messages late): dropped, and refused only after ``LATE_MESSAGES`` in a row. Two
+    hosts under NTP agree within milliseconds."""
 
 
 @dc.dataclass
