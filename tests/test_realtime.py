@@ -300,9 +300,12 @@ def _bus():
 def _driver(url, command, status, *flags):
     # Its output to a file, not a pipe read only at the end: a pipe that fills (64 kB) blocks
     # the driver's next print, and a blocked driver sends no status.
-    return subprocess.Popen(CLI + ["panda-sim-driver", "--lcm-url", url, "--command-channel", command,
-                                   "--status-channel", status, "--duration", "120", *flags],
-                            stdout=tempfile.TemporaryFile(), stderr=subprocess.STDOUT)
+    printed = tempfile.TemporaryFile("w+")
+    process = subprocess.Popen(CLI + ["panda-sim-driver", "--lcm-url", url, "--command-channel", command,
+                                      "--status-channel", status, "--duration", "120", *flags],
+                               stdout=printed, stderr=subprocess.STDOUT, text=True)
+    process.printed = printed   # (read by _stop)
+    return process
 
 
 def _scenario_file(tmp_path, url, command, status, csv, extra="", status_loss_timeout=0.1):
@@ -327,7 +330,11 @@ def _stop(process):
         process.kill()
         output = process.communicate()[0]
         killed = "\n(killed: it did not end within 60 s of SIGTERM)"
-    return (output or "") + killed   # (None: its output went to a file)
+    printed = getattr(process, "printed", None)
+    if printed is not None:   # its output went to the file _driver gave it
+        printed.seek(0)
+        output = printed.read()
+    return (output or "") + killed
 
 
 def test_run_refuses_to_start_when_the_tick_does_not_fit_and_nothing_moves(tmp_path):
@@ -409,7 +416,10 @@ def stall_motion(tmp_path, *driver_flags, stall=0.1):
     driver = _driver(url, command, status, *driver_flags)
     bus = lcm.LCM(url)
     statuses = []
-    bus.subscribe(status, lambda _, data: statuses.append(lcmt_panda_status.decode(data)))
+    # No bound on the queue (LCM's default keeps 30 and drops what comes after): beside two
+    # CPU-bound processes and run and the driver at SCHED_FIFO, this process is held back
+    # for over 0.1 s at a time, and had lost the statuses after the stall (gaps of 0.15-0.43 s).
+    bus.subscribe(status, lambda _, data: statuses.append(lcmt_panda_status.decode(data))).set_queue_capacity(0)
     printed = tempfile.TemporaryFile("w+")   # (not a pipe read only at the end: a full one blocks run)
     run = subprocess.Popen(CLI + ["run", "--scenario", str(scenario), "--duration", "40", "--log",
                                   str(tmp_path / "run.npz")], stdout=printed, stderr=subprocess.STDOUT, text=True)
@@ -458,9 +468,18 @@ def stall_motion(tmp_path, *driver_flags, stall=0.1):
             pass
         _stop(run)
         output = run_output()
-        _stop(driver)
+        driver_ended = driver.poll()
+        driver_output = _stop(driver)
     window = [s for s in statuses if stopped_at * 1e6 <= s.utime <= (resumed_at + 0.3) * 1e6]
-    assert window and window[-1].utime >= (resumed_at + 0.25) * 1e6, "no status around the stall"
+    if not (window and window[-1].utime >= (resumed_at + 0.25) * 1e6):
+        utimes = np.array([s.utime for s in statuses if s.utime >= stopped_at * 1e6]) * 1e-6 - resumed_at
+        gaps = np.diff(utimes)
+        raise AssertionError(
+            f"no status around the stall: {len(utimes)} statuses from the stop, stamped "
+            f"{utimes[:1]}..{utimes[-1:]} s from the resumption, largest gap {gaps.max() if len(gaps) else None} s "
+            f"at {utimes[np.argmax(gaps)] if len(gaps) else None} s; the driver "
+            f"{'still running' if driver_ended is None else f'had ended (exit {driver_ended})'}: "
+            f"{driver_output[-1500:]}\nrun: {output[-1500:]}")
     tips = _tip_positions(window)
     return float(np.linalg.norm(tips - tips[0], axis=1).max()), speed, output
 
@@ -495,7 +514,7 @@ def test_bench_run_reads_what_run_prints(tmp_path):
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout + done.stderr
     figures = json.loads(out.read_text())
-    assert figures["control_period_us"] == 2000, (figures, done.stdout)
+    assert figures["control_period_us"] == 2000, f"{figures}\n{done.stdout}"
     assert figures["headroom_check"] in ("passed", "would refuse to start")
     assert np.isfinite(figures["tick_us_median_warmup"]) and np.isfinite(figures["tick_us_median"]), figures
     if realtime.instruction_counter() is not None:
