@@ -273,12 +273,13 @@ class _LatchingReceiver(LeafSystem):
             why |= OTHER_SOURCE
         if self._max_clock_offset is not None:
             offset = message.utime * 1e-6 - self._clock(context)
-            late = offset < -self._max_clock_offset
-            seq = state.get_mutable_discrete_state(self._sequence_index).get_mutable_value()
-            seq[_LATE_RUN] = seq[_LATE_RUN] + 1.0 if late else 0.0
-            if late and not why and seq[_LATE_RUN] < LATE_MESSAGES:
-                seq[_DROPPED] += 1.0
-                return True
+            if not why:   # the bound source's (or the first heard): late ones are counted in a row
+                late = offset < -self._max_clock_offset
+                seq = state.get_mutable_discrete_state(self._sequence_index).get_mutable_value()
+                seq[_LATE_RUN] = seq[_LATE_RUN] + 1.0 if late else 0.0
+                if late and seq[_LATE_RUN] < LATE_MESSAGES:
+                    seq[_DROPPED] += 1.0
+                    return True
             if not abs(offset) <= self._max_clock_offset:
                 why |= CLOCK_OFFSET
         if not why:

@@ -112,13 +112,17 @@ class LcmPoller(LeafSystem):
 
     def _pump(self, timeout_ms: int = 0) -> int:
         """Every message queued now (after waiting up to ``timeout_ms`` for the first); how many.
-        A full queue is dropped (the module's docstring).
         A stop signal that interrupts the wait (lcm raises OSError) ends it: the run stops at
         its next step (uadt_drake.stopping)."""
         handled = 0
         with stopping.interruptible():
             while self._lcm.handle_timeout(timeout_ms) > 0:
                 timeout_ms, handled = 0, handled + 1
+        return handled
+
+    def _pump_newest(self, timeout_ms: int = 0) -> int:
+        """``_pump``, and a full queue dropped (the module's docstring)."""
+        handled = self._pump(timeout_ms)
         if handled >= QUEUE_CAPACITY:   # a full queue: its newest is from before a stall
             self._newest = None
             self.overflowed += 1
@@ -128,7 +132,7 @@ class LcmPoller(LeafSystem):
         """For a harness that steps the Diagram itself (as ``DrakeLcm.HandleSubscriptions`` is
         used): takes the messages queued now (waiting up to ``timeout_ms`` for the first) and
         returns how many; the newest is the one the next poll outputs."""
-        return self._pump(timeout_ms)
+        return self._pump_newest(timeout_ms)
 
     def _take(self, state) -> EventStatus:
         data, self._newest = self._newest, None
@@ -143,16 +147,15 @@ class LcmPoller(LeafSystem):
         return EventStatus.Succeeded()
 
     def _poll(self, context, state):
-        self._pump()
+        self._pump_newest()
         return self._take(state)
 
     def _initial_poll(self, context, state):
         # What queued while the Diagram was being built is old (and a full queue keeps its
         # oldest messages, dropping the new ones): drop it, then wait for a message sent now.
         deadline = time.monotonic() + self._wait_timeout
-        overflowed = self.overflowed
         self._pump()
-        self._newest, self.overflowed = None, overflowed
+        self._newest = None
         while self._newest is None and time.monotonic() < deadline and not stopping.requested():
             self._pump(max(1, int(1000 * min(0.05, deadline - time.monotonic()))))
         return self._take(state)
