@@ -35,7 +35,10 @@ class Driver:
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.bus = lcm.LCM(URL)
         self.statuses = []
-        self.bus.subscribe(self.status, lambda _, data: self.statuses.append(lcmt_panda_status.decode(data)))
+        # No bound on the queue (LCM's default keeps 30 and drops the rest): a loaded host holds
+        # this process back, and the statuses it then missed spanned 2 robot ticks at the median.
+        self.bus.subscribe(self.status,
+                           lambda _, data: self.statuses.append(lcmt_panda_status.decode(data))).set_queue_capacity(0)
         assert self.wait(lambda: self.statuses, 60), "no status from the driver"
 
     def wait(self, predicate, timeout):
